@@ -1,0 +1,171 @@
+"""The LQR (position) + SMC (altitude, attitude, yaw) cascade of section 4.1.2, for N vehicles.
+
+Outer loop (under-actuated subsystem, eq 4 and 9-11): per horizontal axis the LQR of
+:mod:`quad_controller.lqr` turns position/velocity error (and optionally its integral) into a
+desired acceleration; the reference acceleration is fed forward and the nominal drag ``k/m·v``
+compensated. The horizontal acceleration is limited so the tilt stays within ``max_tilt_rad``,
+rotated into the yaw frame and inverted exactly through eq (1) into roll/pitch references::
+
+    f = (a_x, a_y, g + z̈_r)            desired specific force, world frame [m/s²]
+    f_ψ = Rz(-ψ) f                      the same in the heading frame
+    φ_r = asin(-f_ψy / |f|),  θ_r = atan2(f_ψx, f_ψz)
+
+(to first order φ_r = -a_y/g, θ_r = a_x/g: eq 9). Inner loop and fully actuated subsystem: the
+sliding-mode laws of :mod:`quad_controller.smc` for z (U1), φ (U2), θ (U3) and ψ (U4). The roll
+and pitch references are treated as quasi-static (φ̇_r = φ̈_r = 0); the attitude loop is an order
+of magnitude faster than the position loop.
+
+Every array carries a leading vehicle axis; one object controls one UAV in a ROS node or a
+thousand in the in-process simulator, with the same numbers. Imports neither rclpy nor messages.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from quad_controller.lqr import LqrDesign, LqrWeights, design_axis_lqr
+from quad_controller.smc import SmcGains, sliding_acceleration, wrap_angle
+from swarm_interfaces.airframe import Airframe, AirframeArrays
+from swarm_interfaces.state import Odometry, Setpoint, body_rates_to_euler_rates
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Gains and limits of the LQR + SMC cascade (defaults tuned for the default airframe).
+
+    Attributes
+    ----------
+    lqr : weights of eq (11) for both horizontal axes.
+    altitude, roll, pitch, yaw : sliding-mode gains (λ [1/s], k, ρ) per channel.
+    max_tilt_rad : limit on the roll/pitch references [rad].
+    integral_limit_m_s : clamp of the LQR integral state [m s] (only with an integral weight).
+    """
+
+    lqr: LqrWeights = field(default_factory=LqrWeights)
+    altitude: SmcGains = SmcGains(slope=2.5, switching_gain=3.0, boundary_layer=0.6)
+    roll: SmcGains = SmcGains(slope=12.0, switching_gain=40.0, boundary_layer=2.0)
+    pitch: SmcGains = SmcGains(slope=12.0, switching_gain=40.0, boundary_layer=2.0)
+    yaw: SmcGains = SmcGains(slope=4.0, switching_gain=8.0, boundary_layer=1.0)
+    max_tilt_rad: float = 0.6
+    integral_limit_m_s: float = 2.0
+
+
+class LqrSmcController:
+    """LQR outer loop + SMC inner loop for ``N`` vehicles.
+
+    Parameters
+    ----------
+    airframes : the nominal model the controller believes in, one per vehicle.
+    config : gains; the LQR gain is designed here, once.
+    control_period_s : sample period [s] (integral state only).
+    """
+
+    name = "lqr_smc"
+
+    def __init__(
+        self,
+        airframes: Sequence[Airframe],
+        config: ControllerConfig | None = None,
+        control_period_s: float = 0.01,
+    ):
+        self.config = config or ControllerConfig()
+        self.params = AirframeArrays(airframes)
+        self.control_period_s = float(control_period_s)
+        g = float(self.params.gravity_m_s2[0])
+        self.design: LqrDesign = design_axis_lqr(self.config.lqr, gravity=g)
+        # a = g·u = -(g K) x_s: gains in acceleration units, computed once.
+        self._accel_gain = g * self.design.K[0]
+        n = len(self.params)
+        self.position_error_integral = np.zeros((n, 2))
+        self.attitude_reference = np.zeros((n, 3))
+        """Last (φ_r, θ_r, ψ_r) [rad], for logging."""
+
+    @property
+    def count(self) -> int:
+        return len(self.params)
+
+    def reset(self) -> None:
+        self.position_error_integral[:] = 0.0
+        self.attitude_reference[:] = 0.0
+
+    # -- outer loop -----------------------------------------------------------------------------
+    def desired_horizontal_acceleration(
+        self, position, velocity, setpoint: Setpoint
+    ) -> np.ndarray:
+        """LQR feedback + feed-forward + drag compensation, world frame ``(N, 2)`` [m/s²]."""
+        err = position[:, :2] - setpoint.position[:, :2]
+        err_rate = velocity[:, :2] - setpoint.velocity[:, :2]
+        K = self._accel_gain
+        feedback = -(K[0] * err + K[1] * err_rate)
+        if self.design.has_integral:
+            limit = self.config.integral_limit_m_s
+            self.position_error_integral = np.clip(
+                self.position_error_integral + err * self.control_period_s, -limit, limit
+            )
+            feedback = feedback - K[2] * self.position_error_integral
+        p = self.params
+        drag = np.stack([p.drag_x_n_s_m, p.drag_y_n_s_m], 1) / p.mass_kg[:, None] * velocity[:, :2]
+        return setpoint.acceleration[:, :2] + feedback + drag
+
+    def attitude_references(self, horizontal_acc, vertical_acc, yaw) -> tuple:
+        """Exact inversion of eq (1) with tilt limit: returns ``(φ_r, θ_r)`` [rad]."""
+        g = self.params.gravity_m_s2
+        fz = np.maximum(g + vertical_acc, 0.1 * g)
+        max_h = fz * np.tan(self.config.max_tilt_rad)
+        h_norm = np.sqrt(horizontal_acc[:, 0] ** 2 + horizontal_acc[:, 1] ** 2)
+        scale = np.minimum(1.0, max_h / np.maximum(h_norm, 1e-12))
+        ax = horizontal_acc[:, 0] * scale
+        ay = horizontal_acc[:, 1] * scale
+        c, s = np.cos(yaw), np.sin(yaw)
+        fx = c * ax + s * ay
+        fy = -s * ax + c * ay
+        norm = np.sqrt(fx * fx + fy * fy + fz * fz)
+        roll_ref = np.arcsin(np.clip(-fy / norm, -1.0, 1.0))
+        pitch_ref = np.arctan2(fx, fz)
+        limit = self.config.max_tilt_rad
+        return np.clip(roll_ref, -limit, limit), np.clip(pitch_ref, -limit, limit)
+
+    # -- whole cascade --------------------------------------------------------------------------
+    def compute(self, odometry: Odometry, setpoint: Setpoint) -> np.ndarray:
+        """Control inputs ``(N, 4)`` ``[U1 N, U2 N m, U3 N m, U4 N m]`` for one sample."""
+        cfg, p = self.config, self.params
+        euler = odometry.euler()
+        rates = body_rates_to_euler_rates(euler, odometry.angular_velocity)
+        position = odometry.position
+        velocity = odometry.world_velocity()
+        phi, theta, psi = euler[:, 0], euler[:, 1], euler[:, 2]
+
+        # Altitude (eq 6 + 8, signs derived in quad_controller.smc).
+        e_z = setpoint.position[:, 2] - position[:, 2]
+        de_z = setpoint.velocity[:, 2] - velocity[:, 2]
+        vertical_acc = sliding_acceleration(e_z, de_z, setpoint.acceleration[:, 2], cfg.altitude)
+        tilt_cos = np.maximum(np.cos(theta) * np.cos(phi), np.cos(cfg.max_tilt_rad + 0.3))
+        thrust = (
+            p.mass_kg
+            * (p.gravity_m_s2 + vertical_acc + p.drag_z_n_s_m / p.mass_kg * velocity[:, 2])
+            / tilt_cos
+        )
+        thrust = np.maximum(thrust, 0.0)
+
+        # Position (LQR, eq 9-11) -> roll/pitch references.
+        horizontal_acc = self.desired_horizontal_acceleration(position, velocity, setpoint)
+        roll_ref, pitch_ref = self.attitude_references(
+            horizontal_acc, setpoint.acceleration[:, 2], psi
+        )
+        yaw_ref = setpoint.yaw
+
+        # Attitude and heading (eq 12-13, 7, + 8).
+        zero = np.zeros_like(phi)
+        roll_acc = sliding_acceleration(roll_ref - phi, -rates[:, 0], zero, cfg.roll)
+        pitch_acc = sliding_acceleration(pitch_ref - theta, -rates[:, 1], zero, cfg.pitch)
+        yaw_acc = sliding_acceleration(
+            wrap_angle(yaw_ref - psi), setpoint.yaw_rate - rates[:, 2], zero, cfg.yaw
+        )
+        U2 = p.inertia_xx_kg_m2 * roll_acc + p.arm_length_m * p.drag_roll_n_s * rates[:, 0]
+        U3 = p.inertia_yy_kg_m2 * pitch_acc + p.arm_length_m * p.drag_pitch_n_s * rates[:, 1]
+        U4 = p.inertia_zz_kg_m2 * yaw_acc + p.drag_yaw_n_m_s * rates[:, 2]
+        self.attitude_reference = np.stack([roll_ref, pitch_ref, yaw_ref], 1)
+        return np.stack([thrust, U2, U3, U4], 1)

@@ -1,0 +1,262 @@
+"""Reference trajectories: each gives position, velocity, acceleration and yaw at time t.
+
+* :class:`Hover` — hold a point; :class:`Step` — jump from one point to another at ``t_step``.
+* :class:`Waypoints` — a list of points joined by rest-to-rest minimum-jerk segments flown at a
+  cruise speed, with an optional dwell at each point.
+* :class:`FigureEight` — eq (26) with the time the source omits put back:
+  ``x = cx + A_x sin(2πt/T)``, ``y = cy + A_y sin(4πt/T)``. A 1:2 Lissajous curve: a figure of
+  eight ("∞"), although the source labels it the ellipse (DESIGN.md section 5).
+* :class:`Ellipse` — eq (27): ``x = cx + a cos(2πt/T + φ0)``, ``y = cy + b sin(2πt/T + φ0)``,
+  the source's 16 m x 32 m curve that it labels "∞".
+* :class:`TimedPath` — time-stamped points sampled with a C² cubic spline (the fire mission's
+  leader path); held at both ends.
+
+Yaw is either a constant ``yaw`` [rad] or, with ``yaw="velocity"``, the heading of the horizontal
+velocity (held when slower than 0.05 m/s).
+
+Pure numpy; imports neither rclpy nor messages.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from swarm_interfaces.state import Setpoint
+
+TWO_PI = 2.0 * np.pi
+
+
+@dataclass(frozen=True)
+class ReferenceSample:
+    """One sample of a reference: world position [m], velocity [m/s], acceleration [m/s²],
+    yaw ψ_r [rad] and yaw rate [rad/s]."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    yaw: float
+    yaw_rate: float
+
+    def as_setpoint(self, stamp: float) -> Setpoint:
+        return Setpoint(
+            stamp=float(stamp),
+            position=self.position.reshape(1, 3).copy(),
+            velocity=self.velocity.reshape(1, 3).copy(),
+            acceleration=self.acceleration.reshape(1, 3).copy(),
+            yaw=np.array([self.yaw]),
+            yaw_rate=np.array([self.yaw_rate]),
+        )
+
+
+class Reference:
+    """Base class: subclasses implement :meth:`kinematics` (position, velocity, acceleration)."""
+
+    yaw: float | str = 0.0
+
+    def kinematics(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def sample(self, t: float) -> ReferenceSample:
+        p, v, a = self.kinematics(float(t))
+        if self.yaw == "velocity":
+            speed2 = v[0] ** 2 + v[1] ** 2
+            if speed2 > 0.05**2:
+                yaw = float(np.arctan2(v[1], v[0]))
+                yaw_rate = float((v[0] * a[1] - v[1] * a[0]) / speed2)
+            else:
+                yaw, yaw_rate = self._held_yaw(t), 0.0
+        else:
+            yaw, yaw_rate = float(self.yaw), 0.0
+        return ReferenceSample(p, v, a, yaw, yaw_rate)
+
+    def _held_yaw(self, t: float) -> float:
+        # Heading of the first moving sample after t (or 0): keeps yaw continuous at a stop.
+        for dt in (0.5, 1.0, 2.0, 5.0):
+            _, v, _ = self.kinematics(t + dt)
+            if v[0] ** 2 + v[1] ** 2 > 0.05**2:
+                return float(np.arctan2(v[1], v[0]))
+        return 0.0
+
+    def setpoint(self, t: float) -> Setpoint:
+        return self.sample(t).as_setpoint(t)
+
+    @property
+    def start_position(self) -> np.ndarray:
+        return self.kinematics(0.0)[0]
+
+
+def _vec(value) -> np.ndarray:
+    arr = np.asarray(value, dtype=float).reshape(-1)
+    if arr.shape != (3,):
+        raise ValueError(f"expected 3 coordinates, got {value!r}")
+    return arr
+
+
+class Hover(Reference):
+    """Hold ``position`` [m] with constant ``yaw`` [rad]."""
+
+    def __init__(self, position, yaw: float = 0.0):
+        self.position = _vec(position)
+        self.yaw = float(yaw)
+
+    def kinematics(self, t):
+        return self.position.copy(), np.zeros(3), np.zeros(3)
+
+
+class Step(Reference):
+    """``initial`` [m] until ``t_step`` [s], then ``final`` [m] (a true step, for step responses)."""
+
+    def __init__(self, initial, final, t_step: float, yaw: float = 0.0):
+        self.initial, self.final, self.t_step = _vec(initial), _vec(final), float(t_step)
+        self.yaw = float(yaw)
+
+    def kinematics(self, t):
+        p = self.final if t >= self.t_step else self.initial
+        return p.copy(), np.zeros(3), np.zeros(3)
+
+
+class Waypoints(Reference):
+    """Points joined by rest-to-rest minimum-jerk segments.
+
+    Parameters
+    ----------
+    points : (K, 3) waypoints [m]; the reference starts at the first one.
+    cruise_speed : mean speed of each segment [m/s]; a segment of length d lasts
+        ``max(d / cruise_speed, min_segment_s)``. Peak speed is 1.875 x the mean.
+    dwell : time held at each waypoint before leaving it [s].
+    yaw : constant heading [rad] or ``"velocity"``.
+    """
+
+    def __init__(self, points, cruise_speed: float = 1.0, dwell: float = 0.0, yaw=0.0,
+                 min_segment_s: float = 1.0):
+        pts = np.asarray(points, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 1:
+            raise ValueError("points must be a (K, 3) array with K >= 1")
+        if cruise_speed <= 0:
+            raise ValueError("cruise_speed must be > 0")
+        self.points = pts
+        self.yaw = yaw
+        starts, durations = [], []
+        t = 0.0
+        for a, b in zip(pts[:-1], pts[1:], strict=True):
+            t += dwell
+            d = float(np.linalg.norm(b - a))
+            T = max(d / cruise_speed, min_segment_s)
+            starts.append(t)
+            durations.append(T)
+            t += T
+        self.segment_start = np.array(starts)
+        self.segment_duration = np.array(durations)
+        self.duration = t
+
+    def kinematics(self, t):
+        if len(self.points) == 1 or t <= 0.0:
+            return self.points[0].copy(), np.zeros(3), np.zeros(3)
+        i = int(np.searchsorted(self.segment_start, t, side="right")) - 1
+        if i < 0:
+            return self.points[0].copy(), np.zeros(3), np.zeros(3)
+        T = self.segment_duration[i]
+        s = (t - self.segment_start[i]) / T
+        a, b = self.points[i], self.points[i + 1]
+        if s >= 1.0:
+            return b.copy(), np.zeros(3), np.zeros(3)
+        shape = 10 * s**3 - 15 * s**4 + 6 * s**5
+        dshape = (30 * s**2 - 60 * s**3 + 30 * s**4) / T
+        ddshape = (60 * s - 180 * s**2 + 120 * s**3) / T**2
+        d = b - a
+        return a + d * shape, d * dshape, d * ddshape
+
+
+class FigureEight(Reference):
+    """Eq (26): ``x = cx + A_x sin(2πt/T)``, ``y = cy + A_y sin(4πt/T)``, ``z = cz``.
+
+    Defaults are the source's: centre (1, 0), amplitudes 0.7 m, period T = 30 s.
+    """
+
+    def __init__(self, centre=(1.0, 0.0, 1.0), amplitude=(0.7, 0.7), period: float = 30.0,
+                 yaw=0.0):
+        self.centre = _vec(centre)
+        self.amplitude = np.asarray(amplitude, dtype=float).reshape(2)
+        if period <= 0:
+            raise ValueError("period must be > 0")
+        self.period = float(period)
+        self.yaw = yaw
+
+    def kinematics(self, t):
+        w = TWO_PI / self.period
+        ax, ay = self.amplitude
+        p = self.centre + np.array([ax * np.sin(w * t), ay * np.sin(2 * w * t), 0.0])
+        v = np.array([ax * w * np.cos(w * t), 2 * ay * w * np.cos(2 * w * t), 0.0])
+        a = np.array([-ax * w * w * np.sin(w * t), -4 * ay * w * w * np.sin(2 * w * t), 0.0])
+        return p, v, a
+
+
+class Ellipse(Reference):
+    """Eq (27): ``x = cx + a cos(2πt/T + φ0)``, ``y = cy + b sin(2πt/T + φ0)``, ``z = cz``.
+
+    Defaults: the source's semi-axes a = 16 m, b = 32 m; period T = 60 s (our choice: peak speed
+    ``2πb/T`` = 3.35 m/s, peak acceleration ``b (2π/T)²`` = 0.35 m/s²).
+    """
+
+    def __init__(self, centre=(0.0, 0.0, 2.0), semi_axes=(16.0, 32.0), period: float = 60.0,
+                 phase: float = 0.0, yaw=0.0):
+        self.centre = _vec(centre)
+        self.semi_axes = np.asarray(semi_axes, dtype=float).reshape(2)
+        if period <= 0:
+            raise ValueError("period must be > 0")
+        self.period = float(period)
+        self.phase = float(phase)
+        self.yaw = yaw
+
+    @property
+    def peak_speed(self) -> float:
+        return float(np.max(self.semi_axes) * TWO_PI / self.period)
+
+    def kinematics(self, t):
+        w = TWO_PI / self.period
+        a, b = self.semi_axes
+        ang = w * t + self.phase
+        c, s = np.cos(ang), np.sin(ang)
+        p = self.centre + np.array([a * c, b * s, 0.0])
+        v = np.array([-a * w * s, b * w * c, 0.0])
+        acc = np.array([-a * w * w * c, -b * w * w * s, 0.0])
+        return p, v, acc
+
+
+class TimedPath(Reference):
+    """Time-stamped points ``(t_k, p_k)`` sampled with a C² cubic spline, held at both ends.
+
+    Parameters
+    ----------
+    times : (K,) strictly increasing [s], K >= 2.
+    points : (K, 3) [m].
+    yaw : constant [rad] or ``"velocity"``.
+    boundary : spline end condition: ``"clamped"`` (zero velocity at the ends, default) or
+        ``"natural"``.
+    """
+
+    def __init__(self, times, points, yaw=0.0, boundary: str = "clamped"):
+        t = np.asarray(times, dtype=float).reshape(-1)
+        pts = np.asarray(points, dtype=float)
+        if t.size < 2 or pts.shape != (t.size, 3):
+            raise ValueError("need K >= 2 times and a (K, 3) array of points")
+        if not np.all(np.diff(t) > 0):
+            raise ValueError("times must be strictly increasing")
+        self.times, self.points, self.yaw = t, pts, yaw
+        self._spline = CubicSpline(t, pts, axis=0, bc_type=boundary)
+        self._d1 = self._spline.derivative(1)
+        self._d2 = self._spline.derivative(2)
+
+    def kinematics(self, t):
+        if t <= self.times[0]:
+            return self.points[0].copy(), np.zeros(3), np.zeros(3)
+        if t >= self.times[-1]:
+            return self.points[-1].copy(), np.zeros(3), np.zeros(3)
+        return (
+            np.asarray(self._spline(t), dtype=float),
+            np.asarray(self._d1(t), dtype=float),
+            np.asarray(self._d2(t), dtype=float),
+        )

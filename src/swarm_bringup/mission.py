@@ -1,0 +1,353 @@
+"""Mission files: schema, validation and the typed objects a run is built from.
+
+A mission is a YAML mapping; built-in missions live in ``swarm_bringup/missions/`` and are
+addressed by name (``swarm run ellipse``). Everything is validated before any process starts;
+a bad file raises :class:`~swarm_bringup.schema.MissionError` with one line naming the file, the
+field and the reason.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from quad_controller.controller import ControllerConfig
+from quad_controller.lqr import LqrWeights
+from quad_controller.references import (
+    Ellipse,
+    FigureEight,
+    Hover,
+    Reference,
+    Step,
+    TimedPath,
+    Waypoints,
+)
+from quad_controller.smc import SmcGains
+from swarm_bringup.schema import (
+    List,
+    MissionError,
+    Num,
+    NumOrStr,
+    Obj,
+    Str,
+    Variant,
+    Vec,
+)
+from swarm_interfaces.airframe import DEFAULT_AIRFRAME, Airframe
+from swarm_interfaces.conversions import NS_PER_S
+
+YAW = NumOrStr(default=0.0, words=("velocity",))
+
+
+def _airframe_schema() -> Obj:
+    return Obj(fields={name: Num() for name in Airframe.field_names()})
+
+
+def _smc_schema(gains: SmcGains) -> Obj:
+    return Obj(
+        fields={
+            "slope": Num(gt=0, default=gains.slope),
+            "switching_gain": Num(ge=0, default=gains.switching_gain),
+            "boundary_layer": Num(gt=0, default=gains.boundary_layer),
+        }
+    )
+
+
+_DEFAULT_CTRL = ControllerConfig()
+_DEFAULT_LQR = LqrWeights()
+
+CONTROLLER = Obj(
+    fields={
+        "type": Str(choices=("lqr_smc",), default="lqr_smc"),
+        "lqr": Obj(
+            fields={
+                "position": Num(gt=0, default=_DEFAULT_LQR.position),
+                "velocity": Num(ge=0, default=_DEFAULT_LQR.velocity),
+                "integral": Num(ge=0, default=_DEFAULT_LQR.integral),
+                "tilt": Num(gt=0, default=_DEFAULT_LQR.tilt),
+            }
+        ),
+        "altitude": _smc_schema(_DEFAULT_CTRL.altitude),
+        "roll": _smc_schema(_DEFAULT_CTRL.roll),
+        "pitch": _smc_schema(_DEFAULT_CTRL.pitch),
+        "yaw": _smc_schema(_DEFAULT_CTRL.yaw),
+        "max_tilt_rad": Num(gt=0, lt=1.5, default=_DEFAULT_CTRL.max_tilt_rad),
+        "integral_limit_m_s": Num(gt=0, default=_DEFAULT_CTRL.integral_limit_m_s),
+    }
+)
+
+
+def _increasing_times(ref: dict, path: str) -> None:
+    times = ref["times"]
+    if len(times) != len(ref["points"]):
+        raise MissionError(
+            f"{path}.times: needs one time per point ({len(times)} times, {len(ref['points'])} points)"
+        )
+    for i in range(1, len(times)):
+        if times[i] <= times[i - 1]:
+            raise MissionError(f"{path}.times[{i}]: must be > times[{i - 1}] (got {times[i]!r})")
+
+
+REFERENCE = Variant(
+    options={
+        "hover": Obj(fields={"position": Vec(required=True), "yaw": Num(default=0.0)}),
+        "step": Obj(
+            fields={
+                "initial": Vec(required=True),
+                "final": Vec(required=True),
+                "t_step": Num(ge=0, required=True),
+                "yaw": Num(default=0.0),
+            }
+        ),
+        "waypoints": Obj(
+            fields={
+                "points": List(item=Vec(), min_len=1, required=True),
+                "cruise_speed": Num(gt=0, default=1.0),
+                "dwell": Num(ge=0, default=0.0),
+                "yaw": YAW,
+            }
+        ),
+        "figure8": Obj(
+            fields={
+                "centre": Vec(default=[1.0, 0.0, 1.0]),
+                "amplitude": Vec(length=2, default=[0.7, 0.7]),
+                "period": Num(gt=0, default=30.0),
+                "yaw": YAW,
+            }
+        ),
+        "ellipse": Obj(
+            fields={
+                "centre": Vec(default=[0.0, 0.0, 2.0]),
+                "semi_axes": Vec(length=2, default=[16.0, 32.0]),
+                "period": Num(gt=0, default=60.0),
+                "phase": Num(default=0.0),
+                "yaw": YAW,
+            }
+        ),
+        "timed_path": Obj(
+            fields={
+                "times": List(item=Num(), min_len=2, required=True),
+                "points": List(item=Vec(), min_len=2, required=True),
+                "yaw": YAW,
+            },
+            checks=[_increasing_times],
+        ),
+    }
+)
+
+UAV = Obj(
+    fields={
+        "name": Str(required=True, pattern=r"[a-z][a-z0-9_]*"),
+        "initial_position": Vec(required=True),
+        "initial_yaw": Num(default=0.0),
+        "airframe": _airframe_schema(),
+    }
+)
+
+
+def _check_rates(rates: dict, path: str) -> None:
+    control, physics = rates["control_hz"], rates["physics_hz"]
+    period_ns = NS_PER_S / control
+    if period_ns != int(period_ns):
+        raise MissionError(
+            f"{path}.control_hz: must divide 1e9 ns into whole nanoseconds (got {control!r})"
+        )
+    ratio = physics / control
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise MissionError(
+            f"{path}.physics_hz: must be a whole multiple of control_hz (got {physics!r})"
+        )
+
+
+def _check_uavs(mission: dict, path: str) -> None:
+    seen: dict[str, int] = {}
+    for i, uav in enumerate(mission["uavs"]):
+        if uav["name"] in seen:
+            raise MissionError(
+                f"uavs[{i}].name: duplicate UAV name {uav['name']!r} (also uavs[{seen[uav['name']]}])"
+            )
+        seen[uav["name"]] = i
+        if uav["initial_position"][2] < 0:
+            raise MissionError(
+                f"uavs[{i}].initial_position[2]: must be >= 0, the ground is z = 0"
+                f" (got {uav['initial_position'][2]!r})"
+            )
+        airframe = DEFAULT_AIRFRAME.with_overrides(**uav["airframe"])
+        for fname, reason in airframe.validate():
+            raise MissionError(f"uavs[{i}].airframe.{fname}: {reason}")
+
+
+MISSION = Obj(
+    fields={
+        "name": Str(required=True, pattern=r"[A-Za-z0-9_.-]+"),
+        "description": Str(default=""),
+        "duration_s": Num(gt=0, le=86400.0, required=True),
+        "rates": Obj(
+            fields={
+                "physics_hz": Num(gt=0, le=100000.0, default=1000.0),
+                "control_hz": Num(gt=0, le=10000.0, default=100.0),
+            },
+            checks=[_check_rates],
+        ),
+        "uavs": List(item=UAV, min_len=1, max_len=1000, required=True),
+        "reference": REFERENCE,
+        "controller": CONTROLLER,
+        "tolerances": Obj(
+            fields={
+                "transient_s": Num(ge=0, default=10.0),
+                "tracking_rms_m": Num(gt=0, default=0.05),
+                "hover_altitude_error_m": Num(gt=0, default=0.001),
+            }
+        ),
+    },
+    checks=[_check_uavs],
+)
+
+
+@dataclass(frozen=True)
+class Mission:
+    """A validated mission (``data`` holds the mapping with every default filled in)."""
+
+    data: dict
+    source: str
+
+    # -- basic facts ----------------------------------------------------------------------------
+    @property
+    def name(self) -> str:
+        return self.data["name"]
+
+    @property
+    def duration_s(self) -> float:
+        return self.data["duration_s"]
+
+    @property
+    def uav_names(self) -> list[str]:
+        return [u["name"] for u in self.data["uavs"]]
+
+    @property
+    def leader(self) -> str:
+        return self.uav_names[0]
+
+    @property
+    def control_period_ns(self) -> int:
+        return int(NS_PER_S / self.data["rates"]["control_hz"])
+
+    @property
+    def physics_rate_hz(self) -> float:
+        return self.data["rates"]["physics_hz"]
+
+    @property
+    def step_count(self) -> int:
+        """Number of control steps ``K``; samples are taken at steps ``0..K``."""
+        return int(math.floor(self.duration_s * NS_PER_S / self.control_period_ns + 1e-9))
+
+    # -- typed objects ----------------------------------------------------------------------------
+    def airframe(self, index: int) -> Airframe:
+        return DEFAULT_AIRFRAME.with_overrides(**self.data["uavs"][index]["airframe"])
+
+    def airframes(self) -> list[Airframe]:
+        return [self.airframe(i) for i in range(len(self.uav_names))]
+
+    def initial_positions(self) -> np.ndarray:
+        return np.array([u["initial_position"] for u in self.data["uavs"]], dtype=float)
+
+    def initial_yaws(self) -> np.ndarray:
+        return np.array([u["initial_yaw"] for u in self.data["uavs"]], dtype=float)
+
+    def controller_config(self) -> ControllerConfig:
+        c = self.data["controller"]
+        return ControllerConfig(
+            lqr=LqrWeights(**c["lqr"]),
+            altitude=SmcGains(**c["altitude"]),
+            roll=SmcGains(**c["roll"]),
+            pitch=SmcGains(**c["pitch"]),
+            yaw=SmcGains(**c["yaw"]),
+            max_tilt_rad=c["max_tilt_rad"],
+            integral_limit_m_s=c["integral_limit_m_s"],
+        )
+
+    def reference(self) -> Reference:
+        return build_reference(self.data["reference"])
+
+    def with_duration(self, duration_s: float | None) -> Mission:
+        if duration_s is None:
+            return self
+        Num(gt=0, le=86400.0).check(duration_s, "--duration")
+        data = dict(self.data, duration_s=float(duration_s))
+        return dataclasses.replace(self, data=data)
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.data, sort_keys=False)
+
+
+def build_reference(ref: dict) -> Reference:
+    kind = ref["type"]
+    args = {k: v for k, v in ref.items() if k != "type"}
+    if kind == "hover":
+        return Hover(**args)
+    if kind == "step":
+        return Step(**args)
+    if kind == "waypoints":
+        return Waypoints(**args)
+    if kind == "figure8":
+        return FigureEight(**args)
+    if kind == "ellipse":
+        return Ellipse(**args)
+    if kind == "timed_path":
+        return TimedPath(**args)
+    raise MissionError(f"reference.type: unknown reference {kind!r}")
+
+
+def builtin_missions() -> dict[str, Path]:
+    """Built-in mission name -> file."""
+    folder = resources.files("swarm_bringup") / "missions"
+    return {Path(str(p)).stem: Path(str(p)) for p in folder.iterdir() if str(p).endswith(".yaml")}
+
+
+def resolve_mission_path(name_or_path: str) -> Path:
+    path = Path(name_or_path)
+    if path.suffix in (".yaml", ".yml") or path.exists():
+        if not path.is_file():
+            raise MissionError(f"{name_or_path}: no such mission file")
+        return path
+    builtins = builtin_missions()
+    if name_or_path not in builtins:
+        raise MissionError(
+            f"{name_or_path}: not a file and not a built-in mission"
+            f" (built-in: {', '.join(sorted(builtins))})"
+        )
+    return builtins[name_or_path]
+
+
+def load_mission(name_or_path: str) -> Mission:
+    """Load and validate a mission by built-in name or path; raises :class:`MissionError`."""
+    path = resolve_mission_path(name_or_path)
+    label = path.name
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MissionError(f"{label}: cannot read ({exc.__class__.__name__}: {exc})") from None
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or "invalid YAML"
+        raise MissionError(f"{label}: unreadable YAML{where}: {problem}") from None
+    return parse_mission(raw, label)
+
+
+def parse_mission(raw, label: str = "<mission>") -> Mission:
+    if not isinstance(raw, dict):
+        raise MissionError(f"{label}: a mission must be a YAML mapping (got {type(raw).__name__})")
+    try:
+        data = MISSION.check(raw, "")
+    except MissionError as exc:
+        raise MissionError(f"{label}: {exc}") from None
+    return Mission(data=data, source=label)

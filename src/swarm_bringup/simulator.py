@@ -1,0 +1,201 @@
+"""In-process simulator: the pure core objects of every node wired together with no ROS at all.
+
+It evaluates, step by step, exactly the data flow of the ROS lockstep graph (clock -> dynamics ->
+odometry -> reference/formation -> setpoint -> controller -> command -> dynamics), calling the same
+core objects with the same values the messages would carry (:meth:`Setpoint.through_wire`), so a
+lockstep ROS run reproduces it to float precision. Deterministic and fast: tests, benchmarks and
+sweeps run on it. :func:`write_run_bag` turns its histories into a bag with the same topics and
+types as a ROS run records.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from quad_controller.controller import LqrSmcController
+from quad_dynamics.model import QuadrotorDynamics, initial_state
+from swarm_bringup.mission import Mission
+from swarm_interfaces.conversions import ns_to_s
+from swarm_interfaces.state import Odometry, Setpoint
+
+
+@dataclass
+class SimulationResult:
+    """Time histories of one run; arrays are indexed ``[step, vehicle, ...]``."""
+
+    mission: Mission
+    time_ns: np.ndarray
+    state: np.ndarray
+    odom_position: np.ndarray
+    odom_orientation: np.ndarray
+    odom_linear_velocity: np.ndarray
+    odom_angular_velocity: np.ndarray
+    setpoint_position: np.ndarray
+    setpoint_velocity: np.ndarray
+    setpoint_acceleration: np.ndarray
+    setpoint_yaw: np.ndarray
+    setpoint_yaw_rate: np.ndarray
+    cmd: np.ndarray
+    wall_time_s: float = 0.0
+    events: list[dict] = field(default_factory=list)
+
+    @property
+    def time_s(self) -> np.ndarray:
+        return self.time_ns / 1e9
+
+    @property
+    def real_time_factor(self) -> float:
+        return float(self.time_s[-1] / self.wall_time_s) if self.wall_time_s > 0 else float("inf")
+
+    def odometry(self, step: int) -> Odometry:
+        return Odometry(
+            ns_to_s(int(self.time_ns[step])),
+            self.odom_position[step],
+            self.odom_orientation[step],
+            self.odom_linear_velocity[step],
+            self.odom_angular_velocity[step],
+        )
+
+    def setpoint(self, step: int) -> Setpoint:
+        return Setpoint(
+            ns_to_s(int(self.time_ns[step])),
+            self.setpoint_position[step],
+            self.setpoint_velocity[step],
+            self.setpoint_acceleration[step],
+            self.setpoint_yaw[step],
+            self.setpoint_yaw_rate[step],
+        )
+
+
+class Simulation:
+    """One mission, all vehicles in one vectorised core (leading vehicle axis)."""
+
+    def __init__(self, mission: Mission):
+        self.mission = mission
+        airframes = mission.airframes()
+        self.dynamics = QuadrotorDynamics(
+            airframes,
+            initial_state(mission.initial_positions(), mission.initial_yaws()),
+            physics_rate_hz=mission.physics_rate_hz,
+        )
+        self.controller = LqrSmcController(
+            airframes, mission.controller_config(), mission.control_period_ns / 1e9
+        )
+        self.reference = mission.reference()
+
+    def setpoints(self, stamp: float, odometry: Odometry) -> Setpoint:
+        """Setpoints of every vehicle at ``stamp``: the leader samples the mission reference;
+        other vehicles hold their start position until the formation layer drives them."""
+        n = odometry.count
+        lead = self.reference.sample(stamp)
+        sp = Setpoint.hold(stamp, np.zeros((n, 3)))
+        sp.position[0], sp.velocity[0], sp.acceleration[0] = (
+            lead.position,
+            lead.velocity,
+            lead.acceleration,
+        )
+        sp.yaw[0], sp.yaw_rate[0] = lead.yaw, lead.yaw_rate
+        if n > 1:
+            sp.position[1:] = self.mission.initial_positions()[1:]
+        return sp.through_wire()
+
+    def run(self, progress: Callable[[float], None] | None = None) -> SimulationResult:
+        mission = self.mission
+        steps = mission.step_count
+        period_ns = mission.control_period_ns
+        dt = period_ns / 1e9
+        n = self.dynamics.count
+        shape = (steps + 1, n)
+        res = SimulationResult(
+            mission=mission,
+            time_ns=np.arange(steps + 1, dtype=np.int64) * period_ns,
+            state=np.empty(shape + (12,)),
+            odom_position=np.empty(shape + (3,)),
+            odom_orientation=np.empty(shape + (4,)),
+            odom_linear_velocity=np.empty(shape + (3,)),
+            odom_angular_velocity=np.empty(shape + (3,)),
+            setpoint_position=np.empty(shape + (3,)),
+            setpoint_velocity=np.empty(shape + (3,)),
+            setpoint_acceleration=np.empty(shape + (3,)),
+            setpoint_yaw=np.empty(shape),
+            setpoint_yaw_rate=np.empty(shape),
+            cmd=np.empty(shape + (4,)),
+        )
+        started = time.perf_counter()
+        report_every = max(1, steps // 100)
+        for k in range(steps + 1):
+            stamp = ns_to_s(int(res.time_ns[k]))
+            res.state[k] = self.dynamics.state
+            odom = self.dynamics.odometry(stamp)
+            sp = self.setpoints(stamp, odom)
+            inputs = self.controller.compute(odom, sp)
+            res.odom_position[k] = odom.position
+            res.odom_orientation[k] = odom.orientation
+            res.odom_linear_velocity[k] = odom.linear_velocity
+            res.odom_angular_velocity[k] = odom.angular_velocity
+            res.setpoint_position[k] = sp.position
+            res.setpoint_velocity[k] = sp.velocity
+            res.setpoint_acceleration[k] = sp.acceleration
+            res.setpoint_yaw[k] = sp.yaw
+            res.setpoint_yaw_rate[k] = sp.yaw_rate
+            res.cmd[k] = inputs
+            if k < steps:
+                self.dynamics.step(inputs, dt)
+            if progress is not None and k % report_every == 0:
+                progress(stamp)
+        res.wall_time_s = time.perf_counter() - started
+        res.events = [
+            {"stamp_ns": 0, "kind": "run.start", "source": "simulator", "message": "started"},
+            {
+                "stamp_ns": int(res.time_ns[-1]),
+                "kind": "run.done",
+                "source": "simulator",
+                "message": f"{steps} steps",
+            },
+        ]
+        return res
+
+
+def simulate(mission: Mission, progress=None) -> SimulationResult:
+    return Simulation(mission).run(progress)
+
+
+def write_run_bag(result: SimulationResult, bag_dir: Path) -> Path:
+    """Write the histories as a bag with the topics and types a ROS run records."""
+    from swarm_interfaces import conversions as cv
+    from swarm_interfaces import topics
+    from swarm_interfaces.bag import BagWriter
+
+    uavs = result.mission.uav_names
+    specs = topics.mission_topics(uavs)
+    with BagWriter(bag_dir, custom_data={"mission": result.mission.name, "mode": "in-process"}
+                   ) as bag:
+        for spec in specs:
+            bag.add_topic(spec.name, spec.msg_type, [spec.qos])
+        for event in result.events[:1]:
+            bag.write_message(topics.EVENTS, _event(event), event["stamp_ns"])
+        for k, t_ns in enumerate(result.time_ns):
+            t_ns = int(t_ns)
+            bag.write_message(topics.CLOCK, cv.clock_msg(t_ns), t_ns)
+            odom, sp = result.odometry(k), result.setpoint(k)
+            for i, uav in enumerate(uavs):
+                bag.write_message(topics.odom(uav), cv.odometry_to_msg(odom, i, uav, t_ns), t_ns)
+                bag.write_message(
+                    topics.setpoint(uav), cv.setpoint_to_msg(sp, i, uav, t_ns), t_ns
+                )
+                bag.write_message(topics.cmd(uav), cv.wrench_to_msg(result.cmd[k], i, uav, t_ns),
+                                  t_ns)
+        for event in result.events[1:]:
+            bag.write_message(topics.EVENTS, _event(event), event["stamp_ns"])
+    return bag_dir
+
+
+def _event(event: dict):
+    from swarm_interfaces.conversions import event_msg
+
+    return event_msg(event["stamp_ns"], event["source"], event["kind"], event.get("message", ""))

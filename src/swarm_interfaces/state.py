@@ -1,0 +1,289 @@
+"""Plain-numpy images of the messages exchanged between nodes.
+
+Every array has a leading vehicle axis ``N`` so one code path serves one UAV in a ROS node and a
+thousand UAVs in the in-process simulator. The fields map one-to-one onto the ROS messages of
+:mod:`swarm_interfaces.conversions`, so a value that travels through ROS (float64 in CDR, exact)
+arrives bit-identical to the value the in-process simulator hands over directly. That is what lets
+the lockstep ROS run reproduce the in-process run to float precision.
+
+Frames follow REP-103: world frame ``world`` is ENU (x east, y north, z up), metres; body frame
+FLU (x forward, y left, z up). Attitude is the Z-Y-X Euler sequence of the source's eq (1):
+roll φ about x, pitch θ about y, yaw ψ about z, ``R = Rz(ψ) Ry(θ) Rx(φ)`` (body to world).
+Quaternions are stored ``(x, y, z, w)`` as in ``geometry_msgs/Quaternion``.
+
+This module imports neither rclpy nor any message type.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "Odometry",
+    "Setpoint",
+    "Wrench",
+    "euler_to_quaternion",
+    "quaternion_to_euler",
+    "rotation_matrix",
+    "euler_rates_to_body_rates",
+    "body_rates_to_euler_rates",
+]
+
+
+def euler_to_quaternion(euler: np.ndarray) -> np.ndarray:
+    """Z-Y-X Euler angles ``(..., 3)`` [rad] -> unit quaternion ``(..., 4)`` ``(x, y, z, w)``."""
+    half = 0.5 * np.asarray(euler, dtype=float)
+    cr, sr = np.cos(half[..., 0]), np.sin(half[..., 0])
+    cp, sp = np.cos(half[..., 1]), np.sin(half[..., 1])
+    cy, sy = np.cos(half[..., 2]), np.sin(half[..., 2])
+    q = np.empty(half.shape[:-1] + (4,))
+    q[..., 0] = sr * cp * cy - cr * sp * sy
+    q[..., 1] = cr * sp * cy + sr * cp * sy
+    q[..., 2] = cr * cp * sy - sr * sp * cy
+    q[..., 3] = cr * cp * cy + sr * sp * sy
+    return q
+
+
+def quaternion_to_euler(q: np.ndarray) -> np.ndarray:
+    """Unit quaternion ``(..., 4)`` ``(x, y, z, w)`` -> Z-Y-X Euler angles ``(..., 3)`` [rad].
+
+    Pitch is clipped to ``[-π/2, π/2]``; the quaternion need not be exactly normalised (it is
+    normalised first).
+    """
+    q = np.asarray(q, dtype=float)
+    q = q / np.sqrt(np.sum(q * q, axis=-1, keepdims=True))
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    euler = np.empty(q.shape[:-1] + (3,))
+    euler[..., 0] = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    euler[..., 1] = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
+    euler[..., 2] = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return euler
+
+
+def rotation_matrix(euler: np.ndarray) -> np.ndarray:
+    """Body-to-world rotation ``R = Rz(ψ) Ry(θ) Rx(φ)``, shape ``(..., 3, 3)``."""
+    euler = np.asarray(euler, dtype=float)
+    cr, sr = np.cos(euler[..., 0]), np.sin(euler[..., 0])
+    cp, sp = np.cos(euler[..., 1]), np.sin(euler[..., 1])
+    cy, sy = np.cos(euler[..., 2]), np.sin(euler[..., 2])
+    R = np.empty(euler.shape[:-1] + (3, 3))
+    R[..., 0, 0] = cy * cp
+    R[..., 0, 1] = cy * sp * sr - sy * cr
+    R[..., 0, 2] = cy * sp * cr + sy * sr
+    R[..., 1, 0] = sy * cp
+    R[..., 1, 1] = sy * sp * sr + cy * cr
+    R[..., 1, 2] = sy * sp * cr - cy * sr
+    R[..., 2, 0] = -sp
+    R[..., 2, 1] = cp * sr
+    R[..., 2, 2] = cp * cr
+    return R
+
+
+def euler_rates_to_body_rates(euler: np.ndarray, euler_rates: np.ndarray) -> np.ndarray:
+    """``(φ̇, θ̇, ψ̇)`` [rad/s] -> body angular velocity ``(p, q, r)`` [rad/s] (FLU)."""
+    euler = np.asarray(euler, dtype=float)
+    rates = np.asarray(euler_rates, dtype=float)
+    cr, sr = np.cos(euler[..., 0]), np.sin(euler[..., 0])
+    cp, sp = np.cos(euler[..., 1]), np.sin(euler[..., 1])
+    dr, dp, dy = rates[..., 0], rates[..., 1], rates[..., 2]
+    out = np.empty(rates.shape)
+    out[..., 0] = dr - sp * dy
+    out[..., 1] = cr * dp + sr * cp * dy
+    out[..., 2] = -sr * dp + cr * cp * dy
+    return out
+
+
+def body_rates_to_euler_rates(euler: np.ndarray, body_rates: np.ndarray) -> np.ndarray:
+    """Body angular velocity ``(p, q, r)`` [rad/s] -> ``(φ̇, θ̇, ψ̇)`` [rad/s] (inverse of above)."""
+    euler = np.asarray(euler, dtype=float)
+    w = np.asarray(body_rates, dtype=float)
+    cr, sr = np.cos(euler[..., 0]), np.sin(euler[..., 0])
+    cp, tp = np.cos(euler[..., 1]), np.tan(euler[..., 1])
+    p, q, r = w[..., 0], w[..., 1], w[..., 2]
+    out = np.empty(w.shape)
+    out[..., 0] = p + sr * tp * q + cr * tp * r
+    out[..., 1] = cr * q - sr * r
+    out[..., 2] = (sr * q + cr * r) / cp
+    return out
+
+
+def yaw_to_quaternion(yaw: np.ndarray) -> np.ndarray:
+    """Heading ψ [rad] ``(...)`` -> quaternion ``(..., 4)`` of a pure yaw rotation."""
+    yaw = np.asarray(yaw, dtype=float)
+    euler = np.zeros(yaw.shape + (3,))
+    euler[..., 2] = yaw
+    return euler_to_quaternion(euler)
+
+
+def quaternion_to_yaw(q: np.ndarray) -> np.ndarray:
+    """Heading ψ [rad] of a quaternion ``(..., 4)``; the zero quaternion (unset) reads as 0."""
+    q = np.asarray(q, dtype=float)
+    unset = np.all(q == 0.0, axis=-1)
+    safe = np.where(unset[..., None], np.array([0.0, 0.0, 0.0, 1.0]), q)
+    return quaternion_to_euler(safe)[..., 2]
+
+
+def yaw_through_quaternion(yaw: np.ndarray) -> np.ndarray:
+    """ψ after the round trip yaw -> quaternion -> yaw that a setpoint message imposes."""
+    return quaternion_to_yaw(yaw_to_quaternion(yaw))
+
+
+@dataclass
+class Odometry:
+    """Image of ``nav_msgs/Odometry`` for ``N`` vehicles.
+
+    Attributes
+    ----------
+    stamp : float
+        Time of the sample [s] (simulation time in lockstep).
+    position : (N, 3) world-frame position [m].
+    orientation : (N, 4) body-to-world quaternion ``(x, y, z, w)``.
+    linear_velocity : (N, 3) velocity in the body frame [m/s] (``twist`` is in ``child_frame_id``).
+    angular_velocity : (N, 3) body rates ``(p, q, r)`` [rad/s].
+    """
+
+    stamp: float
+    position: np.ndarray
+    orientation: np.ndarray
+    linear_velocity: np.ndarray
+    angular_velocity: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return self.position.shape[0]
+
+    def euler(self) -> np.ndarray:
+        """Z-Y-X Euler angles ``(N, 3)`` [rad]."""
+        return quaternion_to_euler(self.orientation)
+
+    def world_velocity(self) -> np.ndarray:
+        """Velocity in the world frame ``(N, 3)`` [m/s]."""
+        R = rotation_matrix(self.euler())
+        v = self.linear_velocity
+        return np.stack(
+            [
+                R[:, 0, 0] * v[:, 0] + R[:, 0, 1] * v[:, 1] + R[:, 0, 2] * v[:, 2],
+                R[:, 1, 0] * v[:, 0] + R[:, 1, 1] * v[:, 1] + R[:, 1, 2] * v[:, 2],
+                R[:, 2, 0] * v[:, 0] + R[:, 2, 1] * v[:, 1] + R[:, 2, 2] * v[:, 2],
+            ],
+            axis=-1,
+        )
+
+    def select(self, index) -> Odometry:
+        """Rows ``index`` (an int keeps the vehicle axis)."""
+        idx = [index] if isinstance(index, int | np.integer) else index
+        return Odometry(
+            self.stamp,
+            self.position[idx],
+            self.orientation[idx],
+            self.linear_velocity[idx],
+            self.angular_velocity[idx],
+        )
+
+    def is_finite(self) -> np.ndarray:
+        """``(N,)`` bool: every field of the row is finite and the quaternion has a norm near 1."""
+        ok = (
+            np.all(np.isfinite(self.position), axis=1)
+            & np.all(np.isfinite(self.orientation), axis=1)
+            & np.all(np.isfinite(self.linear_velocity), axis=1)
+            & np.all(np.isfinite(self.angular_velocity), axis=1)
+        )
+        norm = np.sqrt(np.sum(np.nan_to_num(self.orientation) ** 2, axis=1))
+        return ok & (np.abs(norm - 1.0) < 1e-3)
+
+
+@dataclass
+class Setpoint:
+    """Image of the single point of ``trajectory_msgs/MultiDOFJointTrajectory`` on ``/uavN/setpoint``.
+
+    Attributes
+    ----------
+    stamp : float
+        Time the setpoint is for [s].
+    position : (N, 3) desired world position [m].
+    velocity : (N, 3) desired world velocity [m/s].
+    acceleration : (N, 3) desired world acceleration (feed-forward) [m/s²].
+    yaw : (N,) desired heading ψ_r [rad].
+    yaw_rate : (N,) desired ψ̇_r [rad/s].
+    """
+
+    stamp: float
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    yaw: np.ndarray
+    yaw_rate: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return self.position.shape[0]
+
+    @classmethod
+    def hold(cls, stamp: float, position: np.ndarray, yaw: np.ndarray | float = 0.0) -> Setpoint:
+        position = np.atleast_2d(np.asarray(position, dtype=float))
+        n = position.shape[0]
+        return cls(
+            stamp,
+            position.copy(),
+            np.zeros((n, 3)),
+            np.zeros((n, 3)),
+            np.broadcast_to(np.asarray(yaw, dtype=float), (n,)).copy(),
+            np.zeros(n),
+        )
+
+    def through_wire(self) -> Setpoint:
+        """The setpoint as a reader of ``/uavN/setpoint`` sees it: yaw travels as a quaternion
+        (:func:`yaw_through_quaternion`), everything else unchanged."""
+        return Setpoint(
+            self.stamp,
+            self.position,
+            self.velocity,
+            self.acceleration,
+            yaw_through_quaternion(self.yaw),
+            self.yaw_rate,
+        )
+
+    def select(self, index) -> Setpoint:
+        idx = [index] if isinstance(index, int | np.integer) else index
+        return Setpoint(
+            self.stamp,
+            self.position[idx],
+            self.velocity[idx],
+            self.acceleration[idx],
+            self.yaw[idx],
+            self.yaw_rate[idx],
+        )
+
+    def is_finite(self) -> np.ndarray:
+        return (
+            np.all(np.isfinite(self.position), axis=1)
+            & np.all(np.isfinite(self.velocity), axis=1)
+            & np.all(np.isfinite(self.acceleration), axis=1)
+            & np.isfinite(self.yaw)
+            & np.isfinite(self.yaw_rate)
+        )
+
+
+@dataclass
+class Wrench:
+    """Image of ``geometry_msgs/WrenchStamped`` on ``/uavN/cmd``: the control inputs of eq (2).
+
+    Attributes
+    ----------
+    stamp : float
+        Time of the odometry sample the command answers [s].
+    inputs : (N, 4) ``U1`` total thrust [N], ``U2`` roll torque, ``U3`` pitch torque,
+        ``U4`` yaw torque [N m].
+    """
+
+    stamp: float
+    inputs: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return self.inputs.shape[0]
+
+    def is_finite(self) -> np.ndarray:
+        return np.all(np.isfinite(self.inputs), axis=1)

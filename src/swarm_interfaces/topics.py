@@ -1,0 +1,108 @@
+"""Every topic name, message type and QoS profile of the stack: the one place to look them up.
+
+Names follow DESIGN.md section 4 and REP-103 (world frame ``world``, ENU, metres, radians).
+See ``docs/topics.md`` for rates and the encoding of each message.
+
+QoS profiles are plain dicts here (rclpy-free); :func:`swarm_interfaces.ros.qos` turns them into
+``rclpy.qos.QoSProfile``. All step topics are RELIABLE and TRANSIENT_LOCAL with a history deep
+enough that a reader who matches late (discovery is asynchronous) or lags by less than
+``STEP_HISTORY_DEPTH`` steps still receives every sample: lockstep relies on it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+WORLD_FRAME = "world"
+
+CLOCK = "/clock"
+READY = "/swarm/ready"
+EVENTS = "/swarm/events"
+LOCKSTEP_ACK = "/swarm/lockstep_ack"
+DIAGNOSTICS = "/diagnostics"
+
+STEP_HISTORY_DEPTH = 200
+"""Samples a writer keeps for late or lagging readers on per-step topics."""
+
+RECORDER_WINDOW_STEPS = 50
+"""Lockstep clock never runs more than this many steps ahead of the recorder's acknowledgement."""
+
+CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
+ODOM_TYPE = "nav_msgs/msg/Odometry"
+SETPOINT_TYPE = "trajectory_msgs/msg/MultiDOFJointTrajectory"
+CMD_TYPE = "geometry_msgs/msg/WrenchStamped"
+FAULT_TYPE = "std_msgs/msg/Float64"
+STRING_TYPE = "std_msgs/msg/String"
+EVENT_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
+ACK_TYPE = "std_msgs/msg/Header"
+DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
+
+
+def _profile(reliability: str, durability: str, depth: int) -> dict:
+    return {
+        "history": "keep_last",
+        "depth": depth,
+        "reliability": reliability,
+        "durability": durability,
+    }
+
+
+STEP_QOS = _profile("reliable", "transient_local", STEP_HISTORY_DEPTH)
+"""Per-step data: clock, odometry, setpoints, commands, faults."""
+EVENT_QOS = _profile("reliable", "transient_local", 1000)
+"""Sparse, must-not-lose records: readiness, events, diagnostics."""
+ACK_QOS = _profile("reliable", "volatile", 100)
+"""Lockstep acknowledgements (only the clock listens)."""
+
+
+def uav_name(index: int) -> str:
+    return f"uav{index}"
+
+
+def odom(uav: str) -> str:
+    """``nav_msgs/Odometry`` of one UAV (pose in ``world``, twist in ``<uav>/base_link``)."""
+    return f"/{uav}/odom"
+
+
+def setpoint(uav: str) -> str:
+    """``trajectory_msgs/MultiDOFJointTrajectory`` with one point: the UAV's reference."""
+    return f"/{uav}/setpoint"
+
+
+def cmd(uav: str) -> str:
+    """``geometry_msgs/WrenchStamped``: force.z = U1 [N], torque = (U2, U3, U4) [N m]."""
+    return f"/{uav}/cmd"
+
+
+def fault(uav: str) -> str:
+    """``std_msgs/Float64``: the UAV's fault factor γ_j of eq (21)."""
+    return f"/{uav}/fault"
+
+
+def base_link(uav: str) -> str:
+    return f"{uav}/base_link"
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    name: str
+    msg_type: str
+    qos: dict
+    per_step: bool
+    """True when exactly one sample is published per lockstep step."""
+
+
+def mission_topics(uavs: list[str]) -> list[TopicSpec]:
+    """Every topic a mission with these UAVs publishes (what the recorder records)."""
+    specs = [
+        TopicSpec(CLOCK, CLOCK_TYPE, STEP_QOS, True),
+        TopicSpec(EVENTS, EVENT_TYPE, EVENT_QOS, False),
+        TopicSpec(DIAGNOSTICS, DIAGNOSTICS_TYPE, EVENT_QOS, False),
+    ]
+    for uav in uavs:
+        specs += [
+            TopicSpec(odom(uav), ODOM_TYPE, STEP_QOS, True),
+            TopicSpec(setpoint(uav), SETPOINT_TYPE, STEP_QOS, True),
+            TopicSpec(cmd(uav), CMD_TYPE, STEP_QOS, True),
+        ]
+    return specs
