@@ -37,6 +37,11 @@ EVENT_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 ACK_TYPE = "std_msgs/msg/Header"
 DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 
+STAMPED_TYPES = frozenset(
+    {CLOCK_TYPE, ODOM_TYPE, SETPOINT_TYPE, CMD_TYPE, ACK_TYPE, EVENT_TYPE, DIAGNOSTICS_TYPE}
+)
+"""Types whose serialized form starts with a ``builtin_interfaces/Time`` (Header or Clock)."""
+
 
 def _profile(reliability: str, durability: str, depth: int) -> dict:
     return {

@@ -1,0 +1,101 @@
+"""ControllerNode: the LQR + SMC cascade of one UAV.
+
+Subscribes ``/uavN/odom`` and ``/uavN/setpoint``, publishes ``/uavN/cmd``. Lockstep: computes the
+command of step k once both the odometry and the setpoint stamped k are in, and stamps it k.
+Realtime: computes on every odometry sample with the latest setpoint (holding the first position
+seen until a setpoint arrives) and stamps the command with the odometry's stamp, so the bag shows
+the odometry-to-command latency.
+"""
+
+from __future__ import annotations
+
+from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry as OdometryMsg
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+from quad_controller.controller import ControllerConfig, LqrSmcController
+from swarm_interfaces import topics
+from swarm_interfaces.airframe import Airframe
+from swarm_interfaces.conversions import (
+    MalformedMessage,
+    msg_to_odometry,
+    msg_to_setpoint,
+    time_ns,
+    wrench_to_msg,
+)
+from swarm_interfaces.ros import SwarmNode, qos
+from swarm_interfaces.state import Odometry, Setpoint
+
+
+class ControllerNode(SwarmNode):
+    def __init__(self, uav: str, airframe: Airframe, config: ControllerConfig,
+                 control_period_ns: int, *, lockstep: bool = True):
+        super().__init__(f"{uav}_controller", lockstep=lockstep)
+        self.uav = uav
+        self.period_ns = int(control_period_ns)
+        self.controller = LqrSmcController([airframe], config, self.period_ns / 1e9)
+        self.odom: dict[int, Odometry] = {}
+        self.setpoints: dict[int, Setpoint] = {}
+        self.latest_setpoint: Setpoint | None = None
+        self.last_cmd_ns = -1
+        step = qos(topics.STEP_QOS)
+        self.cmd_pub = self.create_publisher(WrenchStamped, topics.cmd(uav), step)
+        self.create_subscription(OdometryMsg, topics.odom(uav), self.on_odom, step)
+        self.create_subscription(
+            MultiDOFJointTrajectory, topics.setpoint(uav), self.on_setpoint, step
+        )
+        self.announce_ready()
+
+    def _stamp_ok(self, topic: str, stamp: int) -> bool:
+        if stamp <= self.last_cmd_ns:
+            self.reject(topic, "stale stamp")
+            return False
+        if self.lockstep and stamp % self.period_ns:
+            self.reject(topic, "stamp off the step grid")
+            return False
+        return True
+
+    def on_odom(self, msg: OdometryMsg) -> None:
+        topic = topics.odom(self.uav)
+        odom = msg_to_odometry(msg)
+        if not odom.is_finite().all():
+            self.reject(topic, "non-finite")
+            return
+        stamp = time_ns(msg.header.stamp)
+        if not self._stamp_ok(topic, stamp):
+            return
+        if self.lockstep:
+            self.odom[stamp] = odom
+            self._try_step(stamp)
+        else:
+            if self.latest_setpoint is None:
+                self.latest_setpoint = Setpoint.hold(odom.stamp, odom.position, odom.euler()[:, 2])
+            self._publish(stamp, odom, self.latest_setpoint)
+
+    def on_setpoint(self, msg: MultiDOFJointTrajectory) -> None:
+        topic = topics.setpoint(self.uav)
+        try:
+            sp = msg_to_setpoint(msg)
+        except MalformedMessage as exc:
+            self.reject(topic, str(exc))
+            return
+        if not sp.is_finite().all():
+            self.reject(topic, "non-finite")
+            return
+        stamp = time_ns(msg.header.stamp)
+        if self.lockstep:
+            if not self._stamp_ok(topic, stamp):
+                return
+            self.setpoints[stamp] = sp
+            self._try_step(stamp)
+        else:
+            self.latest_setpoint = sp
+
+    def _try_step(self, stamp: int) -> None:
+        if stamp in self.odom and stamp in self.setpoints:
+            self._publish(stamp, self.odom.pop(stamp), self.setpoints.pop(stamp))
+
+    def _publish(self, stamp: int, odom: Odometry, sp: Setpoint) -> None:
+        inputs = self.controller.compute(odom, sp)
+        self.cmd_pub.publish(wrench_to_msg(inputs, 0, self.uav, stamp))
+        self.last_cmd_ns = stamp

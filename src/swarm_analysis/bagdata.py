@@ -1,0 +1,108 @@
+"""Read a run's bag into numpy arrays (needs only the bag and swarm_interfaces, no running node).
+
+Works on any bag the stack recorded, in-process or ROS, lockstep or realtime, including one cut
+short by a crash (``RunData.warning`` then says so).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from swarm_interfaces import topics
+from swarm_interfaces.bag import BagReader
+from swarm_interfaces.conversions import event_fields, time_ns
+
+_UAV_TOPIC = re.compile(r"^/([a-z][a-z0-9_]*)/(odom|setpoint|cmd)$")
+
+
+@dataclass
+class UavTrack:
+    """Time histories of one UAV, each sorted by stamp [ns]."""
+
+    odom_ns: np.ndarray
+    position: np.ndarray
+    orientation: np.ndarray
+    setpoint_ns: np.ndarray
+    setpoint_position: np.ndarray
+    cmd_ns: np.ndarray
+    cmd: np.ndarray
+    cmd_log_ns: np.ndarray
+
+
+@dataclass
+class RunData:
+    bag_dir: Path
+    topics: dict[str, str]
+    counts: dict[str, int]
+    uavs: dict[str, UavTrack]
+    events: list[dict] = field(default_factory=list)
+    diagnostics: list[dict] = field(default_factory=list)
+    metadata: dict | None = None
+    truncated: bool = False
+    warning: str | None = None
+
+    @property
+    def uav_names(self) -> list[str]:
+        return sorted(self.uavs, key=lambda n: (len(n), n))
+
+
+def _sorted(stamps: list[int], *arrays: list) -> tuple:
+    order = np.argsort(np.asarray(stamps, dtype=np.int64), kind="stable")
+    out = [np.asarray(stamps, dtype=np.int64)[order]]
+    for arr in arrays:
+        a = np.asarray(arr, dtype=float)
+        out.append(a[order] if len(a) else a)
+    return tuple(out)
+
+
+def load_run(bag_dir: Path | str) -> RunData:
+    reader = BagReader(bag_dir)
+    raw: dict[str, dict[str, list]] = {}
+    events, diagnostics = [], []
+    for bm, msg in reader.decoded():
+        m = _UAV_TOPIC.match(bm.topic)
+        if m:
+            uav, kind = m.groups()
+            rec = raw.setdefault(uav, {k: [] for k in (
+                "odom_ns", "pos", "quat", "sp_ns", "sp_pos", "cmd_ns", "cmd", "cmd_log")})
+            if kind == "odom":
+                p, q = msg.pose.pose.position, msg.pose.pose.orientation
+                rec["odom_ns"].append(time_ns(msg.header.stamp))
+                rec["pos"].append((p.x, p.y, p.z))
+                rec["quat"].append((q.x, q.y, q.z, q.w))
+            elif kind == "setpoint" and msg.points and msg.points[0].transforms:
+                t = msg.points[0].transforms[0].translation
+                rec["sp_ns"].append(time_ns(msg.header.stamp))
+                rec["sp_pos"].append((t.x, t.y, t.z))
+            elif kind == "cmd":
+                w = msg.wrench
+                rec["cmd_ns"].append(time_ns(msg.header.stamp))
+                rec["cmd"].append((w.force.z, w.torque.x, w.torque.y, w.torque.z))
+                rec["cmd_log"].append(bm.log_time_ns)
+        elif bm.topic == topics.EVENTS:
+            events.extend(event_fields(msg))
+        elif bm.topic == topics.DIAGNOSTICS:
+            diagnostics.extend(event_fields(msg))
+    uavs = {}
+    for uav, rec in raw.items():
+        odom_ns, pos, quat = _sorted(rec["odom_ns"], rec["pos"], rec["quat"])
+        sp_ns, sp_pos = _sorted(rec["sp_ns"], rec["sp_pos"])
+        cmd_ns, cmd, cmd_log = _sorted(rec["cmd_ns"], rec["cmd"], rec["cmd_log"])
+        uavs[uav] = UavTrack(odom_ns, pos.reshape(-1, 3), quat.reshape(-1, 4), sp_ns,
+                             sp_pos.reshape(-1, 3), cmd_ns, cmd.reshape(-1, 4),
+                             cmd_log.astype(np.int64))
+    return RunData(
+        bag_dir=Path(bag_dir),
+        topics=reader.topics,
+        counts=reader.message_counts(),
+        uavs=uavs,
+        events=sorted(events, key=lambda e: e["stamp_ns"]),
+        diagnostics=diagnostics,
+        metadata=reader.metadata,
+        truncated=reader.truncated,
+        warning=reader.warning,
+    )

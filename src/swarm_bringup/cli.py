@@ -1,0 +1,196 @@
+"""``swarm``: the command line of the stack.
+
+    swarm run MISSION [--out DIR] [--realtime] [--duration S] [--single-process]
+    swarm sim MISSION [--out DIR] [--duration S]
+    swarm missions
+    swarm validate MISSION
+
+``MISSION`` is a built-in mission name (``swarm missions`` lists them) or a YAML file. Exit codes:
+0 success, 1 the run failed, 2 bad input (nothing started, nothing written), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+
+from swarm_bringup.mission import Mission, builtin_missions, load_mission
+from swarm_bringup.schema import MissionError
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+def _default_out(mission: Mission) -> Path:
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S-%f")
+    return Path("runs") / f"{mission.name}-{stamp}"
+
+
+def _check_out(out: Path) -> None:
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise MissionError(f"--out {out}: already exists and is not an empty folder")
+    if out.exists():
+        out.rmdir()
+
+
+def _write_summary(out: Path, mission: Mission, info: dict) -> dict:
+    from swarm_analysis.bagdata import load_run
+    from swarm_analysis.metrics import mission_metrics
+
+    data = load_run(out / "bag")
+    summary = {
+        "mission": mission.name,
+        **info,
+        "metrics": mission_metrics(data, mission.data["tolerances"]),
+    }
+    if data.warning:
+        summary["warning"] = data.warning
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _print_result(out: Path, summary: dict) -> None:
+    metrics = summary["metrics"]
+    print(f"output:   {out}")
+    print(f"bag:      {out / 'bag'}")
+    print(f"summary:  {out / 'summary.json'}")
+    rtf = summary.get("real_time_factor")
+    print(f"run:      {summary['runner']} {summary['mode']}, {summary['sim_time_s']:.2f} s simulated"
+          f" in {summary['wall_time_s']:.2f} s" + (f" ({rtf:.2f}x real time)" if rtf else ""))
+    for check in metrics["checks"]:
+        verdict = "pass" if check["passed"] else "FAIL"
+        print(f"check:    {check['name']}: {check['value']:.4g} (limit {check['limit']:g}) {verdict}")
+
+
+def cmd_run(args) -> int:
+    from swarm_bringup.orchestrator import Orchestrator
+
+    mission = load_mission(args.mission).with_duration(args.duration)
+    out = Path(args.out) if args.out else _default_out(mission)
+    _check_out(out)
+    orch = Orchestrator(mission, out, realtime=args.realtime, single_process=args.single_process,
+                        progress=not args.no_progress)
+    outcome = orch.run()
+    info = {
+        "runner": "ros2",
+        "mode": "realtime" if args.realtime else "lockstep",
+        "single_process": bool(args.single_process),
+        "processes": outcome.processes,
+        "domain_id": outcome.domain_id,
+        "sim_time_s": outcome.sim_time_s,
+        "wall_time_s": outcome.wall_time_s,
+        "stepping_wall_time_s": outcome.stepping_wall_s,
+        "real_time_factor": (
+            outcome.sim_time_s / outcome.stepping_wall_s if outcome.stepping_wall_s else 0.0
+        ),
+        "interrupted": outcome.interrupted,
+        "failure": outcome.failure,
+        "exit_codes": outcome.exit_codes,
+    }
+    summary = _write_summary(out, mission, info) if (out / "bag").exists() else None
+    if summary is not None:
+        _print_result(out, summary)
+    if outcome.interrupted:
+        print("interrupted: every process stopped, bag finalised", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if outcome.failure:
+        print(f"error: {outcome.failure}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def cmd_sim(args) -> int:
+    from swarm_bringup.progress import ProgressBar
+    from swarm_bringup.simulator import simulate, write_run_bag
+
+    mission = load_mission(args.mission).with_duration(args.duration)
+    out = Path(args.out) if args.out else _default_out(mission)
+    _check_out(out)
+    bar = ProgressBar(mission.duration_s, enabled=not args.no_progress)
+    started = time.perf_counter()
+    result = simulate(mission, progress=lambda t: bar.update(t, time.perf_counter() - started))
+    bar.finish()
+    out.mkdir(parents=True)
+    (out / "mission.yaml").write_text(mission.to_yaml())
+    write_run_bag(result, out / "bag")
+    info = {
+        "runner": "in-process",
+        "mode": "lockstep",
+        "sim_time_s": float(result.time_s[-1]),
+        "wall_time_s": result.wall_time_s,
+        "real_time_factor": result.real_time_factor,
+    }
+    _print_result(out, _write_summary(out, mission, info))
+    return EXIT_OK
+
+
+def cmd_missions(args) -> int:
+    for name, path in sorted(builtin_missions().items()):
+        try:
+            desc = load_mission(str(path)).data["description"]
+        except MissionError as exc:
+            desc = f"(invalid: {exc})"
+        print(f"{name:24s} {desc}")
+    return EXIT_OK
+
+
+def cmd_validate(args) -> int:
+    mission = load_mission(args.mission)
+    print(f"{mission.source}: valid ({len(mission.uav_names)} UAVs, {mission.duration_s:g} s,"
+          f" {mission.step_count} steps)")
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="swarm",
+        description="ROS 2 swarm stack for quadrotor formation flight over forest fires.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def mission_args(p, with_out=True):
+        p.add_argument("mission", metavar="MISSION",
+                       help="built-in mission name (see 'swarm missions') or a YAML file")
+        if with_out:
+            p.add_argument("--out", metavar="DIR",
+                           help="output folder (default runs/<mission>-<timestamp>/)")
+            p.add_argument("--duration", type=float, metavar="S",
+                           help="override the mission's duration [s of simulated time]")
+            p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    p = sub.add_parser("run", help="run a mission through the ROS 2 stack (one process per node)")
+    mission_args(p)
+    p.add_argument("--realtime", action="store_true",
+                   help="wall-clock timers at the control rate instead of lockstep")
+    p.add_argument("--single-process", action="store_true",
+                   help="compose every node into one process")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("sim", help="run a mission in the in-process simulator (no ROS)")
+    mission_args(p)
+    p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("missions", help="list the built-in missions")
+    p.set_defaults(func=cmd_missions)
+
+    p = sub.add_parser("validate", help="check a mission file without running it")
+    mission_args(p, with_out=False)
+    p.set_defaults(func=cmd_validate)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except MissionError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+if __name__ == "__main__":
+    sys.exit(main())

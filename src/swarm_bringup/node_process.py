@@ -1,0 +1,118 @@
+"""Entry point of one stack process: builds the nodes of the given roles and spins them.
+
+``python -m swarm_bringup.node_process --mission FILE --run-dir DIR --mode lockstep ROLE...``
+
+Roles: ``clock``, ``recorder``, ``<uav>/dynamics``, ``<uav>/controller``, ``<uav>/reference``.
+One role per process is the default; several roles compose into one process (``--single-process``).
+SIGINT/SIGTERM stop the process cleanly (the recorder finalises the bag).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from swarm_bringup.mission import Mission, load_mission
+from swarm_interfaces import topics
+
+CLOCK, RECORDER = "clock", "recorder"
+UAV_ROLES = ("dynamics", "controller", "reference")
+
+
+def plan_roles(mission: Mission) -> list[str]:
+    """Every role a mission runs (one process each by default)."""
+    roles = [CLOCK, RECORDER]
+    for i, uav in enumerate(mission.uav_names):
+        roles += [f"{uav}/dynamics", f"{uav}/controller"]
+        if i == 0:
+            roles.append(f"{uav}/reference")
+    return roles
+
+
+def node_name(role: str) -> str:
+    """ROS node name of a role (what it announces on ``/swarm/ready``)."""
+    if role == CLOCK:
+        return "lockstep_clock"
+    if role == RECORDER:
+        return "recorder"
+    uav, kind = role.split("/")
+    return f"{uav}_{kind}"
+
+
+def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool):
+    from quad_controller.node import ControllerNode
+    from quad_dynamics.model import initial_state
+    from quad_dynamics.node import DynamicsNode
+    from swarm_bringup.clock_node import LockstepClockNode
+    from swarm_bringup.recorder_node import RecorderNode
+    from swarm_bringup.reference_node import ReferenceNode
+
+    roles = plan_roles(mission)
+    period = mission.control_period_ns
+    if role == CLOCK:
+        expected = [node_name(r) for r in roles if r != CLOCK]
+        return LockstepClockNode(mission.uav_names, period, mission.step_count, expected,
+                                 lockstep=lockstep)
+    if role == RECORDER:
+        reporters = [node_name(r) for r in roles]
+        return RecorderNode(
+            run_dir / "bag", topics.mission_topics(mission.uav_names), reporters, period,
+            lockstep=lockstep,
+            custom_data={"mission": mission.name, "mode": "lockstep" if lockstep else "realtime"},
+        )
+    uav, kind = role.split("/")
+    index = mission.uav_names.index(uav)
+    if kind == "dynamics":
+        state = initial_state(mission.initial_positions()[index:index + 1],
+                              mission.initial_yaws()[index])
+        return DynamicsNode(uav, mission.airframe(index), state[0], mission.physics_rate_hz,
+                            period, lockstep=lockstep)
+    if kind == "controller":
+        return ControllerNode(uav, mission.airframe(index), mission.controller_config(), period,
+                              lockstep=lockstep)
+    if kind == "reference":
+        return ReferenceNode(uav, mission.reference(), period, lockstep=lockstep)
+    raise ValueError(f"unknown role {role!r}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="swarm_bringup.node_process")
+    parser.add_argument("--mission", required=True)
+    parser.add_argument("--run-dir", required=True, type=Path)
+    parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument("roles", nargs="+")
+    args = parser.parse_args(argv)
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    mission = load_mission(args.mission)
+    rclpy.init()
+    nodes = []
+    try:
+        nodes = [build_node(r, mission, args.run_dir, args.mode == "lockstep") for r in args.roles]
+        if os.environ.get("SWARM_EXECUTOR") == "events":
+            from rclpy.experimental import EventsExecutor
+
+            executor = EventsExecutor()
+        else:
+            executor = SingleThreadedExecutor()
+        for node in nodes:
+            executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        for node in nodes:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

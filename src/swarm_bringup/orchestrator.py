@@ -1,0 +1,280 @@
+"""Launching a mission through the ROS 2 stack: processes, readiness, progress, clean stop.
+
+Each role of :func:`~swarm_bringup.node_process.plan_roles` runs as its own process (or all in
+one with ``single_process``), on a DDS domain of its own with localhost-only discovery. The
+orchestrator watches the run from a small rclpy node of its own: readiness and start from
+``/swarm/ready`` and ``/swarm/events``, progress from ``/clock`` (lockstep) or the wall clock
+(realtime), the end from the clock's ``run.done`` event and the recorder's final acknowledgement.
+Nothing is synchronised with sleeps: every wait is on a condition with a deadline.
+
+Stopping (at the end, on Ctrl-C, or when a process dies): SIGINT to every node process but the
+recorder, then to the recorder (it finalises the bag), SIGKILL for anything still alive after
+``STOP_GRACE_S``.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from swarm_bringup.domains import DomainLease, allocate_domain
+from swarm_bringup.mission import Mission
+from swarm_bringup.node_process import RECORDER, node_name, plan_roles
+from swarm_bringup.progress import ProgressBar
+
+STOP_GRACE_S = 5.0
+READY_TIMEOUT_S = 90.0
+STALL_TIMEOUT_S = 60.0
+FINAL_ACK_TIMEOUT_S = 10.0
+
+
+class RunFailed(RuntimeError):
+    """The run could not complete (a process died, the stack stalled, nodes never came up)."""
+
+
+@dataclass
+class ChildProcess:
+    roles: list[str]
+    popen: subprocess.Popen
+    log_path: Path
+
+    @property
+    def label(self) -> str:
+        return "+".join(self.roles) if len(self.roles) < 4 else f"{len(self.roles)} roles"
+
+
+@dataclass
+class RunOutcome:
+    out_dir: Path
+    bag_dir: Path
+    domain_id: int
+    interrupted: bool = False
+    failure: str | None = None
+    wall_time_s: float = 0.0
+    stepping_wall_s: float = 0.0
+    """Wall time from the start event to the end (excludes process start-up)."""
+    sim_time_s: float = 0.0
+    processes: int = 0
+    exit_codes: dict[str, int | None] = field(default_factory=dict)
+
+
+def _monitor_node(lockstep: bool, context):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import Header, String
+
+    from swarm_interfaces import topics
+    from swarm_interfaces.conversions import event_fields, time_ns
+    from swarm_interfaces.ros import RUN_DONE, RUN_START, qos
+
+    class Monitor(Node):
+        def __init__(self):
+            super().__init__("swarm_orchestrator", context=context)
+            self.ready: set[str] = set()
+            self.started_wall: float | None = None
+            self.done = False
+            self.final_ack = False
+            self.sim_ns = 0
+            self.events = 0
+            self.create_subscription(String, topics.READY, self._ready, qos(topics.EVENT_QOS))
+            self.create_subscription(
+                DiagnosticArray, topics.EVENTS, self._event, qos(topics.EVENT_QOS)
+            )
+            self.create_subscription(Header, topics.LOCKSTEP_ACK, self._ack, qos(topics.ACK_QOS))
+            if lockstep:
+                self.create_subscription(
+                    Clock, topics.CLOCK, self._on_clock,
+                    QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT),
+                )
+
+        def _ready(self, msg):
+            self.ready.add(msg.data)
+
+        def _event(self, msg):
+            for ev in event_fields(msg):
+                self.events += 1
+                if ev["kind"] == RUN_START and self.started_wall is None:
+                    self.started_wall = time.monotonic()
+                elif ev["kind"] == RUN_DONE:
+                    self.done = True
+
+        def _ack(self, msg):
+            if msg.frame_id == "recorder/final":
+                self.final_ack = True
+
+        def _on_clock(self, msg):
+            self.sim_ns = max(self.sim_ns, time_ns(msg.clock))
+
+    return Monitor()
+
+
+class Orchestrator:
+    """Runs one mission through the ROS 2 stack.
+
+    Parameters
+    ----------
+    mission : a validated mission.
+    out_dir : output folder (must not exist yet); gets ``mission.yaml``, ``bag/``, ``logs/``.
+    realtime : wall-clock timers instead of lockstep.
+    single_process : compose every node into one process.
+    progress : draw a progress bar on stderr.
+    """
+
+    def __init__(self, mission: Mission, out_dir: Path, *, realtime: bool = False,
+                 single_process: bool = False, progress: bool = True):
+        self.mission = mission
+        self.out_dir = Path(out_dir)
+        self.realtime = realtime
+        self.single_process = single_process
+        self.progress = progress
+        self.children: list[ChildProcess] = []
+        self._interrupted = False
+
+    # -- processes ------------------------------------------------------------------------------
+    def _spawn(self, roles: list[str], env: dict[str, str]) -> ChildProcess:
+        logs = self.out_dir / "logs"
+        log_path = logs / (("stack" if len(roles) > 1 else roles[0].replace("/", "_")) + ".log")
+        cmd = [
+            sys.executable, "-m", "swarm_bringup.node_process",
+            "--mission", str(self.out_dir / "mission.yaml"),
+            "--run-dir", str(self.out_dir),
+            "--mode", "realtime" if self.realtime else "lockstep",
+            *roles,
+        ]
+        with open(log_path, "w") as log:
+            popen = subprocess.Popen(
+                cmd, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                start_new_session=True,
+            )
+        return ChildProcess(roles, popen, log_path)
+
+    def _dead_child(self) -> ChildProcess | None:
+        for child in self.children:
+            if child.popen.poll() is not None:
+                return child
+        return None
+
+    def _stop(self, children: list[ChildProcess]) -> None:
+        for child in children:
+            if child.popen.poll() is None:
+                child.popen.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + STOP_GRACE_S
+        for child in children:
+            remaining = max(0.0, deadline - time.monotonic())
+            try:
+                child.popen.wait(timeout=remaining)
+            except subprocess.TimeoutExpired:
+                os.killpg(child.popen.pid, signal.SIGKILL)
+                child.popen.wait()
+
+    def stop_all(self) -> None:
+        recorder = [c for c in self.children if RECORDER in c.roles]
+        others = [c for c in self.children if c not in recorder]
+        self._stop(others)
+        self._stop(recorder)
+
+    # -- the run --------------------------------------------------------------------------------
+    def run(self) -> RunOutcome:
+        self.out_dir.mkdir(parents=True, exist_ok=False)
+        (self.out_dir / "logs").mkdir()
+        (self.out_dir / "mission.yaml").write_text(self.mission.to_yaml())
+        with allocate_domain() as lease:
+            return self._run(lease)
+
+    def _run(self, lease: DomainLease) -> RunOutcome:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+
+        outcome = RunOutcome(self.out_dir, self.out_dir / "bag", lease.domain_id)
+        env = lease.env()
+        env["ROS_LOG_DIR"] = str(self.out_dir / "logs")
+        env["PYTHONUNBUFFERED"] = "1"
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        roles = plan_roles(self.mission)
+        expected = {node_name(r) for r in roles}
+        context = rclpy.Context()
+        rclpy.init(context=context, domain_id=lease.domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        previous = signal.signal(signal.SIGINT, self._on_sigint)
+        previous_term = signal.signal(signal.SIGTERM, self._on_sigint)
+        started = time.monotonic()
+        monitor = executor = None
+        try:
+            monitor = _monitor_node(not self.realtime, context)
+            executor = SingleThreadedExecutor(context=context)
+            executor.add_node(monitor)
+            if self.single_process:
+                self.children = [self._spawn(roles, env)]
+            else:
+                self.children = [self._spawn([r], env) for r in roles]
+            outcome.processes = len(self.children)
+            self._supervise(monitor, executor, expected, outcome)
+        finally:
+            self.stop_all()
+            for child in self.children:
+                outcome.exit_codes[child.label] = child.popen.returncode
+            if executor is not None:
+                executor.shutdown()
+            if monitor is not None:
+                monitor.destroy_node()
+            rclpy.try_shutdown(context=context)
+            signal.signal(signal.SIGINT, previous)
+            signal.signal(signal.SIGTERM, previous_term)
+            outcome.wall_time_s = time.monotonic() - started
+            outcome.interrupted = self._interrupted
+        return outcome
+
+    def _on_sigint(self, signum, frame) -> None:
+        self._interrupted = True
+
+    def _supervise(self, monitor, executor, expected: set[str], outcome: RunOutcome) -> None:
+        duration = self.mission.duration_s
+        bar = ProgressBar(duration, enabled=self.progress)
+        ready_deadline = time.monotonic() + READY_TIMEOUT_S
+        last_progress_ns, last_progress_wall = -1, time.monotonic()
+        while not self._interrupted:
+            executor.spin_once(timeout_sec=0.05)
+            dead = self._dead_child()
+            if dead is not None and not monitor.done:
+                outcome.failure = (
+                    f"process {dead.label} exited with code {dead.popen.returncode} at "
+                    f"t = {monitor.sim_ns / 1e9:.2f} s (log: {dead.log_path})"
+                )
+                break
+            now = time.monotonic()
+            if monitor.started_wall is None:
+                if now > ready_deadline:
+                    missing = sorted(expected - monitor.ready)
+                    outcome.failure = f"nodes not ready after {READY_TIMEOUT_S:.0f} s: {missing}"
+                    break
+                continue
+            if self.realtime:
+                monitor.sim_ns = int((now - monitor.started_wall) * 1e9)
+            sim_s = min(monitor.sim_ns / 1e9, duration)
+            bar.update(sim_s, now - monitor.started_wall, monitor.events)
+            if monitor.sim_ns != last_progress_ns:
+                last_progress_ns, last_progress_wall = monitor.sim_ns, now
+            elif now - last_progress_wall > STALL_TIMEOUT_S and not monitor.done:
+                outcome.failure = f"lockstep stalled at t = {sim_s:.2f} s for {STALL_TIMEOUT_S} s"
+                break
+            if monitor.done:
+                deadline = now + FINAL_ACK_TIMEOUT_S
+                while not monitor.final_ack and time.monotonic() < deadline:
+                    executor.spin_once(timeout_sec=0.05)
+                    if self._interrupted:
+                        break
+                outcome.sim_time_s = duration
+                outcome.stepping_wall_s = time.monotonic() - monitor.started_wall
+                break
+        bar.finish()
+        if outcome.sim_time_s == 0.0:
+            outcome.sim_time_s = min(monitor.sim_ns / 1e9, duration)
+

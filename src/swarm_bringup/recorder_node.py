@@ -1,0 +1,83 @@
+"""RecorderNode: writes every topic of the run to a rosbag2-compatible MCAP bag.
+
+Subscriptions are raw (the CDR bytes go to the bag untouched). The log time of a message whose
+first field is a stamp (Header or Clock) is that stamp, otherwise the latest clock time in
+lockstep or the wall clock in realtime. In lockstep the recorder acknowledges step k on
+``/swarm/lockstep_ack`` once it holds every per-step topic's sample of step k; the clock never
+runs more than ``RECORDER_WINDOW_STEPS`` ahead of that, so nothing is ever dropped.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from std_msgs.msg import Header
+
+from swarm_bringup.clock_node import RECORDER_NODE
+from swarm_interfaces import topics
+from swarm_interfaces.bag import BagWriter, message_class
+from swarm_interfaces.conversions import time_msg
+from swarm_interfaces.ros import SwarmNode, cdr_header_stamp_ns, qos
+
+
+class RecorderNode(SwarmNode):
+    def __init__(self, bag_dir: Path, specs: list[topics.TopicSpec], final_reporters: list[str],
+                 control_period_ns: int, *, lockstep: bool = True,
+                 custom_data: dict[str, str] | None = None):
+        super().__init__(RECORDER_NODE, lockstep=lockstep)
+        self.bag = BagWriter(bag_dir, custom_data=custom_data or {})
+        self.period_ns = int(control_period_ns)
+        self.latest_ns = 0
+        self.per_step_latest: dict[str, int] = {s.name: -1 for s in specs if s.per_step}
+        self.acked_step = -1
+        self.stamped = {s.name for s in specs if s.msg_type in topics.STAMPED_TYPES}
+        self.final_reporters = set(final_reporters)
+        self.finals: set[str] = set()
+        self.ack_pub = self.create_publisher(Header, topics.LOCKSTEP_ACK, qos(topics.ACK_QOS))
+        for spec in specs:
+            self.bag.add_topic(spec.name, spec.msg_type, [spec.qos])
+            self.create_subscription(
+                message_class(spec.msg_type), spec.name,
+                lambda data, name=spec.name: self.on_message(name, data),
+                qos(spec.qos), raw=True,
+            )
+        self.announce_ready()
+
+    def on_message(self, topic: str, data: bytes) -> None:
+        stamp = cdr_header_stamp_ns(data) if topic in self.stamped else None
+        self.bag.write(topic, data, stamp if stamp is not None else self._fallback_ns())
+        if topic == topics.CLOCK and stamp is not None:
+            self.latest_ns = max(self.latest_ns, stamp)
+        if topic in self.per_step_latest and stamp is not None:
+            self.per_step_latest[topic] = max(self.per_step_latest[topic], stamp)
+            self._maybe_ack()
+        if topic == topics.DIAGNOSTICS:
+            self._note_final(data)
+
+    def _fallback_ns(self) -> int:
+        return self.latest_ns if self.lockstep else self.now_ns()
+
+    def _maybe_ack(self) -> None:
+        if not self.lockstep:
+            return
+        complete = min(self.per_step_latest.values())
+        if complete >= 0 and complete // self.period_ns > self.acked_step:
+            self.acked_step = complete // self.period_ns
+            self.ack_pub.publish(Header(stamp=time_msg(complete), frame_id=RECORDER_NODE))
+
+    def _note_final(self, data: bytes) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.serialization import deserialize_message
+
+        msg = deserialize_message(data, DiagnosticArray)
+        for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            if values.get("final") == "1":
+                self.finals.add(status.hardware_id)
+        if self.final_reporters and self.final_reporters <= self.finals:
+            self.ack_pub.publish(Header(stamp=time_msg(self.latest_ns),
+                                        frame_id=f"{RECORDER_NODE}/final"))
+            self.final_reporters = set()
+
+    def close(self) -> None:
+        self.bag.close()

@@ -1,0 +1,125 @@
+"""rclpy glue shared by every node: QoS objects, the node base class, raw CDR stamp reading.
+
+:class:`SwarmNode` gives each node of the stack the same behaviour at its boundary: it announces
+readiness on ``/swarm/ready``, counts every rejected input per topic and reason, publishes those
+counters on ``/diagnostics``, and hears the run's start/done events on ``/swarm/events``.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections import Counter
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+from swarm_interfaces import topics
+from swarm_interfaces.conversions import diagnostics_msg, event_fields, event_msg
+
+_RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
+_DURABILITY = {
+    "transient_local": DurabilityPolicy.TRANSIENT_LOCAL,
+    "volatile": DurabilityPolicy.VOLATILE,
+}
+_HISTORY = {"keep_last": HistoryPolicy.KEEP_LAST, "keep_all": HistoryPolicy.KEEP_ALL}
+
+RUN_START = "run.start"
+RUN_DONE = "run.done"
+
+
+def qos(profile: dict) -> QoSProfile:
+    """``rclpy.qos.QoSProfile`` of one of the profiles in :mod:`swarm_interfaces.topics`."""
+    return QoSProfile(
+        history=_HISTORY[profile["history"]],
+        depth=profile["depth"],
+        reliability=_RELIABILITY[profile["reliability"]],
+        durability=_DURABILITY[profile["durability"]],
+    )
+
+
+_STAMP = struct.Struct("<iI")
+
+
+def cdr_header_stamp_ns(data: bytes) -> int | None:
+    """Stamp [ns] of a CDR message whose first field is a ``builtin_interfaces/Time`` (any
+    message starting with ``std_msgs/Header``, and ``rosgraph_msgs/Clock``); None if unreadable.
+    """
+    if len(data) < 12 or data[0] != 0 or data[1] not in (1, 3):  # CDR / PL_CDR little endian
+        return None
+    sec, nanosec = _STAMP.unpack_from(data, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+class SwarmNode(Node):
+    """Base class of the stack's nodes.
+
+    Parameters
+    ----------
+    name : ROS node name.
+    lockstep : True when driven by the lockstep clock, False for wall-clock timers.
+    """
+
+    def __init__(self, name: str, *, lockstep: bool):
+        super().__init__(name)
+        self.lockstep = lockstep
+        self.counters: Counter[str] = Counter()
+        self.started = False
+        self.start_wall_ns: int | None = None
+        self._ready_pub = self.create_publisher(String, topics.READY, qos(topics.EVENT_QOS))
+        self._diag_pub = self.create_publisher(
+            DiagnosticArray, topics.DIAGNOSTICS, qos(topics.EVENT_QOS)
+        )
+        self._events_pub = self.create_publisher(
+            DiagnosticArray, topics.EVENTS, qos(topics.EVENT_QOS)
+        )
+        self._events_sub = self.create_subscription(
+            DiagnosticArray, topics.EVENTS, self._on_event, qos(topics.EVENT_QOS)
+        )
+        self.last_stamp_ns = 0
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    def announce_ready(self) -> None:
+        """Tell the clock this node has created every publisher and subscription."""
+        self._ready_pub.publish(String(data=self.get_name()))
+
+    def _on_event(self, msg: DiagnosticArray) -> None:
+        for event in event_fields(msg):
+            if event["kind"] == RUN_START and not self.started:
+                self.started = True
+                self.start_wall_ns = int(event["values"].get("wall_start_ns", "0"))
+                self.on_start()
+            elif event["kind"] == RUN_DONE:
+                self.on_done(event["stamp_ns"])
+
+    def on_start(self) -> None:
+        """Called once when the run starts (realtime nodes start their timers here)."""
+
+    def on_done(self, stamp_ns: int) -> None:
+        """Called when the run is over: publish the final counters."""
+        self.publish_diagnostics(stamp_ns, final=True)
+
+    # -- boundary -------------------------------------------------------------------------------
+    def reject(self, topic: str, reason: str) -> None:
+        """Count one rejected input (never propagated); warn at most once per second."""
+        self.counters[f"rejected {topic} {reason}"] += 1
+        self.counters["rejected"] += 1
+        self.get_logger().warning(
+            f"rejected input on {topic}: {reason}", throttle_duration_sec=1.0
+        )
+
+    def publish_diagnostics(self, stamp_ns: int, final: bool = False) -> None:
+        counters = dict(self.counters)
+        counters.setdefault("rejected", 0)
+        counters["final"] = int(final)
+        self._diag_pub.publish(diagnostics_msg(stamp_ns, self.get_name(), counters))
+
+    def publish_event(self, stamp_ns: int, kind: str, message: str = "", level: str = "ok",
+                      **values) -> None:
+        self._events_pub.publish(
+            event_msg(stamp_ns, self.get_name(), kind, message, level, **values)
+        )
+
+    def now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
