@@ -92,9 +92,7 @@ class LqrSmcController:
         self.attitude_reference[:] = 0.0
 
     # -- outer loop -----------------------------------------------------------------------------
-    def desired_horizontal_acceleration(
-        self, position, velocity, setpoint: Setpoint
-    ) -> np.ndarray:
+    def desired_horizontal_acceleration(self, position, velocity, setpoint: Setpoint) -> np.ndarray:
         """LQR feedback + feed-forward + drag compensation, world frame ``(N, 2)`` [m/s²]."""
         err = position[:, :2] - setpoint.position[:, :2]
         err_rate = velocity[:, :2] - setpoint.velocity[:, :2]

@@ -17,7 +17,7 @@ from quad_controller.controller import ControllerConfig, LqrSmcController
 from swarm_interfaces import topics
 from swarm_interfaces.airframe import Airframe
 from swarm_interfaces.conversions import (
-    MalformedMessage,
+    MalformedMessageError,
     msg_to_odometry,
     msg_to_setpoint,
     time_ns,
@@ -28,8 +28,15 @@ from swarm_interfaces.state import Odometry, Setpoint
 
 
 class ControllerNode(SwarmNode):
-    def __init__(self, uav: str, airframe: Airframe, config: ControllerConfig,
-                 control_period_ns: int, *, lockstep: bool = True):
+    def __init__(
+        self,
+        uav: str,
+        airframe: Airframe,
+        config: ControllerConfig,
+        control_period_ns: int,
+        *,
+        lockstep: bool = True,
+    ):
         super().__init__(f"{uav}_controller", lockstep=lockstep)
         self.uav = uav
         self.period_ns = int(control_period_ns)
@@ -76,7 +83,7 @@ class ControllerNode(SwarmNode):
         topic = topics.setpoint(self.uav)
         try:
             sp = msg_to_setpoint(msg)
-        except MalformedMessage as exc:
+        except MalformedMessageError as exc:
             self.reject(topic, str(exc))
             return
         if not sp.is_finite().all():

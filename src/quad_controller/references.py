@@ -107,7 +107,7 @@ class Hover(Reference):
 
 
 class Step(Reference):
-    """``initial`` [m] until ``t_step`` [s], then ``final`` [m] (a true step, for step responses)."""
+    """``initial`` [m] until ``t_step`` [s], then ``final`` [m]: a true step (step responses)."""
 
     def __init__(self, initial, final, t_step: float, yaw: float = 0.0):
         self.initial, self.final, self.t_step = _vec(initial), _vec(final), float(t_step)
@@ -130,8 +130,14 @@ class Waypoints(Reference):
     yaw : constant heading [rad] or ``"velocity"``.
     """
 
-    def __init__(self, points, cruise_speed: float = 1.0, dwell: float = 0.0, yaw=0.0,
-                 min_segment_s: float = 1.0):
+    def __init__(
+        self,
+        points,
+        cruise_speed: float = 1.0,
+        dwell: float = 0.0,
+        yaw=0.0,
+        min_segment_s: float = 1.0,
+    ):
         pts = np.asarray(points, dtype=float)
         if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 1:
             raise ValueError("points must be a (K, 3) array with K >= 1")
@@ -176,8 +182,7 @@ class FigureEight(Reference):
     Defaults are the source's: centre (1, 0), amplitudes 0.7 m, period T = 30 s.
     """
 
-    def __init__(self, centre=(1.0, 0.0, 1.0), amplitude=(0.7, 0.7), period: float = 30.0,
-                 yaw=0.0):
+    def __init__(self, centre=(1.0, 0.0, 1.0), amplitude=(0.7, 0.7), period: float = 30.0, yaw=0.0):
         self.centre = _vec(centre)
         self.amplitude = np.asarray(amplitude, dtype=float).reshape(2)
         if period <= 0:
@@ -201,8 +206,14 @@ class Ellipse(Reference):
     ``2πb/T`` = 3.35 m/s, peak acceleration ``b (2π/T)²`` = 0.35 m/s²).
     """
 
-    def __init__(self, centre=(0.0, 0.0, 2.0), semi_axes=(16.0, 32.0), period: float = 60.0,
-                 phase: float = 0.0, yaw=0.0):
+    def __init__(
+        self,
+        centre=(0.0, 0.0, 2.0),
+        semi_axes=(16.0, 32.0),
+        period: float = 60.0,
+        phase: float = 0.0,
+        yaw=0.0,
+    ):
         self.centre = _vec(centre)
         self.semi_axes = np.asarray(semi_axes, dtype=float).reshape(2)
         if period <= 0:

@@ -19,7 +19,8 @@ gives ``ṡ = -k·sat(s/ρ)``, so ``½ d(s²)/dt = -k·|s| <= -η|s|`` outside t
 
 Signs against the source: with ``e = r - x`` the law carries ``+λė`` and ``+k·sat(s)``. The source's
 eq (6)-(8), (12)-(13) print ``-λė`` and ``-k·sgn(s)``, which is the same law written for
-``e = x - r``; with ``e = r - x`` as eq (5) defines it, those signs would diverge (``ṡ = +k·sgn(s)``).
+``e = x - r``; with ``e = r - x`` as eq (5) defines it, those signs would diverge
+(``ṡ = +k·sgn(s)``).
 The test ``test_smc_converges`` checks the derived signs by simulation.
 
 Per channel this gives (m mass, J inertia, L arm, k1..k6 drag of eq 1)::
@@ -56,7 +57,7 @@ class SmcGains:
 
 
 def saturation(s: np.ndarray, boundary_layer: float) -> np.ndarray:
-    """``sat(s/ρ)``: ``sgn(s)`` outside ``|s| > ρ``, ``s/ρ`` inside (the source's chattering fix)."""
+    """``sat(s/ρ)``: ``sgn(s)`` for ``|s| > ρ``, ``s/ρ`` inside (the source's chattering fix)."""
     return np.clip(s / boundary_layer, -1.0, 1.0)
 
 

@@ -32,7 +32,8 @@ held constant over one control step (zero-order hold).
 
 Ground contact at ``z = 0``: after every sub-step a vehicle below the ground is put back on it
 with no downward velocity; a vehicle on the ground whose vertical specific force does not lift it
-rests: level, with zero velocity and rates (it sits on its landing gear). Missions start on the
+rests where it was at the start of the sub-step: level, with zero velocity and rates (it sits
+on its landing gear, friction holds it). Missions start on the
 ground, as in the source.
 
 This module imports neither rclpy nor any message type.
@@ -149,7 +150,7 @@ class QuadrotorDynamics:
 
     # -- model ----------------------------------------------------------------------------------
     def produced_inputs(self, commanded: np.ndarray) -> np.ndarray:
-        """``U`` the rotors produce for commanded ``U``: mix, clip to [0, F_max], apply γ, re-mix."""
+        """``U`` the rotors produce for a commanded ``U``: mix, clip to [0, F_max], apply γ."""
         p = self.params
         forces = rotor_forces_from_inputs(commanded, p.arm_length_m, p.yaw_moment_per_thrust_m)
         forces = np.clip(forces, 0.0, p.rotor_thrust_max_n[:, None])
@@ -177,18 +178,19 @@ class QuadrotorDynamics:
         ) * self._inv_inertia
         return out
 
-    def _ground_contact(self, state: np.ndarray, inputs: np.ndarray) -> None:
+    def _ground_contact(self, state: np.ndarray, before: np.ndarray, inputs: np.ndarray) -> None:
         below = state[:, 2] <= 0.0
         if not np.any(below):
             return
         lift = (
-            np.cos(state[:, 3]) * np.cos(state[:, 4]) * inputs[:, 0]
-            + self.disturbance_force[:, 2]
+            np.cos(state[:, 3]) * np.cos(state[:, 4]) * inputs[:, 0] + self.disturbance_force[:, 2]
         ) * self._inv_mass - self.params.gravity_m_s2
         resting = below & (lift <= 0.0)
         state[below, 2] = 0.0
         state[below, 8] = np.maximum(state[below, 8], 0.0)
         if np.any(resting):
+            state[resting, 0:2] = before[resting, 0:2]
+            state[resting, 5] = before[resting, 5]
             state[resting, 3:5] = 0.0
             state[resting, 6:12] = 0.0
 
@@ -211,8 +213,9 @@ class QuadrotorDynamics:
             k2 = f(x + (0.5 * h) * k1, inputs)
             k3 = f(x + (0.5 * h) * k2, inputs)
             k4 = f(x + h * k3, inputs)
-            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            self._ground_contact(x, inputs)
+            x_next = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            self._ground_contact(x_next, x, inputs)
+            x = x_next
         self.state = x
         return x
 

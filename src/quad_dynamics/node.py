@@ -21,8 +21,16 @@ from swarm_interfaces.ros import SwarmNode, qos
 
 
 class DynamicsNode(SwarmNode):
-    def __init__(self, uav: str, airframe: Airframe, initial_state: np.ndarray,
-                 physics_rate_hz: float, control_period_ns: int, *, lockstep: bool = True):
+    def __init__(
+        self,
+        uav: str,
+        airframe: Airframe,
+        initial_state: np.ndarray,
+        physics_rate_hz: float,
+        control_period_ns: int,
+        *,
+        lockstep: bool = True,
+    ):
         super().__init__(f"{uav}_dynamics", lockstep=lockstep)
         self.uav = uav
         self.model = QuadrotorDynamics([airframe], initial_state.reshape(1, -1), physics_rate_hz)

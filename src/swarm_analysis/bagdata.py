@@ -67,8 +67,22 @@ def load_run(bag_dir: Path | str) -> RunData:
         m = _UAV_TOPIC.match(bm.topic)
         if m:
             uav, kind = m.groups()
-            rec = raw.setdefault(uav, {k: [] for k in (
-                "odom_ns", "pos", "quat", "sp_ns", "sp_pos", "cmd_ns", "cmd", "cmd_log")})
+            rec = raw.setdefault(
+                uav,
+                {
+                    k: []
+                    for k in (
+                        "odom_ns",
+                        "pos",
+                        "quat",
+                        "sp_ns",
+                        "sp_pos",
+                        "cmd_ns",
+                        "cmd",
+                        "cmd_log",
+                    )
+                },
+            )
             if kind == "odom":
                 p, q = msg.pose.pose.position, msg.pose.pose.orientation
                 rec["odom_ns"].append(time_ns(msg.header.stamp))
@@ -92,9 +106,16 @@ def load_run(bag_dir: Path | str) -> RunData:
         odom_ns, pos, quat = _sorted(rec["odom_ns"], rec["pos"], rec["quat"])
         sp_ns, sp_pos = _sorted(rec["sp_ns"], rec["sp_pos"])
         cmd_ns, cmd, cmd_log = _sorted(rec["cmd_ns"], rec["cmd"], rec["cmd_log"])
-        uavs[uav] = UavTrack(odom_ns, pos.reshape(-1, 3), quat.reshape(-1, 4), sp_ns,
-                             sp_pos.reshape(-1, 3), cmd_ns, cmd.reshape(-1, 4),
-                             cmd_log.astype(np.int64))
+        uavs[uav] = UavTrack(
+            odom_ns,
+            pos.reshape(-1, 3),
+            quat.reshape(-1, 4),
+            sp_ns,
+            sp_pos.reshape(-1, 3),
+            cmd_ns,
+            cmd.reshape(-1, 4),
+            cmd_log.astype(np.int64),
+        )
     return RunData(
         bag_dir=Path(bag_dir),
         topics=reader.topics,

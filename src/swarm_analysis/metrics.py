@@ -49,11 +49,14 @@ def mission_metrics(data: RunData, tolerances: dict) -> dict:
     rms_tol = tolerances.get("tracking_rms_m")
     for uav, m in per_uav.items():
         if rms_tol is not None and m.get("tracking_rms_m") is not None:
-            checks.append({
-                "name": f"{uav} tracking RMS after {transient:g} s",
-                "value": m["tracking_rms_m"], "limit": rms_tol,
-                "passed": m["tracking_rms_m"] < rms_tol,
-            })
+            checks.append(
+                {
+                    "name": f"{uav} tracking RMS after {transient:g} s",
+                    "value": m["tracking_rms_m"],
+                    "limit": rms_tol,
+                    "passed": m["tracking_rms_m"] < rms_tol,
+                }
+            )
     stamps = [t.odom_ns for t in data.uavs.values() if len(t.odom_ns)]
     duration = float(max(s[-1] for s in stamps) - min(s[0] for s in stamps)) / 1e9 if stamps else 0
     return {
@@ -61,8 +64,15 @@ def mission_metrics(data: RunData, tolerances: dict) -> dict:
         "topics": data.counts,
         "uavs": per_uav,
         "rejected_inputs": rejected_inputs(data),
-        "events": [{"t_s": e["stamp_ns"] / 1e9, "kind": e["kind"], "source": e["source"],
-                    "message": e["message"]} for e in data.events],
+        "events": [
+            {
+                "t_s": e["stamp_ns"] / 1e9,
+                "kind": e["kind"],
+                "source": e["source"],
+                "message": e["message"],
+            }
+            for e in data.events
+        ],
         "checks": checks,
         "passed": all(c["passed"] for c in checks),
         "truncated": data.truncated,

@@ -58,11 +58,15 @@ def _print_result(out: Path, summary: dict) -> None:
     print(f"bag:      {out / 'bag'}")
     print(f"summary:  {out / 'summary.json'}")
     rtf = summary.get("real_time_factor")
-    print(f"run:      {summary['runner']} {summary['mode']}, {summary['sim_time_s']:.2f} s simulated"
-          f" in {summary['wall_time_s']:.2f} s" + (f" ({rtf:.2f}x real time)" if rtf else ""))
+    print(
+        f"run:      {summary['runner']} {summary['mode']}, {summary['sim_time_s']:.2f} s simulated"
+        f" in {summary['wall_time_s']:.2f} s" + (f" ({rtf:.2f}x real time)" if rtf else "")
+    )
     for check in metrics["checks"]:
         verdict = "pass" if check["passed"] else "FAIL"
-        print(f"check:    {check['name']}: {check['value']:.4g} (limit {check['limit']:g}) {verdict}")
+        print(
+            f"check:    {check['name']}: {check['value']:.4g} (limit {check['limit']:g}) {verdict}"
+        )
 
 
 def cmd_run(args) -> int:
@@ -71,8 +75,13 @@ def cmd_run(args) -> int:
     mission = load_mission(args.mission).with_duration(args.duration)
     out = Path(args.out) if args.out else _default_out(mission)
     _check_out(out)
-    orch = Orchestrator(mission, out, realtime=args.realtime, single_process=args.single_process,
-                        progress=not args.no_progress)
+    orch = Orchestrator(
+        mission,
+        out,
+        realtime=args.realtime,
+        single_process=args.single_process,
+        progress=not args.no_progress,
+    )
     outcome = orch.run()
     info = {
         "runner": "ros2",
@@ -139,8 +148,10 @@ def cmd_missions(args) -> int:
 
 def cmd_validate(args) -> int:
     mission = load_mission(args.mission)
-    print(f"{mission.source}: valid ({len(mission.uav_names)} UAVs, {mission.duration_s:g} s,"
-          f" {mission.step_count} steps)")
+    print(
+        f"{mission.source}: valid ({len(mission.uav_names)} UAVs, {mission.duration_s:g} s,"
+        f" {mission.step_count} steps)"
+    )
     return EXIT_OK
 
 
@@ -152,21 +163,33 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     def mission_args(p, with_out=True):
-        p.add_argument("mission", metavar="MISSION",
-                       help="built-in mission name (see 'swarm missions') or a YAML file")
+        p.add_argument(
+            "mission",
+            metavar="MISSION",
+            help="built-in mission name (see 'swarm missions') or a YAML file",
+        )
         if with_out:
-            p.add_argument("--out", metavar="DIR",
-                           help="output folder (default runs/<mission>-<timestamp>/)")
-            p.add_argument("--duration", type=float, metavar="S",
-                           help="override the mission's duration [s of simulated time]")
+            p.add_argument(
+                "--out", metavar="DIR", help="output folder (default runs/<mission>-<timestamp>/)"
+            )
+            p.add_argument(
+                "--duration",
+                type=float,
+                metavar="S",
+                help="override the mission's duration [s of simulated time]",
+            )
             p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     p = sub.add_parser("run", help="run a mission through the ROS 2 stack (one process per node)")
     mission_args(p)
-    p.add_argument("--realtime", action="store_true",
-                   help="wall-clock timers at the control rate instead of lockstep")
-    p.add_argument("--single-process", action="store_true",
-                   help="compose every node into one process")
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        help="wall-clock timers at the control rate instead of lockstep",
+    )
+    p.add_argument(
+        "--single-process", action="store_true", help="compose every node into one process"
+    )
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("sim", help="run a mission in the in-process simulator (no ROS)")

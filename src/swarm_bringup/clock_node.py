@@ -8,29 +8,38 @@ event with the wall-clock start time and the done event after the mission's dura
 
 from __future__ import annotations
 
-from rclpy.time import Time as RclTime
+from geometry_msgs.msg import WrenchStamped
+from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Header, String
 
 from swarm_bringup.lockstep import LockstepBarrier
 from swarm_interfaces import topics
 from swarm_interfaces.conversions import clock_msg, time_ns
 from swarm_interfaces.ros import RUN_DONE, RUN_START, SwarmNode, cdr_header_stamp_ns, qos
-from rosgraph_msgs.msg import Clock
-from geometry_msgs.msg import WrenchStamped
 
 RECORDER_NODE = "recorder"
 
 
 class LockstepClockNode(SwarmNode):
-    def __init__(self, uavs: list[str], control_period_ns: int, last_step: int,
-                 expected_nodes: list[str], *, lockstep: bool = True, recorder: bool = True):
+    def __init__(
+        self,
+        uavs: list[str],
+        control_period_ns: int,
+        last_step: int,
+        expected_nodes: list[str],
+        *,
+        lockstep: bool = True,
+        recorder: bool = True,
+    ):
         super().__init__("lockstep_clock", lockstep=lockstep)
         self.expected = set(expected_nodes)
         self.ready: set[str] = set()
         self.period_ns = int(control_period_ns)
         self.last_step = int(last_step)
         self.barrier = LockstepBarrier(
-            uavs, control_period_ns, last_step,
+            uavs,
+            control_period_ns,
+            last_step,
             topics.RECORDER_WINDOW_STEPS if recorder else None,
         )
         self.finished = False
@@ -39,9 +48,11 @@ class LockstepClockNode(SwarmNode):
         if lockstep:
             for uav in uavs:
                 self.create_subscription(
-                    WrenchStamped, topics.cmd(uav),
+                    WrenchStamped,
+                    topics.cmd(uav),
                     lambda data, uav=uav: self.on_cmd(uav, data),
-                    qos(topics.STEP_QOS), raw=True,
+                    qos(topics.STEP_QOS),
+                    raw=True,
                 )
             self.create_subscription(Header, topics.LOCKSTEP_ACK, self.on_ack, qos(topics.ACK_QOS))
 
@@ -50,8 +61,13 @@ class LockstepClockNode(SwarmNode):
         if not self.started and self.expected <= self.ready:
             self.started = True
             wall = self.now_ns()
-            self.publish_event(0 if self.lockstep else wall, RUN_START, "all nodes ready",
-                               wall_start_ns=wall, nodes=len(self.ready))
+            self.publish_event(
+                0 if self.lockstep else wall,
+                RUN_START,
+                "all nodes ready",
+                wall_start_ns=wall,
+                nodes=len(self.ready),
+            )
             if self.lockstep:
                 self._advance()
             else:
@@ -77,8 +93,9 @@ class LockstepClockNode(SwarmNode):
             self.clock_pub.publish(clock_msg(self.barrier.stamp_ns(step)))
         if self.barrier.done:
             self.finished = True
-            self.publish_event(self.barrier.stamp_ns(self.last_step), RUN_DONE,
-                               f"{self.last_step} steps")
+            self.publish_event(
+                self.barrier.stamp_ns(self.last_step), RUN_DONE, f"{self.last_step} steps"
+            )
 
     def _realtime_done(self) -> None:
         if not self.finished:

@@ -22,8 +22,13 @@ class LockstepBarrier:
     recorder_window : steps the clock may run ahead of the recorder; None without a recorder.
     """
 
-    def __init__(self, uavs: Iterable[str], period_ns: int, last_step: int,
-                 recorder_window: int | None = None):
+    def __init__(
+        self,
+        uavs: Iterable[str],
+        period_ns: int,
+        last_step: int,
+        recorder_window: int | None = None,
+    ):
         self.period_ns = int(period_ns)
         self.last_step = int(last_step)
         self.recorder_window = recorder_window

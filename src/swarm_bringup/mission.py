@@ -87,7 +87,8 @@ def _increasing_times(ref: dict, path: str) -> None:
     times = ref["times"]
     if len(times) != len(ref["points"]):
         raise MissionError(
-            f"{path}.times: needs one time per point ({len(times)} times, {len(ref['points'])} points)"
+            f"{path}.times: needs one time per point"
+            f" ({len(times)} times, {len(ref['points'])} points)"
         )
     for i in range(1, len(times)):
         if times[i] <= times[i - 1]:
@@ -170,7 +171,8 @@ def _check_uavs(mission: dict, path: str) -> None:
     for i, uav in enumerate(mission["uavs"]):
         if uav["name"] in seen:
             raise MissionError(
-                f"uavs[{i}].name: duplicate UAV name {uav['name']!r} (also uavs[{seen[uav['name']]}])"
+                f"uavs[{i}].name: duplicate UAV name {uav['name']!r}"
+                f" (also uavs[{seen[uav['name']]}])"
             )
         seen[uav["name"]] = i
         if uav["initial_position"][2] < 0:

@@ -53,25 +53,37 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool):
     period = mission.control_period_ns
     if role == CLOCK:
         expected = [node_name(r) for r in roles if r != CLOCK]
-        return LockstepClockNode(mission.uav_names, period, mission.step_count, expected,
-                                 lockstep=lockstep)
+        return LockstepClockNode(
+            mission.uav_names, period, mission.step_count, expected, lockstep=lockstep
+        )
     if role == RECORDER:
         reporters = [node_name(r) for r in roles]
         return RecorderNode(
-            run_dir / "bag", topics.mission_topics(mission.uav_names), reporters, period,
+            run_dir / "bag",
+            topics.mission_topics(mission.uav_names),
+            reporters,
+            period,
             lockstep=lockstep,
             custom_data={"mission": mission.name, "mode": "lockstep" if lockstep else "realtime"},
         )
     uav, kind = role.split("/")
     index = mission.uav_names.index(uav)
     if kind == "dynamics":
-        state = initial_state(mission.initial_positions()[index:index + 1],
-                              mission.initial_yaws()[index])
-        return DynamicsNode(uav, mission.airframe(index), state[0], mission.physics_rate_hz,
-                            period, lockstep=lockstep)
+        state = initial_state(
+            mission.initial_positions()[index : index + 1], mission.initial_yaws()[index]
+        )
+        return DynamicsNode(
+            uav,
+            mission.airframe(index),
+            state[0],
+            mission.physics_rate_hz,
+            period,
+            lockstep=lockstep,
+        )
     if kind == "controller":
-        return ControllerNode(uav, mission.airframe(index), mission.controller_config(), period,
-                              lockstep=lockstep)
+        return ControllerNode(
+            uav, mission.airframe(index), mission.controller_config(), period, lockstep=lockstep
+        )
     if kind == "reference":
         return ReferenceNode(uav, mission.reference(), period, lockstep=lockstep)
     raise ValueError(f"unknown role {role!r}")

@@ -14,6 +14,7 @@ recorder, then to the recorder (it finalises the bag), SIGKILL for anything stil
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -31,10 +32,6 @@ STOP_GRACE_S = 5.0
 READY_TIMEOUT_S = 90.0
 STALL_TIMEOUT_S = 60.0
 FINAL_ACK_TIMEOUT_S = 10.0
-
-
-class RunFailed(RuntimeError):
-    """The run could not complete (a process died, the stack stalled, nodes never came up)."""
 
 
 @dataclass
@@ -90,7 +87,9 @@ def _monitor_node(lockstep: bool, context):
             self.create_subscription(Header, topics.LOCKSTEP_ACK, self._ack, qos(topics.ACK_QOS))
             if lockstep:
                 self.create_subscription(
-                    Clock, topics.CLOCK, self._on_clock,
+                    Clock,
+                    topics.CLOCK,
+                    self._on_clock,
                     QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT),
                 )
 
@@ -127,8 +126,15 @@ class Orchestrator:
     progress : draw a progress bar on stderr.
     """
 
-    def __init__(self, mission: Mission, out_dir: Path, *, realtime: bool = False,
-                 single_process: bool = False, progress: bool = True):
+    def __init__(
+        self,
+        mission: Mission,
+        out_dir: Path,
+        *,
+        realtime: bool = False,
+        single_process: bool = False,
+        progress: bool = True,
+    ):
         self.mission = mission
         self.out_dir = Path(out_dir)
         self.realtime = realtime
@@ -142,15 +148,24 @@ class Orchestrator:
         logs = self.out_dir / "logs"
         log_path = logs / (("stack" if len(roles) > 1 else roles[0].replace("/", "_")) + ".log")
         cmd = [
-            sys.executable, "-m", "swarm_bringup.node_process",
-            "--mission", str(self.out_dir / "mission.yaml"),
-            "--run-dir", str(self.out_dir),
-            "--mode", "realtime" if self.realtime else "lockstep",
+            sys.executable,
+            "-m",
+            "swarm_bringup.node_process",
+            "--mission",
+            str(self.out_dir / "mission.yaml"),
+            "--run-dir",
+            str(self.out_dir),
+            "--mode",
+            "realtime" if self.realtime else "lockstep",
             *roles,
         ]
         with open(log_path, "w") as log:
             popen = subprocess.Popen(
-                cmd, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                cmd,
+                env=env,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
                 start_new_session=True,
             )
         return ChildProcess(roles, popen, log_path)
@@ -201,8 +216,11 @@ class Orchestrator:
         roles = plan_roles(self.mission)
         expected = {node_name(r) for r in roles}
         context = rclpy.Context()
-        rclpy.init(context=context, domain_id=lease.domain_id,
-                   signal_handler_options=SignalHandlerOptions.NO)
+        rclpy.init(
+            context=context,
+            domain_id=lease.domain_id,
+            signal_handler_options=SignalHandlerOptions.NO,
+        )
         previous = signal.signal(signal.SIGINT, self._on_sigint)
         previous_term = signal.signal(signal.SIGTERM, self._on_sigint)
         started = time.monotonic()
@@ -216,6 +234,9 @@ class Orchestrator:
             else:
                 self.children = [self._spawn([r], env) for r in roles]
             outcome.processes = len(self.children)
+            (self.out_dir / "processes.json").write_text(
+                json.dumps({c.label: c.popen.pid for c in self.children}, indent=2) + "\n"
+            )
             self._supervise(monitor, executor, expected, outcome)
         finally:
             self.stop_all()
@@ -277,4 +298,3 @@ class Orchestrator:
         bar.finish()
         if outcome.sim_time_s == 0.0:
             outcome.sim_time_s = min(monitor.sim_ns / 1e9, duration)
-

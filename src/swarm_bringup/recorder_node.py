@@ -21,9 +21,16 @@ from swarm_interfaces.ros import SwarmNode, cdr_header_stamp_ns, qos
 
 
 class RecorderNode(SwarmNode):
-    def __init__(self, bag_dir: Path, specs: list[topics.TopicSpec], final_reporters: list[str],
-                 control_period_ns: int, *, lockstep: bool = True,
-                 custom_data: dict[str, str] | None = None):
+    def __init__(
+        self,
+        bag_dir: Path,
+        specs: list[topics.TopicSpec],
+        final_reporters: list[str],
+        control_period_ns: int,
+        *,
+        lockstep: bool = True,
+        custom_data: dict[str, str] | None = None,
+    ):
         super().__init__(RECORDER_NODE, lockstep=lockstep)
         self.bag = BagWriter(bag_dir, custom_data=custom_data or {})
         self.period_ns = int(control_period_ns)
@@ -37,9 +44,11 @@ class RecorderNode(SwarmNode):
         for spec in specs:
             self.bag.add_topic(spec.name, spec.msg_type, [spec.qos])
             self.create_subscription(
-                message_class(spec.msg_type), spec.name,
+                message_class(spec.msg_type),
+                spec.name,
                 lambda data, name=spec.name: self.on_message(name, data),
-                qos(spec.qos), raw=True,
+                qos(spec.qos),
+                raw=True,
             )
         self.announce_ready()
 
@@ -75,8 +84,9 @@ class RecorderNode(SwarmNode):
             if values.get("final") == "1":
                 self.finals.add(status.hardware_id)
         if self.final_reporters and self.final_reporters <= self.finals:
-            self.ack_pub.publish(Header(stamp=time_msg(self.latest_ns),
-                                        frame_id=f"{RECORDER_NODE}/final"))
+            self.ack_pub.publish(
+                Header(stamp=time_msg(self.latest_ns), frame_id=f"{RECORDER_NODE}/final")
+            )
             self.final_reporters = set()
 
     def close(self) -> None:

@@ -16,8 +16,9 @@ from swarm_interfaces.ros import SwarmNode, qos
 
 
 class ReferenceNode(SwarmNode):
-    def __init__(self, uav: str, reference: Reference, control_period_ns: int, *,
-                 lockstep: bool = True):
+    def __init__(
+        self, uav: str, reference: Reference, control_period_ns: int, *, lockstep: bool = True
+    ):
         super().__init__(f"{uav}_reference", lockstep=lockstep)
         self.uav = uav
         self.reference = reference

@@ -173,8 +173,9 @@ def write_run_bag(result: SimulationResult, bag_dir: Path) -> Path:
 
     uavs = result.mission.uav_names
     specs = topics.mission_topics(uavs)
-    with BagWriter(bag_dir, custom_data={"mission": result.mission.name, "mode": "in-process"}
-                   ) as bag:
+    with BagWriter(
+        bag_dir, custom_data={"mission": result.mission.name, "mode": "in-process"}
+    ) as bag:
         for spec in specs:
             bag.add_topic(spec.name, spec.msg_type, [spec.qos])
         for event in result.events[:1]:
@@ -185,11 +186,10 @@ def write_run_bag(result: SimulationResult, bag_dir: Path) -> Path:
             odom, sp = result.odometry(k), result.setpoint(k)
             for i, uav in enumerate(uavs):
                 bag.write_message(topics.odom(uav), cv.odometry_to_msg(odom, i, uav, t_ns), t_ns)
+                bag.write_message(topics.setpoint(uav), cv.setpoint_to_msg(sp, i, uav, t_ns), t_ns)
                 bag.write_message(
-                    topics.setpoint(uav), cv.setpoint_to_msg(sp, i, uav, t_ns), t_ns
+                    topics.cmd(uav), cv.wrench_to_msg(result.cmd[k], i, uav, t_ns), t_ns
                 )
-                bag.write_message(topics.cmd(uav), cv.wrench_to_msg(result.cmd[k], i, uav, t_ns),
-                                  t_ns)
         for event in result.events[1:]:
             bag.write_message(topics.EVENTS, _event(event), event["stamp_ns"])
     return bag_dir

@@ -2,7 +2,7 @@
 
 Each ``*_to_msg`` writes one vehicle row of a :mod:`swarm_interfaces.state` image into a message,
 each ``msg_to_*`` reads it back as an image with one row; float64 fields are copied, so a value
-crosses ROS unchanged. Readers raise :class:`MalformedMessage` on wrong sizes; finiteness is
+crosses ROS unchanged. Readers raise :class:`MalformedMessageError` on wrong sizes; finiteness is
 checked by the caller (``image.is_finite()``) so that it can count rejections.
 
 Time is integer nanoseconds on the wire and ``ns / 1e9`` seconds in the core, computed the same
@@ -31,7 +31,7 @@ from swarm_interfaces.topics import WORLD_FRAME, base_link
 NS_PER_S = 1_000_000_000
 
 
-class MalformedMessage(ValueError):
+class MalformedMessageError(ValueError):
     """A message whose structure (array sizes, missing points) does not fit the contract."""
 
 
@@ -111,10 +111,10 @@ def setpoint_to_msg(sp: Setpoint, row: int, uav: str, stamp_ns: int) -> MultiDOF
 
 def msg_to_setpoint(msg: MultiDOFJointTrajectory) -> Setpoint:
     if len(msg.points) != 1:
-        raise MalformedMessage(f"setpoint must carry exactly 1 point (got {len(msg.points)})")
+        raise MalformedMessageError(f"setpoint must carry exactly 1 point (got {len(msg.points)})")
     point = msg.points[0]
     if len(point.transforms) != 1 or len(point.velocities) > 1 or len(point.accelerations) > 1:
-        raise MalformedMessage(
+        raise MalformedMessageError(
             "setpoint point must carry 1 transform and at most 1 velocity and 1 acceleration"
             f" (got {len(point.transforms)}, {len(point.velocities)}, {len(point.accelerations)})"
         )
@@ -161,18 +161,19 @@ def msg_to_wrench(msg: WrenchStamped) -> Wrench:
 LEVELS = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN, "error": DiagnosticStatus.ERROR}
 
 
-def event_msg(stamp_ns: int, source: str, kind: str, message: str = "", level: str = "ok",
-              **values) -> DiagnosticArray:
+def event_msg(
+    stamp_ns: int, source: str, kind: str, message: str = "", level: str = "ok", **values
+) -> DiagnosticArray:
     """An event on ``/swarm/events``: one status with ``name = kind``, ``hardware_id = source``,
     ``message`` human text and ``values`` key/value strings (floats written with ``repr``)."""
     msg = DiagnosticArray()
     msg.header.stamp = time_msg(stamp_ns)
     msg.header.frame_id = WORLD_FRAME
-    status = DiagnosticStatus(
-        level=LEVELS[level], name=kind, message=message, hardware_id=source
-    )
-    status.values = [KeyValue(key=k, value=repr(v) if isinstance(v, float) else str(v))
-                     for k, v in values.items()]
+    status = DiagnosticStatus(level=LEVELS[level], name=kind, message=message, hardware_id=source)
+    status.values = [
+        KeyValue(key=k, value=repr(v) if isinstance(v, float) else str(v))
+        for k, v in values.items()
+    ]
     msg.status = [status]
     return msg
 
@@ -196,8 +197,9 @@ def event_fields(msg: DiagnosticArray) -> list[dict]:
     return out
 
 
-def diagnostics_msg(stamp_ns: int, node: str, counters: dict[str, int], message: str = ""
-                    ) -> DiagnosticArray:
+def diagnostics_msg(
+    stamp_ns: int, node: str, counters: dict[str, int], message: str = ""
+) -> DiagnosticArray:
     """``/diagnostics`` status of one node: its counters (e.g. rejected inputs per topic)."""
     level = "warn" if any(v for k, v in counters.items() if k.startswith("rejected")) else "ok"
     return event_msg(stamp_ns, node, f"{node}: health", message, level, **counters)

@@ -18,7 +18,10 @@ from std_msgs.msg import String
 from swarm_interfaces import topics
 from swarm_interfaces.conversions import diagnostics_msg, event_fields, event_msg
 
-_RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
+_RELIABILITY = {
+    "reliable": ReliabilityPolicy.RELIABLE,
+    "best_effort": ReliabilityPolicy.BEST_EFFORT,
+}
 _DURABILITY = {
     "transient_local": DurabilityPolicy.TRANSIENT_LOCAL,
     "volatile": DurabilityPolicy.VOLATILE,
@@ -105,9 +108,7 @@ class SwarmNode(Node):
         """Count one rejected input (never propagated); warn at most once per second."""
         self.counters[f"rejected {topic} {reason}"] += 1
         self.counters["rejected"] += 1
-        self.get_logger().warning(
-            f"rejected input on {topic}: {reason}", throttle_duration_sec=1.0
-        )
+        self.get_logger().warning(f"rejected input on {topic}: {reason}", throttle_duration_sec=1.0)
 
     def publish_diagnostics(self, stamp_ns: int, final: bool = False) -> None:
         counters = dict(self.counters)
@@ -115,8 +116,9 @@ class SwarmNode(Node):
         counters["final"] = int(final)
         self._diag_pub.publish(diagnostics_msg(stamp_ns, self.get_name(), counters))
 
-    def publish_event(self, stamp_ns: int, kind: str, message: str = "", level: str = "ok",
-                      **values) -> None:
+    def publish_event(
+        self, stamp_ns: int, kind: str, message: str = "", level: str = "ok", **values
+    ) -> None:
         self._events_pub.publish(
             event_msg(stamp_ns, self.get_name(), kind, message, level, **values)
         )

@@ -196,7 +196,7 @@ class Odometry:
 
 @dataclass
 class Setpoint:
-    """Image of the single point of ``trajectory_msgs/MultiDOFJointTrajectory`` on ``/uavN/setpoint``.
+    """Image of the one point of the ``MultiDOFJointTrajectory`` on ``/uavN/setpoint``.
 
     Attributes
     ----------

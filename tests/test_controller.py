@@ -1,0 +1,106 @@
+"""LQR design (eq 9-11), sliding-mode laws (eq 6-8, 12-13, 22-25) and tracking."""
+
+import numpy as np
+import pytest
+
+from quad_controller.controller import ControllerConfig, LqrSmcController
+from quad_controller.lqr import LqrWeights, design_axis_lqr
+from quad_controller.smc import SmcGains, sliding_acceleration
+from quad_dynamics.model import QuadrotorDynamics, initial_state
+from swarm_bringup.mission import load_mission
+from swarm_bringup.simulator import simulate
+from swarm_interfaces.airframe import DEFAULT_AIRFRAME
+from swarm_interfaces.state import Setpoint
+
+
+@pytest.mark.parametrize(
+    "weights",
+    [LqrWeights(), LqrWeights(integral=0.5), LqrWeights(position=20.0, velocity=1.0, tilt=10.0)],
+)
+def test_lqr_gain_solves_riccati_and_is_stable(weights):
+    design = design_axis_lqr(weights)
+    assert design.riccati_residual() < 1e-8
+    closed = design.A - design.B @ design.K
+    assert np.all(np.linalg.eigvals(closed).real < 0)
+    np.testing.assert_allclose(
+        np.sort_complex(np.linalg.eigvals(closed)), np.sort_complex(design.poles), atol=1e-9
+    )
+
+
+def test_default_lqr_is_the_stated_critically_damped_design():
+    design = design_axis_lqr()
+    np.testing.assert_allclose(design.K[0] * 9.81, [2.0, 2.8], rtol=1e-9)
+
+
+def test_lqr_gain_is_designed_once_not_per_step(monkeypatch):
+    import quad_controller.controller as ctl
+
+    calls = []
+    original = ctl.design_axis_lqr
+    monkeypatch.setattr(
+        ctl, "design_axis_lqr", lambda *a, **k: calls.append(1) or original(*a, **k)
+    )
+    controller = ctl.LqrSmcController([DEFAULT_AIRFRAME])
+    dyn = QuadrotorDynamics(DEFAULT_AIRFRAME, initial_state(np.array([[0, 0, 1.0]])))
+    for k in range(20):
+        controller.compute(dyn.odometry(k * 0.01), Setpoint.hold(0.0, [[1.0, 0.0, 1.0]]))
+    assert len(calls) == 1
+
+
+@pytest.mark.parametrize("b,d", [(1.0, 0.0), (1 / 0.03, 0.0024 / 0.03), (1 / 1.4, 0.1 / 1.4)])
+def test_smc_converges(b, d):
+    """Simulate q̈ = b u - d q̇ with the derived law; e and s must go to zero (eq 23-25)."""
+    gains = SmcGains(slope=3.0, switching_gain=5.0, boundary_layer=0.2)
+    q, dq, dt = 0.0, 0.0, 1e-3
+    for k in range(8000):
+        t = k * dt
+        ref, dref, ddref = np.sin(t), np.cos(t), -np.sin(t)
+        acc = sliding_acceleration(np.array(ref - q), np.array(dref - dq), np.array(ddref), gains)
+        u = (acc + d * dq) / b
+        ddq = b * u - d * dq
+        dq += ddq * dt
+        q += dq * dt
+    assert abs(np.sin(t) - q) < 2e-3
+    assert abs((np.cos(t) - dq) + gains.slope * (np.sin(t) - q)) < gains.boundary_layer
+
+
+def test_smc_reaching_condition_outside_boundary_layer():
+    gains = SmcGains(slope=2.0, switching_gain=4.0, boundary_layer=0.5)
+    e, de = np.array([3.0, -3.0]), np.array([1.0, -1.0])
+    acc = sliding_acceleration(e, de, np.zeros(2), gains)
+    # With q̈ = acc exactly, ṡ = -k sgn(s): s·ṡ = -k|s| (eq 25 with η = k).
+    s = de + gains.slope * e
+    s_dot = 0.0 - acc + gains.slope * de
+    np.testing.assert_allclose(s * s_dot, -gains.switching_gain * np.abs(s))
+
+
+def test_tilt_reference_respects_limit():
+    controller = LqrSmcController([DEFAULT_AIRFRAME], ControllerConfig(max_tilt_rad=0.3))
+    dyn = QuadrotorDynamics(DEFAULT_AIRFRAME, initial_state(np.array([[0, 0, 5.0]])))
+    controller.compute(dyn.odometry(0.0), Setpoint.hold(0.0, [[50.0, -50.0, 5.0]]))
+    assert np.all(np.abs(controller.attitude_reference[:, :2]) <= 0.3 + 1e-12)
+
+
+@pytest.mark.parametrize("name", ["ellipse", "figure8"])
+def test_tracking_rms_after_transient(name):
+    mission = load_mission(name)
+    result = simulate(mission)
+    err = np.linalg.norm(result.odom_position[:, 0] - result.setpoint_position[:, 0], axis=1)
+    settled = result.time_s >= 10.0
+    rms = np.sqrt(np.mean(err[settled] ** 2))
+    assert rms < 0.05
+    assert result.time_s[-1] - 10.0 >= mission.reference().period - 1e-9  # a full lap is scored
+
+
+def test_ellipse_is_eq27_at_two_metres_per_second_or_more():
+    ref = load_mission("ellipse").reference()
+    assert ref.peak_speed >= 2.0
+    speeds = [np.linalg.norm(ref.sample(t).velocity) for t in np.linspace(0, 60, 601)]
+    assert max(speeds) == pytest.approx(ref.peak_speed, rel=1e-3)
+
+
+def test_hover_altitude_error_below_a_millimetre():
+    result = simulate(load_mission("hover"))
+    settled = result.time_s >= 10.0
+    alt_err = np.abs(result.odom_position[settled, 0, 2] - 2.0)
+    assert alt_err.max() < 1e-3

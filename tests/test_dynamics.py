@@ -1,0 +1,142 @@
+"""Quadrotor model of eq (1)-(2): closed forms, ground contact, mixing, faults."""
+
+import numpy as np
+import pytest
+
+from quad_dynamics.model import (
+    QuadrotorDynamics,
+    initial_state,
+    inputs_from_rotor_forces,
+    mixing_matrix,
+    odometry_from_state,
+    rotor_forces_from_inputs,
+)
+from swarm_interfaces.airframe import DEFAULT_AIRFRAME, Airframe
+from swarm_interfaces.state import (
+    body_rates_to_euler_rates,
+    euler_rates_to_body_rates,
+    euler_to_quaternion,
+    quaternion_to_euler,
+)
+
+AF = DEFAULT_AIRFRAME
+DT = 0.01
+
+
+def hover_inputs(n=1, airframe=AF):
+    return np.tile([airframe.hover_thrust_n, 0.0, 0.0, 0.0], (n, 1))
+
+
+def test_hover_thrust_holds_position_for_10_s():
+    dyn = QuadrotorDynamics(AF, initial_state(np.array([[1.0, -2.0, 5.0]]), yaw=0.3))
+    start = dyn.state.copy()
+    for _ in range(1000):
+        dyn.step(hover_inputs(), DT)
+    assert np.max(np.abs(dyn.state[:, :3] - start[:, :3])) < 1e-9
+    assert np.max(np.abs(dyn.state[:, 6:])) < 1e-9
+
+
+def test_free_fall_matches_closed_form():
+    airframe = AF.with_overrides(drag_x_n_s_m=0.0, drag_y_n_s_m=0.0, drag_z_n_s_m=0.0)
+    dyn = QuadrotorDynamics(airframe, initial_state(np.array([[0.0, 0.0, 100.0]])))
+    for k in range(1, 301):
+        dyn.step(np.zeros((1, 4)), DT)
+        t = k * DT
+        assert dyn.state[0, 2] == pytest.approx(100.0 - 0.5 * AF.gravity_m_s2 * t * t, abs=1e-9)
+        assert dyn.state[0, 8] == pytest.approx(-AF.gravity_m_s2 * t, abs=1e-9)
+
+
+def test_ground_contact_holds_a_uav_that_does_not_lift_off():
+    dyn = QuadrotorDynamics(AF, initial_state(np.array([[2.0, 3.0, 0.0]])))
+    weak = np.array([[0.5 * AF.hover_thrust_n, 0.1, -0.1, 0.02]])
+    for _ in range(200):
+        dyn.step(weak, DT)
+        assert dyn.state[0, 2] == 0.0
+    np.testing.assert_array_equal(dyn.state[0, :2], [2.0, 3.0])
+    np.testing.assert_array_equal(dyn.state[0, 6:9], 0.0)
+
+
+def test_ground_stops_a_falling_uav_at_z_zero_and_lift_off_works():
+    dyn = QuadrotorDynamics(AF, initial_state(np.array([[0.0, 0.0, 1.0]])))
+    for _ in range(100):
+        dyn.step(np.zeros((1, 4)), DT)
+    assert dyn.state[0, 2] == 0.0 and dyn.state[0, 8] == 0.0
+    for _ in range(100):
+        dyn.step(np.array([[1.2 * AF.hover_thrust_n, 0, 0, 0]]), DT)
+    assert dyn.state[0, 2] > 0.5
+
+
+def test_mixing_matrix_round_trips():
+    rng = np.random.default_rng(1)
+    forces = rng.uniform(0, AF.rotor_thrust_max_n, size=(50, 4))
+    L, K = AF.arm_length_m, AF.yaw_moment_per_thrust_m
+    inputs = inputs_from_rotor_forces(forces, L, K)
+    np.testing.assert_allclose(inputs, forces @ mixing_matrix(AF).T, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rotor_forces_from_inputs(inputs, L, K), forces, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.inv(mixing_matrix(AF)) @ inputs[0], forces[0], atol=1e-12)
+
+
+def test_dead_rotor_produces_no_thrust_and_partial_loss_scales():
+    dyn = QuadrotorDynamics(AF, count=1)
+    cmd = hover_inputs()
+    healthy = rotor_forces_from_inputs(
+        dyn.produced_inputs(cmd), AF.arm_length_m, AF.yaw_moment_per_thrust_m
+    )
+    dyn.rotor_effectiveness_loss[0] = [1.0, 0.0, 0.3, 0.0]
+    produced = dyn.produced_inputs(cmd)
+    forces = rotor_forces_from_inputs(produced, AF.arm_length_m, AF.yaw_moment_per_thrust_m)
+    assert forces[0, 0] == pytest.approx(0.0, abs=1e-12)
+    assert forces[0, 2] == pytest.approx(0.7 * healthy[0, 2], rel=1e-12)
+    assert produced[0, 0] == pytest.approx(AF.hover_thrust_n * (1 - 0.25 - 0.25 * 0.3), rel=1e-12)
+
+
+def test_rotor_thrust_is_clipped_to_limits_before_faults():
+    dyn = QuadrotorDynamics(AF, count=1)
+    produced = dyn.produced_inputs(np.array([[100.0, 0.0, 0.0, 0.0]]))
+    assert produced[0, 0] == pytest.approx(4 * AF.rotor_thrust_max_n)
+    produced = dyn.produced_inputs(np.array([[-10.0, 0.0, 0.0, 0.0]]))
+    assert produced[0, 0] == 0.0
+
+
+def test_disturbance_force_accelerates_as_f_over_m():
+    airframe = AF.with_overrides(drag_x_n_s_m=0.0)
+    dyn = QuadrotorDynamics(airframe, initial_state(np.array([[0.0, 0.0, 10.0]])))
+    dyn.disturbance_force[0] = [2.8, 0.0, 0.0]
+    for _ in range(100):
+        dyn.step(hover_inputs(), DT)
+    assert dyn.state[0, 0] == pytest.approx(0.5 * 2.8 / AF.mass_kg * 1.0**2, rel=1e-9)
+
+
+def test_vectorised_equals_one_vehicle_at_a_time():
+    rng = np.random.default_rng(7)
+    airframes = [AF, AF.with_overrides(mass_kg=1.1), AF.with_overrides(inertia_xx_kg_m2=0.02)]
+    starts = initial_state(rng.uniform(1, 5, size=(3, 3)), yaw=rng.uniform(-1, 1, 3))
+    batch = QuadrotorDynamics(airframes, starts)
+    singles = [QuadrotorDynamics([a], starts[i : i + 1]) for i, a in enumerate(airframes)]
+    for _ in range(50):
+        cmd = np.column_stack([rng.uniform(10, 16, 3), rng.uniform(-0.1, 0.1, (3, 3))])
+        batch.step(cmd, DT)
+        for i, single in enumerate(singles):
+            single.step(cmd[i : i + 1], DT)
+    for i, single in enumerate(singles):
+        np.testing.assert_allclose(batch.state[i], single.state[0], rtol=0, atol=1e-12)
+
+
+def test_odometry_conversions_round_trip():
+    rng = np.random.default_rng(3)
+    euler = rng.uniform([-1, -1.2, -3], [1, 1.2, 3], size=(100, 3))
+    np.testing.assert_allclose(quaternion_to_euler(euler_to_quaternion(euler)), euler, atol=1e-12)
+    rates = rng.normal(size=(100, 3))
+    body = euler_rates_to_body_rates(euler, rates)
+    np.testing.assert_allclose(body_rates_to_euler_rates(euler, body), rates, atol=1e-10)
+    state = np.zeros((100, 12))
+    state[:, 3:6], state[:, 6:9] = euler, rng.normal(size=(100, 3))
+    odom = odometry_from_state(state, 0.0)
+    np.testing.assert_allclose(odom.world_velocity(), state[:, 6:9], atol=1e-12)
+
+
+def test_airframe_validation_names_the_field():
+    problems = dict(Airframe(mass_kg=-1.0).validate())
+    assert "mass_kg" in problems
+    assert dict(Airframe(rotor_thrust_max_n=3.0).validate()).keys() == {"rotor_thrust_max_n"}
+    assert Airframe().validate() == []

@@ -1,0 +1,155 @@
+"""The ROS 2 stack end to end: lockstep equals in-process, bags, isolation, Ctrl-C, realtime.
+
+Every run gets its own DDS domain with localhost-only discovery (the orchestrator allocates it),
+starts its own processes and stops every one of them; waits are on conditions with deadlines.
+"""
+
+import json
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+import yaml
+from mcap.reader import make_reader
+
+from helpers import SWARM, max_position_difference, pid_alive, swarm, wait_for
+from swarm_analysis.bagdata import load_run
+from swarm_interfaces.bag import BagReader
+
+
+def mcap_counts(bag_dir):
+    (path,) = bag_dir.glob("*.mcap")
+    counts = {}
+    with open(path, "rb") as f:
+        for _schema, channel, _message in make_reader(f).iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    return counts
+
+
+@pytest.fixture(scope="module")
+def ellipse_runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ellipse")
+    swarm("run", "ellipse", "--out", str(root / "ros"), "--no-progress")
+    swarm("sim", "ellipse", "--out", str(root / "sim"), "--no-progress")
+    return root / "ros", root / "sim"
+
+
+def test_lockstep_ros_run_reproduces_in_process_run(ellipse_runs):
+    ros, sim = ellipse_runs
+    assert max_position_difference(ros / "bag", sim / "bag") < 1e-9
+    ros_data = load_run(ros / "bag")
+    assert len(ros_data.uavs["uav0"].odom_ns) == 7001  # 70 s at 100 Hz, steps 0..7000
+    summary = json.loads((ros / "summary.json").read_text())
+    assert summary["metrics"]["uavs"]["uav0"]["tracking_rms_m"] < 0.05
+    assert summary["failure"] is None and all(c == 0 for c in summary["exit_codes"].values())
+
+
+def test_bag_counts_match_metadata_and_mcap(ellipse_runs):
+    for run in ellipse_runs:
+        bag = run / "bag"
+        meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        declared = {
+            t["topic_metadata"]["name"]: t["message_count"]
+            for t in meta["topics_with_message_count"]
+        }
+        counted = mcap_counts(bag)
+        assert {k: v for k, v in declared.items() if v} == counted
+        assert meta["message_count"] == sum(counted.values())
+        for topic in ("/clock", "/uav0/odom", "/uav0/setpoint", "/uav0/cmd"):
+            assert counted[topic] == 7001
+
+
+def test_bag_decodes_with_independent_readers(ellipse_runs):
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.highlevel import AnyReader
+
+    ros, _ = ellipse_runs
+    bag = ros / "bag"
+    (path,) = bag.glob("*.mcap")
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        first = None
+        for _s, _c, _m, msg in reader.iter_decoded_messages(topics=["/uav0/odom"]):
+            first = first or msg
+    assert first.pose.pose.position.x == pytest.approx(17.0)
+    assert first.child_frame_id == "uav0/base_link"
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic == "/uav0/cmd"]
+        thrust = [
+            reader.deserialize(raw, c.msgtype).wrench.force.z
+            for c, _t, raw in reader.messages(connections=conns)
+        ]
+    assert len(thrust) == 7001
+    assert np.mean(thrust[-1000:]) == pytest.approx(1.4 * 9.81, rel=0.05)
+
+
+def test_two_runs_at_once_equal_each_alone(tmp_path):
+    args = ["figure8", "--duration", "6", "--no-progress"]
+    procs = [
+        subprocess.Popen(
+            [*SWARM, "run", *args, "--out", str(tmp_path / f"run{i}")],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for i in range(2)
+    ]
+    for p in procs:
+        out, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err
+    swarm("sim", *args, "--out", str(tmp_path / "alone"))
+    domains = {
+        json.loads((tmp_path / f"run{i}" / "summary.json").read_text())["domain_id"]
+        for i in range(2)
+    }
+    assert len(domains) == 2
+    for i in range(2):
+        assert (
+            max_position_difference(tmp_path / f"run{i}" / "bag", tmp_path / "alone" / "bag") < 1e-9
+        )
+
+
+def test_sigint_stops_every_process_and_finalises_the_bag(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [*SWARM, "run", "ellipse", "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    # Progress lines on a non-terminal stderr arrive every 10 % of simulated time.
+    wait_for(lambda: "7.00/70.00 s sim" in proc.stderr.readline(), 240, "10 % progress")
+    pids = json.loads((out / "processes.json").read_text())
+    assert len(pids) == 5
+    proc.send_signal(signal.SIGINT)
+    interrupted_at = time.monotonic()
+    wait_for(lambda: not any(pid_alive(p) for p in pids.values()), 5.0, "children to exit")
+    assert time.monotonic() - interrupted_at < 5.0
+    proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    reader = BagReader(out / "bag")
+    assert not reader.truncated
+    counts = reader.message_counts()
+    assert counts["/uav0/odom"] >= 700
+    assert (out / "bag" / "metadata.yaml").exists()
+    assert json.loads((out / "summary.json").read_text())["interrupted"] is True
+
+
+def test_single_process_equals_in_process(tmp_path):
+    swarm("run", "hover", "--duration", "5", "--single-process", "--out", str(tmp_path / "one"))
+    swarm("sim", "hover", "--duration", "5", "--out", str(tmp_path / "sim"))
+    assert max_position_difference(tmp_path / "one" / "bag", tmp_path / "sim" / "bag") < 1e-9
+    summary = json.loads((tmp_path / "one" / "summary.json").read_text())
+    assert summary["processes"] == 1
+
+
+def test_realtime_hover_takes_off_and_holds(tmp_path):
+    swarm("run", "hover", "--duration", "8", "--realtime", "--out", str(tmp_path / "rt"))
+    track = load_run(tmp_path / "rt" / "bag").uavs["uav0"]
+    span = (track.odom_ns[-1] - track.odom_ns[0]) / 1e9
+    assert span == pytest.approx(8.0, abs=0.5)
+    # 100 Hz on wall-clock timers: at least 90 % of the nominal sample count.
+    assert len(track.odom_ns) >= 0.9 * 100 * span
+    assert abs(track.position[-1, 2] - 2.0) < 0.05
