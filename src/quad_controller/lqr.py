@@ -22,7 +22,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import control
 import numpy as np
 
 from swarm_interfaces.airframe import GRAVITY_M_S2
@@ -75,6 +74,8 @@ class LqrDesign:
 
 def design_axis_lqr(weights: LqrWeights = LqrWeights(), gravity: float = GRAVITY_M_S2) -> LqrDesign:
     """Design the per-axis position LQR of eq (9)-(11) with ``control.lqr``."""
+    import control  # heavy (scipy.signal, matplotlib): only the processes that design pay for it
+
     if weights.integral > 0.0:
         A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
         B = np.array([[0.0], [gravity], [0.0]])

@@ -22,7 +22,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from swarm_interfaces.state import Setpoint
 
@@ -257,6 +256,8 @@ class TimedPath(Reference):
         if not np.all(np.diff(t) > 0):
             raise ValueError("times must be strictly increasing")
         self.times, self.points, self.yaw = t, pts, yaw
+        from scipy.interpolate import CubicSpline
+
         self._spline = CubicSpline(t, pts, axis=0, bc_type=boundary)
         self._d1 = self._spline.derivative(1)
         self._d2 = self._spline.derivative(2)
