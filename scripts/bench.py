@@ -109,19 +109,38 @@ def main() -> int:
     def add(name, values, unit, fmt="{:.2f}"):
         med, lo, hi = median_spread(values)
         rows.append((name, fmt.format(med), f"{fmt.format(lo)}..{fmt.format(hi)}", unit))
-        print(f"{name:58s} {fmt.format(med):>10s} {unit}  ({fmt.format(lo)}..{fmt.format(hi)})",
-              flush=True)
+        print(
+            f"{name:58s} {fmt.format(med):>10s} {unit}  ({fmt.format(lo)}..{fmt.format(hi)})",
+            flush=True,
+        )
 
-    add("in-process simulator, ellipse (1 UAV)", bench_in_process(20.0, args.repeats),
-        "sim s / wall s")
-    add("ROS 2 lockstep, ellipse, one process per node (5 processes)",
-        bench_ros(args.duration, args.repeats, single_process=False), "sim s / wall s")
-    add("ROS 2 lockstep, ellipse, --single-process",
-        bench_ros(args.duration, args.repeats, single_process=True), "sim s / wall s")
-    add("controller step (LQR + SMC, 1 UAV)", bench_controller_us(5000, args.repeats), "µs",
-        "{:.1f}")
-    add("dynamics step (10 RK4 sub-steps, 1 UAV)", bench_dynamics_us(2000, args.repeats), "µs",
-        "{:.1f}")
+    add(
+        "in-process simulator, ellipse (1 UAV)",
+        bench_in_process(20.0, args.repeats),
+        "sim s / wall s",
+    )
+    add(
+        "ROS 2 lockstep, ellipse, one process per node (5 processes)",
+        bench_ros(args.duration, args.repeats, single_process=False),
+        "sim s / wall s",
+    )
+    add(
+        "ROS 2 lockstep, ellipse, --single-process",
+        bench_ros(args.duration, args.repeats, single_process=True),
+        "sim s / wall s",
+    )
+    add(
+        "controller step (LQR + SMC, 1 UAV)",
+        bench_controller_us(5000, args.repeats),
+        "µs",
+        "{:.1f}",
+    )
+    add(
+        "dynamics step (10 RK4 sub-steps, 1 UAV)",
+        bench_dynamics_us(2000, args.repeats),
+        "µs",
+        "{:.1f}",
+    )
 
     lines = [
         "# Performance",

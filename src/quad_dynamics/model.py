@@ -45,6 +45,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from quad_dynamics import kernels
 from swarm_interfaces.airframe import DEFAULT_AIRFRAME, Airframe, AirframeArrays
 from swarm_interfaces.state import (
     Odometry,
@@ -103,6 +104,7 @@ class QuadrotorDynamics:
     initial_state : ``(N, 12)`` initial state (see module docstring); zeros when omitted.
     physics_rate_hz : sub-step rate of the integrator [Hz].
     count : number of vehicles when a single airframe is given.
+    backend : ``"numba"`` or ``"numpy"`` integrator (default: :data:`kernels.BACKEND`).
     """
 
     def __init__(
@@ -111,6 +113,7 @@ class QuadrotorDynamics:
         initial_state: np.ndarray | None = None,
         physics_rate_hz: float = 1000.0,
         count: int | None = None,
+        backend: str | None = None,
     ):
         if isinstance(airframes, Airframe):
             airframes = [airframes] * (count or 1)
@@ -119,6 +122,7 @@ class QuadrotorDynamics:
         if physics_rate_hz <= 0:
             raise ValueError(f"physics_rate_hz must be > 0 (got {physics_rate_hz})")
         self.physics_rate_hz = float(physics_rate_hz)
+        self.backend = backend or kernels.BACKEND
         self.state = np.zeros((n, STATE_SIZE))
         if initial_state is not None:
             initial_state = np.asarray(initial_state, dtype=float)
@@ -157,42 +161,21 @@ class QuadrotorDynamics:
         forces = forces * (1.0 - self.rotor_effectiveness_loss)
         return inputs_from_rotor_forces(forces, p.arm_length_m, p.yaw_moment_per_thrust_m)
 
+    def kernel_parameters(self) -> dict[str, np.ndarray]:
+        """Parameter arrays the integrator kernels take (see :mod:`quad_dynamics.kernels`)."""
+        return {
+            "inv_mass": self._inv_mass,
+            "gravity": self.params.gravity_m_s2,
+            "force": np.ascontiguousarray(self.disturbance_force, dtype=float),
+            "torque": np.ascontiguousarray(self.disturbance_torque, dtype=float),
+            "drag_linear": self._drag_linear,
+            "drag_angular": self._drag_angular,
+            "inv_inertia": self._inv_inertia,
+        }
+
     def derivative(self, state: np.ndarray, inputs: np.ndarray) -> np.ndarray:
         """Right-hand side of eq (1) for produced inputs ``(N, 4)``."""
-        phi, theta, psi = state[:, 3], state[:, 4], state[:, 5]
-        cphi, sphi = np.cos(phi), np.sin(phi)
-        cth, sth = np.cos(theta), np.sin(theta)
-        cpsi, spsi = np.cos(psi), np.sin(psi)
-        thrust_acc = inputs[:, 0] * self._inv_mass
-        inv_m = self._inv_mass[:, None]
-        out = np.empty_like(state)
-        out[:, POS] = state[:, VEL]
-        out[:, EUL] = state[:, RATE]
-        acc = out[:, VEL]
-        acc[:, 0] = (spsi * sphi + cpsi * sth * cphi) * thrust_acc
-        acc[:, 1] = (spsi * sth * cphi - cpsi * sphi) * thrust_acc
-        acc[:, 2] = cth * cphi * thrust_acc - self.params.gravity_m_s2
-        acc += (self.disturbance_force - self._drag_linear * state[:, VEL]) * inv_m
-        out[:, RATE] = (
-            inputs[:, 1:4] + self.disturbance_torque - self._drag_angular * state[:, RATE]
-        ) * self._inv_inertia
-        return out
-
-    def _ground_contact(self, state: np.ndarray, before: np.ndarray, inputs: np.ndarray) -> None:
-        below = state[:, 2] <= 0.0
-        if not np.any(below):
-            return
-        lift = (
-            np.cos(state[:, 3]) * np.cos(state[:, 4]) * inputs[:, 0] + self.disturbance_force[:, 2]
-        ) * self._inv_mass - self.params.gravity_m_s2
-        resting = below & (lift <= 0.0)
-        state[below, 2] = 0.0
-        state[below, 8] = np.maximum(state[below, 8], 0.0)
-        if np.any(resting):
-            state[resting, 0:2] = before[resting, 0:2]
-            state[resting, 5] = before[resting, 5]
-            state[resting, 3:5] = 0.0
-            state[resting, 6:12] = 0.0
+        return kernels.derivative_numpy(state, inputs, self.kernel_parameters())
 
     def step(self, commanded_inputs: np.ndarray, dt: float) -> np.ndarray:
         """Advance every vehicle by ``dt`` [s] with ``U`` held constant; returns the new state.
@@ -205,17 +188,14 @@ class QuadrotorDynamics:
         inputs = self.produced_inputs(commanded_inputs)
         self.applied_inputs = inputs
         substeps = max(1, int(round(dt * self.physics_rate_hz)))
-        h = dt / substeps
-        x = self.state
-        f = self.derivative
-        for _ in range(substeps):
-            k1 = f(x, inputs)
-            k2 = f(x + (0.5 * h) * k1, inputs)
-            k3 = f(x + (0.5 * h) * k2, inputs)
-            k4 = f(x + h * k3, inputs)
-            x_next = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            self._ground_contact(x_next, x, inputs)
-            x = x_next
+        x = kernels.integrate(
+            np.ascontiguousarray(self.state),
+            inputs,
+            self.kernel_parameters(),
+            substeps,
+            dt / substeps,
+            self.backend,
+        )
         self.state = x
         return x
 

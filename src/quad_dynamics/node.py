@@ -95,5 +95,10 @@ class DynamicsNode(SwarmNode):
             self.create_timer(self.dt, self._realtime_step)
 
     def _realtime_step(self) -> None:
-        self.model.step(self.latest_cmd, self.dt)
-        self.publish_odometry(self.now_ns())
+        # Keep physics time equal to wall time: a late tick integrates the periods it missed.
+        now = self.now_ns()
+        periods = max(1, round((now - self.published_ns) / self.period_ns))
+        if periods > 1:
+            self.counters["realtime missed periods"] += periods - 1
+        self.model.step(self.latest_cmd, self.dt * periods)
+        self.publish_odometry(now)

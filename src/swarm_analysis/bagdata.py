@@ -44,6 +44,8 @@ class RunData:
     metadata: dict | None = None
     truncated: bool = False
     warning: str | None = None
+    non_finite_odometry: int = 0
+    """Odometry samples on the wire with NaN/inf values (left out of ``uavs``)."""
 
     @property
     def uav_names(self) -> list[str]:
@@ -102,7 +104,18 @@ def load_run(bag_dir: Path | str) -> RunData:
         elif bm.topic == topics.DIAGNOSTICS:
             diagnostics.extend(event_fields(msg))
     uavs = {}
+    dropped = 0
     for uav, rec in raw.items():
+        # A sample the stack would reject (non-finite) is on the wire and in the bag, but not
+        # in the vehicle's history.
+        keep = [
+            i
+            for i, (p, q) in enumerate(zip(rec["pos"], rec["quat"], strict=True))
+            if np.all(np.isfinite(p)) and np.all(np.isfinite(q))
+        ]
+        dropped += len(rec["pos"]) - len(keep)
+        for key in ("odom_ns", "pos", "quat"):
+            rec[key] = [rec[key][i] for i in keep]
         odom_ns, pos, quat = _sorted(rec["odom_ns"], rec["pos"], rec["quat"])
         sp_ns, sp_pos = _sorted(rec["sp_ns"], rec["sp_pos"])
         cmd_ns, cmd, cmd_log = _sorted(rec["cmd_ns"], rec["cmd"], rec["cmd_log"])
@@ -126,4 +139,5 @@ def load_run(bag_dir: Path | str) -> RunData:
         metadata=reader.metadata,
         truncated=reader.truncated,
         warning=reader.warning,
+        non_finite_odometry=dropped,
     )

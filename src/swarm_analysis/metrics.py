@@ -42,21 +42,24 @@ def rejected_inputs(data: RunData) -> dict[str, int]:
     return {node: int(values.get("rejected", "0")) for node, values in sorted(last.items())}
 
 
-def mission_metrics(data: RunData, tolerances: dict) -> dict:
+def _check(name: str, value: float, limit: float) -> dict:
+    return {"name": name, "value": value, "limit": limit, "passed": bool(value < limit)}
+
+
+def mission_metrics(data: RunData, tolerances: dict, hover: bool = False) -> dict:
+    """Metrics and pass/fail checks; ``hover`` adds the altitude-hold check of a hover mission."""
     transient = float(tolerances.get("transient_s", 10.0))
     per_uav = {uav: uav_metrics(data.uavs[uav], transient) for uav in data.uav_names}
     checks = []
     rms_tol = tolerances.get("tracking_rms_m")
+    alt_tol = tolerances.get("hover_altitude_error_m")
     for uav, m in per_uav.items():
         if rms_tol is not None and m.get("tracking_rms_m") is not None:
-            checks.append(
-                {
-                    "name": f"{uav} tracking RMS after {transient:g} s",
-                    "value": m["tracking_rms_m"],
-                    "limit": rms_tol,
-                    "passed": m["tracking_rms_m"] < rms_tol,
-                }
-            )
+            name = f"{uav} tracking RMS after {transient:g} s [m]"
+            checks.append(_check(name, m["tracking_rms_m"], rms_tol))
+        if hover and alt_tol is not None and m.get("altitude_error_max_m") is not None:
+            name = f"{uav} hover altitude error after {transient:g} s [m]"
+            checks.append(_check(name, m["altitude_error_max_m"], alt_tol))
     stamps = [t.odom_ns for t in data.uavs.values() if len(t.odom_ns)]
     duration = float(max(s[-1] for s in stamps) - min(s[0] for s in stamps)) / 1e9 if stamps else 0
     return {

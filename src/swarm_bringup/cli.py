@@ -44,7 +44,9 @@ def _write_summary(out: Path, mission: Mission, info: dict) -> dict:
     summary = {
         "mission": mission.name,
         **info,
-        "metrics": mission_metrics(data, mission.data["tolerances"]),
+        "metrics": mission_metrics(
+            data, mission.data["tolerances"], hover=mission.data["reference"]["type"] == "hover"
+        ),
     }
     if data.warning:
         summary["warning"] = data.warning

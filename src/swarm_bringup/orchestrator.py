@@ -234,9 +234,13 @@ class Orchestrator:
             else:
                 self.children = [self._spawn([r], env) for r in roles]
             outcome.processes = len(self.children)
-            (self.out_dir / "processes.json").write_text(
-                json.dumps({c.label: c.popen.pid for c in self.children}, indent=2) + "\n"
-            )
+            run_info = {
+                "domain_id": lease.domain_id,
+                "processes": {c.label: c.popen.pid for c in self.children},
+            }
+            tmp = self.out_dir / "processes.json.tmp"
+            tmp.write_text(json.dumps(run_info, indent=2) + "\n")
+            tmp.rename(self.out_dir / "processes.json")
             self._supervise(monitor, executor, expected, outcome)
         finally:
             self.stop_all()

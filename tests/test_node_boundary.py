@@ -1,0 +1,187 @@
+"""Nodes reject and count malformed input at their boundary; nothing reaches the core.
+
+The first tests call the subscription callbacks of real nodes directly (no discovery involved);
+the last one injects garbage from a second publisher into a running lockstep mission and checks
+that the outcome is unchanged and the rejections are in the bag.
+"""
+
+import json
+import math
+import subprocess
+
+import numpy as np
+import pytest
+import rclpy
+from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry as OdometryMsg
+from rclpy.duration import Duration
+from rclpy.executors import SingleThreadedExecutor
+from rosgraph_msgs.msg import Clock
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+from helpers import SWARM, max_position_difference, swarm, wait_for
+from quad_controller.controller import ControllerConfig
+from quad_controller.node import ControllerNode
+from quad_dynamics.model import initial_state
+from quad_dynamics.node import DynamicsNode
+from swarm_analysis.bagdata import load_run
+from swarm_analysis.metrics import rejected_inputs
+from swarm_bringup.domains import allocate_domain
+from swarm_interfaces import topics
+from swarm_interfaces.airframe import DEFAULT_AIRFRAME
+from swarm_interfaces.conversions import odometry_to_msg, setpoint_to_msg, time_msg, time_ns
+from swarm_interfaces.ros import qos
+from swarm_interfaces.state import Setpoint
+
+PERIOD = 10_000_000
+
+
+@pytest.fixture
+def ros_context():
+    with allocate_domain() as lease:
+        context = rclpy.Context()
+        rclpy.init(context=context, domain_id=lease.domain_id)
+        yield context
+        rclpy.try_shutdown(context=context)
+
+
+def _odom_msg(stamp_ns, position=(0.0, 0.0, 1.0)):
+    from quad_dynamics.model import odometry_from_state
+
+    state = initial_state(np.array([position]))
+    return odometry_to_msg(odometry_from_state(state, stamp_ns / 1e9), 0, "uav0", stamp_ns)
+
+
+def test_controller_rejects_garbage_and_still_answers_good_input(ros_context, monkeypatch):
+    monkeypatch.setattr(rclpy.node.Node, "__init__", _with_context(ros_context))
+    node = ControllerNode("uav0", DEFAULT_AIRFRAME, ControllerConfig(), PERIOD)
+    sent = []
+    node.cmd_pub.publish = sent.append
+    bad = _odom_msg(0)
+    bad.pose.pose.position.x = math.nan
+    node.on_odom(bad)
+    inf = _odom_msg(0)
+    inf.twist.twist.linear.z = math.inf
+    node.on_odom(inf)
+    empty = MultiDOFJointTrajectory()
+    node.on_setpoint(empty)
+    two = setpoint_to_msg(Setpoint.hold(0.0, [[0, 0, 1.0]]), 0, "uav0", 0)
+    two.points = [two.points[0], two.points[0]]
+    node.on_setpoint(two)
+    off_grid = _odom_msg(PERIOD // 2)
+    node.on_odom(off_grid)
+    assert sent == []
+    node.on_odom(_odom_msg(0))
+    node.on_setpoint(setpoint_to_msg(Setpoint.hold(0.0, [[0, 0, 1.0]]), 0, "uav0", 0))
+    assert len(sent) == 1 and all(
+        math.isfinite(v) for v in (sent[0].wrench.force.z, sent[0].wrench.torque.x)
+    )
+    stale = _odom_msg(0)
+    node.on_odom(stale)
+    assert node.counters["rejected"] == 6
+    assert node.counters[f"rejected {topics.odom('uav0')} non-finite"] == 2
+    assert (
+        node.counters[
+            f"rejected {topics.setpoint('uav0')} setpoint must carry exactly 1 point (got 0)"
+        ]
+        == 1
+    )
+    assert node.counters[f"rejected {topics.odom('uav0')} stale stamp"] == 1
+    node.destroy_node()
+
+
+def test_dynamics_rejects_non_finite_and_off_step_commands(ros_context, monkeypatch):
+    monkeypatch.setattr(rclpy.node.Node, "__init__", _with_context(ros_context))
+    node = DynamicsNode(
+        "uav0", DEFAULT_AIRFRAME, initial_state(np.array([[0, 0, 0.0]]))[0], 1000.0, PERIOD
+    )
+    published = []
+    node.odom_pub.publish = published.append
+    node.publish_odometry(0)
+    state_before = node.model.state.copy()
+    for value, stamp in ((math.nan, 0), (1.0, PERIOD), (1.0, -PERIOD)):
+        msg = WrenchStamped()
+        msg.header.stamp = time_msg(stamp) if stamp >= 0 else time_msg(0)
+        msg.wrench.force.z = value
+        if stamp < 0:
+            node.published_ns = PERIOD
+        node.on_cmd(msg)
+        node.published_ns = 0
+    np.testing.assert_array_equal(node.model.state, state_before)
+    assert node.counters["rejected"] == 3
+    node.destroy_node()
+
+
+def _with_context(context):
+    original = rclpy.node.Node.__init__
+
+    def init(self, name, *args, **kwargs):
+        kwargs.setdefault("context", context)
+        original(self, name, *args, **kwargs)
+
+    return init
+
+
+def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path):
+    out = tmp_path / "ros"
+    proc = subprocess.Popen(
+        [*SWARM, "run", "hover", "--duration", "20", "--out", str(out), "--no-progress"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    info = wait_for(
+        lambda: (
+            (out / "processes.json").exists() and json.loads((out / "processes.json").read_text())
+        ),
+        60,
+        "processes.json",
+    )
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=info["domain_id"])
+    try:
+        node = rclpy.create_node("fuzzer", context=context)
+        step = qos(topics.STEP_QOS)
+        odom_pub = node.create_publisher(OdometryMsg, topics.odom("uav0"), step)
+        sp_pub = node.create_publisher(MultiDOFJointTrajectory, topics.setpoint("uav0"), step)
+        cmd_pub = node.create_publisher(WrenchStamped, topics.cmd("uav0"), step)
+        wait_for(
+            lambda: (
+                odom_pub.get_subscription_count() >= 2
+                and sp_pub.get_subscription_count() >= 2
+                and cmd_pub.get_subscription_count() >= 2
+            ),
+            60,
+            "fuzzer matched",
+        )
+        # Inject mid-run: once the mission clock has passed 1 s of its 20 s.
+        sim_ns = [0]
+        node.create_subscription(
+            Clock, topics.CLOCK, lambda m: sim_ns.__setitem__(0, time_ns(m.clock)), step
+        )
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        wait_for(lambda: executor.spin_once(timeout_sec=0.01) or sim_ns[0] > 1e9, 120, "t > 1 s")
+        assert sim_ns[0] < 15e9
+        bad = _odom_msg(0)
+        bad.pose.pose.position.z = math.nan
+        odom_pub.publish(bad)
+        sp_pub.publish(MultiDOFJointTrajectory())
+        nan_cmd = WrenchStamped()
+        nan_cmd.header.stamp = time_msg(0)
+        nan_cmd.wrench.torque.x = math.nan
+        cmd_pub.publish(nan_cmd)
+        for pub in (odom_pub, sp_pub, cmd_pub):  # delivered to every reader before we leave
+            assert pub.wait_for_all_acked(Duration(seconds=30))
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    swarm("sim", "hover", "--duration", "20", "--out", str(tmp_path / "sim"))
+    assert max_position_difference(out / "bag", tmp_path / "sim" / "bag") < 1e-9
+    rejected = rejected_inputs(load_run(out / "bag"))
+    assert rejected["uav0_controller"] >= 2  # NaN odometry, empty setpoint
+    assert rejected["uav0_dynamics"] >= 1  # NaN command
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["metrics"]["rejected_inputs"] == rejected
