@@ -69,7 +69,7 @@ def validate_graph(graph: np.ndarray, names: list[str] | None = None) -> None:
         state[m] = 1
         for parent in np.flatnonzero(g[:, m]):
             if state[parent] == 1:
-                loop = path[path.index(parent):] + [parent]
+                loop = path[path.index(parent) :] + [parent]
                 raise GraphError("cycle: " + " -> ".join(_name(names, i) for i in loop))
             if state[parent] == 0:
                 visit(parent, path + [parent])
@@ -208,8 +208,12 @@ class Formation:
 
 
 def formation_from_specs(
-    count: int, leader: int, followers: dict[int, FollowerSpec], version: int = 0,
-    names: list[str] | None = None, min_separation: float = 0.5,
+    count: int,
+    leader: int,
+    followers: dict[int, FollowerSpec],
+    version: int = 0,
+    names: list[str] | None = None,
+    min_separation: float = 0.5,
 ) -> Formation:
     """Build (r, H) from per-follower specs: the graph from the parents, the slots by placing
     each follower after its parents (l-ψ: parent slot + offset; l-l: circle intersection)."""

@@ -13,6 +13,7 @@ from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry as OdometryMsg
 from rosgraph_msgs.msg import Clock
 
+from quad_dynamics.disturbance import DisturbanceSchedule
 from quad_dynamics.model import QuadrotorDynamics
 from swarm_interfaces import topics
 from swarm_interfaces.airframe import Airframe
@@ -29,9 +30,13 @@ class DynamicsNode(SwarmNode):
         physics_rate_hz: float,
         control_period_ns: int,
         *,
+        disturbances: DisturbanceSchedule | None = None,
+        index: int = 0,
         lockstep: bool = True,
     ):
         super().__init__(f"{uav}_dynamics", lockstep=lockstep)
+        self.disturbances = disturbances or DisturbanceSchedule()
+        self.index = index
         self.uav = uav
         self.model = QuadrotorDynamics([airframe], initial_state.reshape(1, -1), physics_rate_hz)
         self.period_ns = int(control_period_ns)
@@ -79,9 +84,15 @@ class DynamicsNode(SwarmNode):
                 cmd = self.pending_cmd.pop(self.published_ns, None)
                 if cmd is None:
                     return  # wait for the command of the previous step
+                self._apply_disturbance(self.published_ns / 1e9)
                 self.model.step(cmd, self.dt)
             self.next_tick_ns.pop(0)
             self.publish_odometry(tick)
+
+    def _apply_disturbance(self, t: float) -> None:
+        force, torque = self.disturbances.at(t, [self.index])
+        self.model.disturbance_force[:] = force
+        self.model.disturbance_torque[:] = torque
 
     def publish_odometry(self, stamp_ns: int) -> None:
         odom = self.model.odometry(stamp_ns / 1e9)
@@ -100,5 +111,6 @@ class DynamicsNode(SwarmNode):
         periods = max(1, round((now - self.published_ns) / self.period_ns))
         if periods > 1:
             self.counters["realtime missed periods"] += periods - 1
+        self._apply_disturbance((self.published_ns - (self.start_wall_ns or 0)) / 1e9)
         self.model.step(self.latest_cmd, self.dt * periods)
         self.publish_odometry(now)

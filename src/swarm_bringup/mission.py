@@ -17,6 +17,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from formation_controller.formation import FormationGains
+from formation_controller.graph import FollowerSpec, Formation, GraphError, formation_from_specs
+from formation_controller.schedule import FormationSchedule
 from quad_controller.controller import ControllerConfig
 from quad_controller.lqr import LqrWeights
 from quad_controller.references import (
@@ -29,8 +32,10 @@ from quad_controller.references import (
     Waypoints,
 )
 from quad_controller.smc import SmcGains
+from quad_dynamics.disturbance import DisturbanceSchedule, Gust
 from swarm_bringup.schema import (
     List,
+    Map,
     MissionError,
     Num,
     NumOrStr,
@@ -142,6 +147,60 @@ REFERENCE = Variant(
     }
 )
 
+_DEFAULT_FORMATION = FormationGains()
+
+FOLLOWER = Obj(
+    fields={
+        "parent": Str(pattern=r"[a-z][a-z0-9_]*"),
+        "parents": List(item=Str(pattern=r"[a-z][a-z0-9_]*"), min_len=2, max_len=2),
+        "offset": Vec(),
+        "distance": Num(gt=0),
+        "angle_deg": Num(),
+        "distances": List(item=Num(gt=0), min_len=2, max_len=2),
+        "side": Str(choices=("left", "right")),
+        "dz": Num(default=0.0),
+    }
+)
+
+FORMATION = Obj(
+    fields={
+        "rate_hz": Num(gt=0, le=1000.0, default=10.0),
+        "gains": Obj(
+            fields={
+                "slope": Num(gt=0, default=_DEFAULT_FORMATION.smc.slope),
+                "switching_gain": Num(ge=0, default=_DEFAULT_FORMATION.smc.switching_gain),
+                "boundary_layer": Num(gt=0, default=_DEFAULT_FORMATION.smc.boundary_layer),
+                "max_reconfiguration_speed_m_s": Num(
+                    gt=0, default=_DEFAULT_FORMATION.max_reconfiguration_speed_m_s
+                ),
+                "min_transition_s": Num(gt=0, default=_DEFAULT_FORMATION.min_transition_s),
+                "min_separation_m": Num(gt=0, default=_DEFAULT_FORMATION.min_separation_m),
+            }
+        ),
+        "schedule": List(
+            item=Obj(
+                fields={
+                    "at_s": Num(ge=0, required=True),
+                    "followers": Map(value=FOLLOWER, key_pattern=r"[a-z][a-z0-9_]*", required=True),
+                }
+            ),
+            min_len=1,
+            required=True,
+        ),
+    },
+    optional=True,
+)
+
+GUST = Obj(
+    fields={
+        "uavs": List(item=Str(pattern=r"[a-z][a-z0-9_]*"), min_len=1, required=True),
+        "start_s": Num(ge=0, required=True),
+        "duration_s": Num(gt=0, required=True),
+        "force_n": Vec(default=[0.0, 0.0, 0.0]),
+        "torque_n_m": Vec(default=[0.0, 0.0, 0.0]),
+    }
+)
+
 UAV = Obj(
     fields={
         "name": Str(required=True, pattern=r"[a-z][a-z0-9_]*"),
@@ -200,16 +259,96 @@ MISSION = Obj(
         "uavs": List(item=UAV, min_len=1, max_len=1000, required=True),
         "reference": REFERENCE,
         "controller": CONTROLLER,
+        "formation": FORMATION,
+        "disturbances": List(item=GUST, default=[]),
         "tolerances": Obj(
             fields={
                 "transient_s": Num(ge=0, default=10.0),
                 "tracking_rms_m": Num(gt=0, default=0.05),
                 "hover_altitude_error_m": Num(gt=0, default=0.001),
+                "formation_settle_s": Num(ge=0, default=15.0),
+                "formation_error_m": Num(gt=0, default=0.05),
+                "min_separation_m": Num(gt=0, default=0.5),
             }
         ),
     },
-    checks=[_check_uavs],
+    checks=[_check_uavs, lambda m, p: _check_team(m)],
 )
+
+
+def _follower_spec(name: str, spec: dict, index: dict[str, int], path: str) -> FollowerSpec:
+    def idx(parent: str, where: str) -> int:
+        if parent not in index:
+            raise MissionError(f"{where}: unknown UAV {parent!r}")
+        return index[parent]
+
+    if "parent" in spec and "parents" in spec:
+        raise MissionError(f"{path}: give either parent (l-psi) or parents (l-l), not both")
+    if "parents" in spec:
+        if "distances" not in spec or "side" not in spec:
+            raise MissionError(f"{path}: an l-l follower needs distances and side")
+        a, b = (idx(p, f"{path}.parents") for p in spec["parents"])
+        return FollowerSpec(
+            parents=(a, b),
+            offset=(0.0, 0.0, spec["dz"]),
+            distances=tuple(spec["distances"]),
+            side=1 if spec["side"] == "left" else -1,
+        )
+    if "parent" not in spec:
+        raise MissionError(f"{path}: needs parent (l-psi) or parents (l-l)")
+    parent = idx(spec["parent"], f"{path}.parent")
+    if "offset" in spec:
+        if "distance" in spec or "angle_deg" in spec:
+            raise MissionError(f"{path}: give either offset or distance + angle_deg")
+        offset = tuple(spec["offset"])
+    elif "distance" in spec and "angle_deg" in spec:
+        ang = math.radians(spec["angle_deg"])
+        offset = (spec["distance"] * math.cos(ang), spec["distance"] * math.sin(ang), spec["dz"])
+    else:
+        raise MissionError(f"{path}: an l-psi follower needs offset or distance + angle_deg")
+    return FollowerSpec(parents=(parent,), offset=offset)
+
+
+def _build_formation(mission: dict, entry: dict, version: int, path: str) -> Formation:
+    names = [u["name"] for u in mission["uavs"]]
+    index = {n: i for i, n in enumerate(names)}
+    followers = {}
+    for name, spec in entry["followers"].items():
+        if name not in index:
+            raise MissionError(f"{path}.followers.{name}: unknown UAV")
+        followers[index[name]] = _follower_spec(name, spec, index, f"{path}.followers.{name}")
+    try:
+        return formation_from_specs(
+            len(names),
+            0,
+            followers,
+            version,
+            names,
+            mission["formation"]["gains"]["min_separation_m"],
+        )
+    except GraphError as exc:
+        raise MissionError(f"{path}: {exc}") from None
+
+
+def _check_team(mission: dict) -> None:
+    names = [u["name"] for u in mission["uavs"]]
+    if len(names) > 1 and "formation" not in mission:
+        raise MissionError("formation: is required when a mission has more than one UAV")
+    if "formation" in mission:
+        if len(names) < 2:
+            raise MissionError("formation: needs at least two UAVs")
+        times = [e["at_s"] for e in mission["formation"]["schedule"]]
+        if times[0] != 0.0:
+            raise MissionError("formation.schedule[0].at_s: the first formation starts at 0")
+        for i in range(1, len(times)):
+            if times[i] <= times[i - 1]:
+                raise MissionError(f"formation.schedule[{i}].at_s: must be > the previous entry")
+        for i, entry in enumerate(mission["formation"]["schedule"]):
+            _build_formation(mission, entry, i, f"formation.schedule[{i}]")
+    for i, gust in enumerate(mission.get("disturbances", [])):
+        for j, name in enumerate(gust["uavs"]):
+            if name not in names:
+                raise MissionError(f"disturbances[{i}].uavs[{j}]: unknown UAV {name!r}")
 
 
 @dataclass(frozen=True)
@@ -276,6 +415,51 @@ class Mission:
 
     def reference(self) -> Reference:
         return build_reference(self.data["reference"])
+
+    @property
+    def has_formation(self) -> bool:
+        return "formation" in self.data
+
+    @property
+    def followers(self) -> list[int]:
+        return list(range(1, len(self.uav_names))) if self.has_formation else []
+
+    def formation_schedule(self) -> FormationSchedule:
+        entries = tuple(
+            (e["at_s"], _build_formation(self.data, e, i, f"formation.schedule[{i}]"))
+            for i, e in enumerate(self.data["formation"]["schedule"])
+        )
+        return FormationSchedule(entries)
+
+    def formation_gains(self) -> FormationGains:
+        g = self.data["formation"]["gains"]
+        return FormationGains(
+            smc=SmcGains(g["slope"], g["switching_gain"], g["boundary_layer"]),
+            max_reconfiguration_speed_m_s=g["max_reconfiguration_speed_m_s"],
+            min_transition_s=g["min_transition_s"],
+            min_separation_m=g["min_separation_m"],
+        )
+
+    @property
+    def planner_period_steps(self) -> int:
+        """Control steps between two formation plans (the planner's rate)."""
+        rate = self.data["formation"]["rate_hz"] if self.has_formation else 10.0
+        return max(1, int(round(self.data["rates"]["control_hz"] / rate)))
+
+    def disturbances(self) -> DisturbanceSchedule:
+        index = {n: i for i, n in enumerate(self.uav_names)}
+        return DisturbanceSchedule(
+            tuple(
+                Gust(
+                    tuple(index[u] for u in g["uavs"]),
+                    g["start_s"],
+                    g["duration_s"],
+                    tuple(g["force_n"]),
+                    tuple(g["torque_n_m"]),
+                )
+                for g in self.data["disturbances"]
+            )
+        )
 
     def with_duration(self, duration_s: float | None) -> Mission:
         if duration_s is None:

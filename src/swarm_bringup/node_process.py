@@ -2,7 +2,8 @@
 
 ``python -m swarm_bringup.node_process --mission FILE --run-dir DIR --mode lockstep ROLE...``
 
-Roles: ``clock``, ``recorder``, ``<uav>/dynamics``, ``<uav>/controller``, ``<uav>/reference``.
+Roles: ``clock``, ``recorder``, ``planner``, ``<uav>/dynamics``, ``<uav>/controller``,
+``<uav>/reference`` (the leader), ``<uav>/formation`` (each follower).
 One role per process is the default; several roles compose into one process (``--single-process``).
 SIGINT/SIGTERM stop the process cleanly (the recorder finalises the bag).
 """
@@ -17,17 +18,18 @@ from pathlib import Path
 from swarm_bringup.mission import Mission, load_mission
 from swarm_interfaces import topics
 
-CLOCK, RECORDER = "clock", "recorder"
+CLOCK, RECORDER, PLANNER = "clock", "recorder", "planner"
 UAV_ROLES = ("dynamics", "controller", "reference")
 
 
 def plan_roles(mission: Mission) -> list[str]:
     """Every role a mission runs (one process each by default)."""
     roles = [CLOCK, RECORDER]
+    if mission.has_formation:
+        roles.append(PLANNER)
     for i, uav in enumerate(mission.uav_names):
         roles += [f"{uav}/dynamics", f"{uav}/controller"]
-        if i == 0:
-            roles.append(f"{uav}/reference")
+        roles.append(f"{uav}/reference" if i == 0 else f"{uav}/formation")
     return roles
 
 
@@ -37,15 +39,19 @@ def node_name(role: str) -> str:
         return "lockstep_clock"
     if role == RECORDER:
         return "recorder"
+    if role == PLANNER:
+        return "formation_planner"
     uav, kind = role.split("/")
     return f"{uav}_{kind}"
 
 
 def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool):
+    from formation_controller.node import FormationNode
     from quad_controller.node import ControllerNode
     from quad_dynamics.model import initial_state
     from quad_dynamics.node import DynamicsNode
     from swarm_bringup.clock_node import LockstepClockNode
+    from swarm_bringup.planner_node import FormationPlannerNode
     from swarm_bringup.recorder_node import RecorderNode
     from swarm_bringup.reference_node import ReferenceNode
 
@@ -60,11 +66,19 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool):
         reporters = [node_name(r) for r in roles]
         return RecorderNode(
             run_dir / "bag",
-            topics.mission_topics(mission.uav_names),
+            topics.mission_topics(mission.uav_names, mission.has_formation),
             reporters,
             period,
             lockstep=lockstep,
             custom_data={"mission": mission.name, "mode": "lockstep" if lockstep else "realtime"},
+        )
+    if role == PLANNER:
+        return FormationPlannerNode(
+            mission.uav_names,
+            mission.formation_schedule(),
+            period,
+            mission.planner_period_steps,
+            lockstep=lockstep,
         )
     uav, kind = role.split("/")
     index = mission.uav_names.index(uav)
@@ -78,6 +92,8 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool):
             state[0],
             mission.physics_rate_hz,
             period,
+            disturbances=mission.disturbances(),
+            index=index,
             lockstep=lockstep,
         )
     if kind == "controller":
@@ -86,6 +102,17 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool):
         )
     if kind == "reference":
         return ReferenceNode(uav, mission.reference(), period, lockstep=lockstep)
+    if kind == "formation":
+        return FormationNode(
+            mission.uav_names,
+            index,
+            mission.initial_positions(),
+            mission.formation_schedule().initial,
+            mission.formation_gains(),
+            period,
+            mission.planner_period_steps,
+            lockstep=lockstep,
+        )
     raise ValueError(f"unknown role {role!r}")
 
 

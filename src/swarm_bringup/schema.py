@@ -102,6 +102,8 @@ class NumOrStr(Field):
 class Obj(Field):
     fields: dict[str, Field] = field(default_factory=dict)
     checks: list[Callable[[dict, str], None]] = field(default_factory=list)
+    optional: bool = False
+    """When absent from its parent, leave it out (instead of filling in its defaults)."""
 
     def check(self, value, path):
         if value is None:
@@ -122,7 +124,7 @@ class Obj(Field):
                 raise _fail(sub, "is required")
             elif spec.default is not None:
                 out[key] = spec.check(spec.default, sub)
-            elif isinstance(spec, Obj):
+            elif isinstance(spec, Obj) and not spec.optional:
                 out[key] = spec.check({}, sub)
         for check in self.checks:
             check(out, path)
@@ -160,3 +162,24 @@ class Variant(Field):
         rest = {k: v for k, v in value.items() if k != "type"}
         out = self.options[kind].check(rest, path)
         return {"type": kind, **out}
+
+
+@dataclass
+class Map(Field):
+    """A mapping with free keys (matching ``key_pattern``) whose values follow ``value``."""
+
+    value: Field = field(default_factory=Field)
+    key_pattern: str = r".+"
+    min_len: int = 0
+
+    def check(self, value, path):
+        if not isinstance(value, dict):
+            raise _fail(path, f"must be a mapping (got {value!r})")
+        if len(value) < self.min_len:
+            raise _fail(path, f"must have at least {self.min_len} entries")
+        out = {}
+        for key, item in value.items():
+            if not isinstance(key, str) or not re.fullmatch(self.key_pattern, key):
+                raise _fail(f"{path}.{key}", f"key must match {self.key_pattern}")
+            out[key] = self.value.check(item, f"{path}.{key}")
+        return out

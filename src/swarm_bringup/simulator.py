@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from formation_controller.formation import FormationController
+from formation_controller.graph import Formation
 from quad_controller.controller import LqrSmcController
 from quad_dynamics.model import QuadrotorDynamics, initial_state
 from swarm_bringup.mission import Mission
@@ -43,6 +45,8 @@ class SimulationResult:
     cmd: np.ndarray
     wall_time_s: float = 0.0
     events: list[dict] = field(default_factory=list)
+    formations: list = field(default_factory=list)
+    """``(planner step, Formation)`` of every plan the planner published."""
 
     @property
     def time_s(self) -> np.ndarray:
@@ -73,7 +77,13 @@ class SimulationResult:
 
 
 class Simulation:
-    """One mission, all vehicles in one vectorised core (leading vehicle axis)."""
+    """One mission, all vehicles in one vectorised core (leading vehicle axis).
+
+    Step k mirrors the lockstep graph: odometry k; formation plan of tick
+    ``M·floor((k-1)/M)`` applied (the planner publishes every M steps, effective one step
+    later); leader setpoint from the reference, follower setpoints from the formation layer;
+    commands; planner tick at k; disturbance sampled at t_k; dynamics k -> k+1.
+    """
 
     def __init__(self, mission: Mission):
         self.mission = mission
@@ -87,10 +97,24 @@ class Simulation:
             airframes, mission.controller_config(), mission.control_period_ns / 1e9
         )
         self.reference = mission.reference()
+        self.disturbances = mission.disturbances()
+        self.vehicles = list(range(len(airframes)))
+        self.formation = None
+        self.schedule = None
+        if mission.has_formation:
+            self.schedule = mission.formation_schedule()
+            self.formation = FormationController(
+                mission.followers,
+                mission.initial_positions(),
+                mission.formation_gains(),
+                mission.control_period_ns / 1e9,
+            )
+        self.pending_plan = None
+        self.formation_log: list[tuple[int, Formation]] = []
 
-    def setpoints(self, stamp: float, odometry: Odometry) -> Setpoint:
-        """Setpoints of every vehicle at ``stamp``: the leader samples the mission reference;
-        other vehicles hold their start position until the formation layer drives them."""
+    def setpoints(self, step: int, stamp: float, odometry: Odometry) -> Setpoint:
+        """Setpoints of every vehicle at ``stamp``: the leader samples the mission reference,
+        followers come from the formation layer."""
         n = odometry.count
         lead = self.reference.sample(stamp)
         sp = Setpoint.hold(stamp, np.zeros((n, 3)))
@@ -100,9 +124,29 @@ class Simulation:
             lead.acceleration,
         )
         sp.yaw[0], sp.yaw_rate[0] = lead.yaw, lead.yaw_rate
-        if n > 1:
-            sp.position[1:] = self.mission.initial_positions()[1:]
+        if self.formation is not None:
+            plan = self.plan_in_force(step)
+            if plan is not None:
+                self.formation.set_formation(plan, stamp, odometry)
+            followers = self.formation.compute(stamp, odometry)
+            rows = self.mission.followers
+            sp.position[rows], sp.velocity[rows] = followers.position, followers.velocity
+            sp.acceleration[rows] = followers.acceleration
+            sp.yaw[rows], sp.yaw_rate[rows] = followers.yaw, followers.yaw_rate
         return sp.through_wire()
+
+    def plan_in_force(self, step: int) -> Formation | None:
+        """The formation to apply at ``step`` (None: keep the current one)."""
+        if step == 0:
+            return self.schedule.initial
+        if (step - 1) % self.mission.planner_period_steps == 0:
+            return self.pending_plan
+        return None
+
+    def planner_tick(self, step: int, stamp: float) -> None:
+        if self.schedule is not None and step % self.mission.planner_period_steps == 0:
+            self.pending_plan = self.schedule.at(stamp)
+            self.formation_log.append((step, self.pending_plan))
 
     def run(self, progress: Callable[[float], None] | None = None) -> SimulationResult:
         mission = self.mission
@@ -132,8 +176,9 @@ class Simulation:
             stamp = ns_to_s(int(res.time_ns[k]))
             res.state[k] = self.dynamics.state
             odom = self.dynamics.odometry(stamp)
-            sp = self.setpoints(stamp, odom)
+            sp = self.setpoints(k, stamp, odom)
             inputs = self.controller.compute(odom, sp)
+            self.planner_tick(k, stamp)
             res.odom_position[k] = odom.position
             res.odom_orientation[k] = odom.orientation
             res.odom_linear_velocity[k] = odom.linear_velocity
@@ -145,10 +190,14 @@ class Simulation:
             res.setpoint_yaw_rate[k] = sp.yaw_rate
             res.cmd[k] = inputs
             if k < steps:
+                force, torque = self.disturbances.at(stamp, self.vehicles)
+                self.dynamics.disturbance_force[:] = force
+                self.dynamics.disturbance_torque[:] = torque
                 self.dynamics.step(inputs, dt)
             if progress is not None and k % report_every == 0:
                 progress(stamp)
         res.wall_time_s = time.perf_counter() - started
+        res.formations = list(self.formation_log)
         res.events = [
             {"stamp_ns": 0, "kind": "run.start", "source": "simulator", "message": "started"},
             {
@@ -172,7 +221,8 @@ def write_run_bag(result: SimulationResult, bag_dir: Path) -> Path:
     from swarm_interfaces.bag import BagWriter
 
     uavs = result.mission.uav_names
-    specs = topics.mission_topics(uavs)
+    specs = topics.mission_topics(uavs, result.mission.has_formation)
+    plans = {step: f for step, f in result.formations}
     with BagWriter(
         bag_dir, custom_data={"mission": result.mission.name, "mode": "in-process"}
     ) as bag:
@@ -190,6 +240,10 @@ def write_run_bag(result: SimulationResult, bag_dir: Path) -> Path:
                 bag.write_message(
                     topics.cmd(uav), cv.wrench_to_msg(result.cmd[k], i, uav, t_ns), t_ns
                 )
+            if k in plans:
+                f = plans[k]
+                msg = cv.formation_to_msg(f.graph, f.slots, f.version, t_ns, uavs)
+                bag.write_message(topics.FORMATION, msg, t_ns)
         for event in result.events[1:]:
             bag.write_message(topics.EVENTS, _event(event), event["stamp_ns"])
     return bag_dir

@@ -203,3 +203,46 @@ def diagnostics_msg(
     """``/diagnostics`` status of one node: its counters (e.g. rejected inputs per topic)."""
     level = "warn" if any(v for k, v in counters.items() if k.startswith("rejected")) else "ok"
     return event_msg(stamp_ns, node, f"{node}: health", message, level, **counters)
+
+
+# -- formation plans -------------------------------------------------------------------------
+FORMATION_HEADER = ("stamp_ns", "version", "uav_count")
+
+
+def formation_to_msg(
+    graph: np.ndarray, slots: np.ndarray, version: int, stamp_ns: int, uavs: list[str]
+):
+    """A formation (r, H) as ``std_msgs/Float64MultiArray`` on ``/swarm/formation``.
+
+    ``data_offset = 3``: ``data[0:3] = [stamp_ns, version, N]``; then one row per UAV m of
+    ``N + 3`` values: column m of the adjacency matrix H (``H[n, m] = 1`` when m is controlled
+    relative to n), then m's slot ``(x, y, z)`` in the formation frame [m].
+    ``layout.dim[0].label`` lists the UAV names (``uav:uav0,uav1,...``).
+    """
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+    n = len(uavs)
+    rows = np.concatenate([np.asarray(graph, dtype=float).T, np.asarray(slots, dtype=float)], 1)
+    msg = Float64MultiArray()
+    msg.layout.data_offset = len(FORMATION_HEADER)
+    msg.layout.dim = [
+        MultiArrayDimension(label="uav:" + ",".join(uavs), size=n, stride=n * (n + 3)),
+        MultiArrayDimension(label="graph_column,slot_x,slot_y,slot_z", size=n + 3, stride=n + 3),
+    ]
+    msg.data = [float(stamp_ns), float(version), float(n)] + [float(v) for v in rows.ravel()]
+    return msg
+
+
+def msg_to_formation(msg) -> tuple[int, int, np.ndarray, np.ndarray, list[str]]:
+    """``(stamp_ns, version, graph (N, N), slots (N, 3), uav names)``; raises
+    :class:`MalformedMessageError` when the layout does not fit."""
+    data = np.asarray(msg.data, dtype=float)
+    if msg.layout.data_offset != len(FORMATION_HEADER) or len(msg.layout.dim) != 2 or len(data) < 3:
+        raise MalformedMessageError("formation: unexpected layout")
+    n = int(data[2])
+    if n < 1 or len(data) != 3 + n * (n + 3) or not np.all(np.isfinite(data)):
+        raise MalformedMessageError(f"formation: {len(data)} values do not fit {n} UAVs")
+    label = msg.layout.dim[0].label
+    names = label[4:].split(",") if label.startswith("uav:") else []
+    rows = data[3:].reshape(n, n + 3)
+    return int(data[0]), int(data[1]), rows[:, :n].T.copy(), rows[:, n:].copy(), names

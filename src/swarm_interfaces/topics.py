@@ -20,6 +20,7 @@ READY = "/swarm/ready"
 EVENTS = "/swarm/events"
 LOCKSTEP_ACK = "/swarm/lockstep_ack"
 DIAGNOSTICS = "/diagnostics"
+FORMATION = "/swarm/formation"
 
 STEP_HISTORY_DEPTH = 200
 """Samples a writer keeps for late or lagging readers on per-step topics."""
@@ -36,6 +37,7 @@ STRING_TYPE = "std_msgs/msg/String"
 EVENT_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 ACK_TYPE = "std_msgs/msg/Header"
 DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
+FORMATION_TYPE = "std_msgs/msg/Float64MultiArray"
 
 STAMPED_TYPES = frozenset(
     {CLOCK_TYPE, ODOM_TYPE, SETPOINT_TYPE, CMD_TYPE, ACK_TYPE, EVENT_TYPE, DIAGNOSTICS_TYPE}
@@ -57,6 +59,9 @@ STEP_QOS = _profile("reliable", "transient_local", STEP_HISTORY_DEPTH)
 EVENT_QOS = _profile("reliable", "transient_local", 1000)
 """Sparse, must-not-lose records: readiness, events, diagnostics."""
 ACK_QOS = _profile("reliable", "volatile", 100)
+"""Lockstep acknowledgements (only the clock listens)."""
+PLAN_QOS = _profile("reliable", "transient_local", STEP_HISTORY_DEPTH)
+"""Formation plans, published every planner tick."""
 """Lockstep acknowledgements (only the clock listens)."""
 
 
@@ -97,13 +102,15 @@ class TopicSpec:
     """True when exactly one sample is published per lockstep step."""
 
 
-def mission_topics(uavs: list[str]) -> list[TopicSpec]:
+def mission_topics(uavs: list[str], formation: bool = False) -> list[TopicSpec]:
     """Every topic a mission with these UAVs publishes (what the recorder records)."""
     specs = [
         TopicSpec(CLOCK, CLOCK_TYPE, STEP_QOS, True),
         TopicSpec(EVENTS, EVENT_TYPE, EVENT_QOS, False),
         TopicSpec(DIAGNOSTICS, DIAGNOSTICS_TYPE, EVENT_QOS, False),
     ]
+    if formation:
+        specs.append(TopicSpec(FORMATION, FORMATION_TYPE, PLAN_QOS, False))
     for uav in uavs:
         specs += [
             TopicSpec(odom(uav), ODOM_TYPE, STEP_QOS, True),

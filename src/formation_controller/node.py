@@ -1,0 +1,146 @@
+"""FormationNode: one follower's formation controller (eq 14-16 + 8) as a ROS 2 node.
+
+Subscribes every UAV's ``/uavN/odom`` (its parents' for the formation, all of them for the
+separation safety layer) and ``/swarm/formation`` (the plan in force, stamped with its planner
+tick and versioned); publishes the follower's ``/uavN/setpoint``.
+
+Lockstep: the setpoint of step k is computed once the odometry of every UAV stamped k is in and,
+at the first step after a planner tick j (k = j + 1), the plan stamped j; step 0 uses the
+mission's initial formation. Realtime: computed on every own odometry sample with the latest
+odometry of the others and the latest plan.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from nav_msgs.msg import Odometry as OdometryMsg
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+from formation_controller.formation import FormationController, FormationGains
+from formation_controller.graph import Formation, GraphError, validate_graph
+from swarm_interfaces import topics
+from swarm_interfaces.conversions import (
+    MalformedMessageError,
+    msg_to_formation,
+    msg_to_odometry,
+    ns_to_s,
+    setpoint_to_msg,
+    time_ns,
+)
+from swarm_interfaces.ros import SwarmNode, qos
+from swarm_interfaces.state import Odometry
+
+
+def stack_odometry(samples: list[Odometry], stamp: float) -> Odometry:
+    return Odometry(
+        stamp,
+        np.concatenate([s.position for s in samples]),
+        np.concatenate([s.orientation for s in samples]),
+        np.concatenate([s.linear_velocity for s in samples]),
+        np.concatenate([s.angular_velocity for s in samples]),
+    )
+
+
+class FormationNode(SwarmNode):
+    def __init__(
+        self,
+        uavs: list[str],
+        follower: int,
+        initial_positions: np.ndarray,
+        initial_formation: Formation,
+        gains: FormationGains,
+        control_period_ns: int,
+        plan_period_steps: int,
+        *,
+        lockstep: bool = True,
+    ):
+        super().__init__(f"{uavs[follower]}_formation", lockstep=lockstep)
+        self.uavs = list(uavs)
+        self.follower = follower
+        self.uav = uavs[follower]
+        self.period_ns = int(control_period_ns)
+        self.plan_period = int(plan_period_steps)
+        self.initial_formation = initial_formation
+        self.core = FormationController([follower], initial_positions, gains, self.period_ns / 1e9)
+        self.odom: dict[int, dict[int, Odometry]] = {}
+        self.latest: dict[int, Odometry] = {}
+        self.plans: dict[int, Formation] = {}
+        self.latest_plan: Formation | None = None
+        self.next_step = 0
+        step = qos(topics.STEP_QOS)
+        self.pub = self.create_publisher(MultiDOFJointTrajectory, topics.setpoint(self.uav), step)
+        for i, name in enumerate(self.uavs):
+            self.create_subscription(
+                OdometryMsg, topics.odom(name), lambda msg, i=i: self.on_odom(i, msg), step
+            )
+        self.create_subscription(
+            Float64MultiArray, topics.FORMATION, self.on_plan, qos(topics.PLAN_QOS)
+        )
+        self.announce_ready()
+
+    def on_odom(self, index: int, msg: OdometryMsg) -> None:
+        topic = topics.odom(self.uavs[index])
+        odom = msg_to_odometry(msg)
+        if not odom.is_finite().all():
+            self.reject(topic, "non-finite")
+            return
+        stamp = time_ns(msg.header.stamp)
+        if self.lockstep:
+            if stamp % self.period_ns or stamp < self.next_step * self.period_ns:
+                self.reject(topic, "stale or off-grid stamp")
+                return
+            self.odom.setdefault(stamp, {})[index] = odom
+            self._advance()
+        else:
+            self.latest[index] = odom
+            if index == self.follower and len(self.latest) == len(self.uavs):
+                self._publish(
+                    stamp,
+                    [self.latest[i] for i in range(len(self.uavs))],
+                    self.latest_plan or self.initial_formation,
+                )
+                self.latest_plan = None
+
+    def on_plan(self, msg: Float64MultiArray) -> None:
+        try:
+            stamp, version, graph, slots, names = msg_to_formation(msg)
+            if names != self.uavs:
+                raise MalformedMessageError(f"formation for UAVs {names}, not {self.uavs}")
+            validate_graph(graph.astype(int), self.uavs)
+        except (MalformedMessageError, GraphError) as exc:
+            self.reject(topics.FORMATION, str(exc))
+            return
+        plan = Formation(graph=graph.astype(int), slots=slots, version=version)
+        if self.lockstep:
+            self.plans[stamp] = plan
+            self._advance()
+        else:
+            self.latest_plan = plan
+
+    def _advance(self) -> None:
+        while True:
+            k = self.next_step
+            stamp = k * self.period_ns
+            samples = self.odom.get(stamp, {})
+            if len(samples) < len(self.uavs):
+                return
+            plan = None
+            if k == 0:
+                plan = self.initial_formation
+            elif (k - 1) % self.plan_period == 0:
+                tick = (k - 1) * self.period_ns
+                if tick not in self.plans:
+                    return
+                plan = self.plans.pop(tick)
+            del self.odom[stamp]
+            self._publish(stamp, [samples[i] for i in range(len(self.uavs))], plan)
+            self.next_step += 1
+
+    def _publish(self, stamp_ns: int, samples: list[Odometry], plan: Formation | None) -> None:
+        t = ns_to_s(stamp_ns)
+        odom = stack_odometry(samples, t)
+        if plan is not None:
+            self.core.set_formation(plan, t, odom)
+        sp = self.core.compute(t, odom)
+        self.pub.publish(setpoint_to_msg(sp, 0, self.uav, stamp_ns))
