@@ -14,7 +14,12 @@ import numpy as np
 
 from swarm_interfaces import topics
 from swarm_interfaces.bag import BagReader
-from swarm_interfaces.conversions import event_fields, time_ns
+from swarm_interfaces.conversions import (
+    MalformedMessageError,
+    event_fields,
+    msg_to_formation,
+    time_ns,
+)
 
 _UAV_TOPIC = re.compile(r"^/([a-z][a-z0-9_]*)/(odom|setpoint|cmd)$")
 
@@ -33,6 +38,16 @@ class UavTrack:
     cmd_log_ns: np.ndarray
 
 
+@dataclass(frozen=True)
+class Plan:
+    """A formation plan from ``/swarm/formation``: its tick stamp, version, graph, slots."""
+
+    stamp_ns: int
+    version: int
+    graph: np.ndarray
+    slots: np.ndarray
+
+
 @dataclass
 class RunData:
     bag_dir: Path
@@ -41,6 +56,7 @@ class RunData:
     uavs: dict[str, UavTrack]
     events: list[dict] = field(default_factory=list)
     diagnostics: list[dict] = field(default_factory=list)
+    plans: list[Plan] = field(default_factory=list)
     metadata: dict | None = None
     truncated: bool = False
     warning: str | None = None
@@ -64,7 +80,7 @@ def _sorted(stamps: list[int], *arrays: list) -> tuple:
 def load_run(bag_dir: Path | str) -> RunData:
     reader = BagReader(bag_dir)
     raw: dict[str, dict[str, list]] = {}
-    events, diagnostics = [], []
+    events, diagnostics, plans = [], [], []
     for bm, msg in reader.decoded():
         m = _UAV_TOPIC.match(bm.topic)
         if m:
@@ -99,6 +115,12 @@ def load_run(bag_dir: Path | str) -> RunData:
                 rec["cmd_ns"].append(time_ns(msg.header.stamp))
                 rec["cmd"].append((w.force.z, w.torque.x, w.torque.y, w.torque.z))
                 rec["cmd_log"].append(bm.log_time_ns)
+        elif bm.topic == topics.FORMATION:
+            try:
+                stamp, version, graph, slots, _names = msg_to_formation(msg)
+            except MalformedMessageError:
+                continue
+            plans.append(Plan(stamp, version, graph.astype(int), slots))
         elif bm.topic == topics.EVENTS:
             events.extend(event_fields(msg))
         elif bm.topic == topics.DIAGNOSTICS:
@@ -135,6 +157,7 @@ def load_run(bag_dir: Path | str) -> RunData:
         counts=reader.message_counts(),
         uavs=uavs,
         events=sorted(events, key=lambda e: e["stamp_ns"]),
+        plans=sorted(plans, key=lambda p: p.stamp_ns),
         diagnostics=diagnostics,
         metadata=reader.metadata,
         truncated=reader.truncated,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from swarm_analysis.bagdata import RunData, UavTrack
+from swarm_analysis.formation import formation_errors, min_separation
 
 
 def tracking_error(track: UavTrack) -> tuple[np.ndarray, np.ndarray]:
@@ -42,30 +43,113 @@ def rejected_inputs(data: RunData) -> dict[str, int]:
     return {node: int(values.get("rejected", "0")) for node, values in sorted(last.items())}
 
 
-def _check(name: str, value: float, limit: float) -> dict:
-    return {"name": name, "value": value, "limit": limit, "passed": bool(value < limit)}
+def _check(name: str, value: float, limit: float, at_least: bool = False) -> dict:
+    passed = value >= limit if at_least else value < limit
+    return {
+        "name": name,
+        "value": value,
+        "limit": limit,
+        "passed": bool(passed),
+        "kind": ">=" if at_least else "<",
+    }
 
 
-def mission_metrics(data: RunData, tolerances: dict, hover: bool = False) -> dict:
-    """Metrics and pass/fail checks; ``hover`` adds the altitude-hold check of a hover mission."""
+RECOVERY_S = 10.0
+
+
+def formation_metrics(data: RunData, tolerances: dict, gusts: list[tuple[float, float]]) -> tuple:
+    """Per-follower formation error figures and their checks; ``gusts`` are (start, end) [s]."""
+    stamps, errors = formation_errors(data)
+    if not errors:
+        return {}, []
+    t = (stamps - stamps[0]) / 1e9
+    settle = float(tolerances.get("formation_settle_s", 15.0))
+    tol = float(tolerances.get("formation_error_m", 0.05))
+    quiet = t >= settle
+    for start, end in gusts:
+        quiet &= ~((t >= start) & (t < end + RECOVERY_S))
+    out, checks = {}, []
+    for name, err in errors.items():
+        m = {
+            "rms_after_settle_m": float(np.sqrt(np.mean(err[t >= settle] ** 2)))
+            if np.any(t >= settle)
+            else None
+        }
+        if np.any(quiet):
+            m["max_outside_gusts_m"] = float(np.max(err[quiet]))
+            checks.append(
+                _check(
+                    f"{name} formation error from {settle:g} s on [m]",
+                    m["max_outside_gusts_m"],
+                    tol,
+                )
+            )
+        for start, end in gusts:
+            during = (t >= start) & (t < end + RECOVERY_S)
+            if not np.any(during):
+                continue
+            after = t >= end
+            above = np.flatnonzero(after & (err >= tol))
+            last_above = t[above[-1]] if len(above) else end
+            m.setdefault("gusts", []).append(
+                {
+                    "start_s": start,
+                    "end_s": end,
+                    "peak_m": float(np.max(err[during])),
+                    "recovered_after_s": float(max(0.0, last_above - end)),
+                }
+            )
+            checks.append(
+                _check(
+                    f"{name} back under {tol:g} m after the gust ending at {end:g} s [s]",
+                    float(max(0.0, last_above - end)),
+                    RECOVERY_S,
+                )
+            )
+        out[name] = m
+    return out, checks
+
+
+def mission_metrics(
+    data: RunData, tolerances: dict, hover: bool = False, gusts: list[tuple[float, float]] = ()
+) -> dict:
+    """Metrics and pass/fail checks; ``hover`` adds the altitude-hold check of a hover mission,
+    ``gusts`` the (start, end) [s] of disturbances (excluded from, and checked for recovery)."""
     transient = float(tolerances.get("transient_s", 10.0))
     per_uav = {uav: uav_metrics(data.uavs[uav], transient) for uav in data.uav_names}
     checks = []
     rms_tol = tolerances.get("tracking_rms_m")
     alt_tol = tolerances.get("hover_altitude_error_m")
+    leader = data.uav_names[0] if data.uav_names else None
     for uav, m in per_uav.items():
-        if rms_tol is not None and m.get("tracking_rms_m") is not None:
+        # Tracking is scored for the leader (it follows the mission's reference); followers are
+        # scored by their formation error.
+        if uav == leader and rms_tol is not None and m.get("tracking_rms_m") is not None:
             name = f"{uav} tracking RMS after {transient:g} s [m]"
             checks.append(_check(name, m["tracking_rms_m"], rms_tol))
         if hover and alt_tol is not None and m.get("altitude_error_max_m") is not None:
             name = f"{uav} hover altitude error after {transient:g} s [m]"
             checks.append(_check(name, m["altitude_error_max_m"], alt_tol))
+    formation, formation_checks = formation_metrics(data, tolerances, list(gusts))
+    checks += formation_checks
+    separation = min_separation(data) if len(data.uavs) > 1 else None
+    if separation is not None and "min_separation_m" in tolerances:
+        checks.append(
+            _check(
+                "minimum separation between UAVs [m]",
+                separation["distance_m"],
+                float(tolerances["min_separation_m"]),
+                at_least=True,
+            )
+        )
     stamps = [t.odom_ns for t in data.uavs.values() if len(t.odom_ns)]
     duration = float(max(s[-1] for s in stamps) - min(s[0] for s in stamps)) / 1e9 if stamps else 0
     return {
         "duration_s": duration,
         "topics": data.counts,
         "uavs": per_uav,
+        "formation": formation,
+        "min_separation": separation,
         "rejected_inputs": rejected_inputs(data),
         "events": [
             {

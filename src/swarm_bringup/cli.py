@@ -45,7 +45,12 @@ def _write_summary(out: Path, mission: Mission, info: dict) -> dict:
         "mission": mission.name,
         **info,
         "metrics": mission_metrics(
-            data, mission.data["tolerances"], hover=mission.data["reference"]["type"] == "hover"
+            data,
+            mission.data["tolerances"],
+            hover=mission.data["reference"]["type"] == "hover",
+            gusts=[
+                (g["start_s"], g["start_s"] + g["duration_s"]) for g in mission.data["disturbances"]
+            ],
         ),
     }
     if data.warning:
@@ -66,8 +71,9 @@ def _print_result(out: Path, summary: dict) -> None:
     )
     for check in metrics["checks"]:
         verdict = "pass" if check["passed"] else "FAIL"
+        op = check.get("kind", "<")
         print(
-            f"check:    {check['name']}: {check['value']:.4g} (limit {check['limit']:g}) {verdict}"
+            f"check:    {check['name']}: {check['value']:.4g} ({op} {check['limit']:g}) {verdict}"
         )
 
 

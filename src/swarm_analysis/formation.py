@@ -1,0 +1,96 @@
+"""Formation metrics from a bag: each follower's formation error and the team's separation.
+
+The formation error of a follower is computed from the plan in force on ``/swarm/formation``
+(the latest plan stamped before the sample) and the odometry of the UAVs it follows:
+
+* l-ψ (one parent p): ``e = d^d - d`` of eq (15), with ``d`` the follower's offset in the parent's
+  yaw frame (eq 14) and ``d^d`` the slot offset; the z component is the height difference.
+* l-l (parents a, b): the larger of the two distance errors ``| |p_F - p_a| - d_a |``,
+  ``| |p_F - p_b| - d_b |`` (horizontal), with ``d_a, d_b`` from the slots.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from swarm_analysis.bagdata import Plan, RunData
+
+
+def _yaw(q: np.ndarray) -> np.ndarray:
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def aligned_positions(data: RunData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(stamps (K,), positions (K, N, 3), yaws (K, N))`` at the stamps every UAV has."""
+    names = data.uav_names
+    stamps = data.uavs[names[0]].odom_ns
+    for n in names[1:]:
+        stamps = np.intersect1d(stamps, data.uavs[n].odom_ns)
+    pos = np.empty((len(stamps), len(names), 3))
+    yaw = np.empty((len(stamps), len(names)))
+    for i, n in enumerate(names):
+        track = data.uavs[n]
+        idx = np.searchsorted(track.odom_ns, stamps)
+        pos[:, i] = track.position[idx]
+        yaw[:, i] = _yaw(track.orientation[idx])
+    return stamps, pos, yaw
+
+
+def plan_index(plans: list[Plan], stamps: np.ndarray) -> np.ndarray:
+    """Index of the plan in force at each stamp (first plan before the first tick)."""
+    ticks = np.array([p.stamp_ns for p in plans])
+    return np.maximum(np.searchsorted(ticks, stamps, side="left") - 1, 0)
+
+
+def formation_errors(data: RunData) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """``(stamps, {follower: error [m] per stamp})`` (NaN where the UAV leads)."""
+    if not data.plans:
+        return np.array([], dtype=np.int64), {}
+    stamps, pos, yaw = aligned_positions(data)
+    which = plan_index(data.plans, stamps)
+    names = data.uav_names
+    errors = {n: np.full(len(stamps), np.nan) for n in names}
+    for k_plan, plan in enumerate(data.plans):
+        rows = np.flatnonzero(which == k_plan)
+        if not len(rows):
+            continue
+        for m, name in enumerate(names):
+            parents = np.flatnonzero(plan.graph[:, m])
+            if len(parents) == 1:
+                p = parents[0]
+                c, s = np.cos(yaw[rows, p]), np.sin(yaw[rows, p])
+                dx = pos[rows, m, 0] - pos[rows, p, 0]
+                dy = pos[rows, m, 1] - pos[rows, p, 1]
+                d = np.stack([c * dx + s * dy, -s * dx + c * dy], 1)  # eq (14)
+                want = plan.slots[m] - plan.slots[p]
+                dz = pos[rows, m, 2] - pos[rows, p, 2] - want[2]
+                errors[name][rows] = np.sqrt(np.sum((d - want[:2]) ** 2, 1) + dz**2)
+            elif len(parents) == 2:
+                worst = np.zeros(len(rows))
+                for p in parents:
+                    want = np.hypot(*(plan.slots[m, :2] - plan.slots[p, :2]))
+                    have = np.hypot(
+                        pos[rows, m, 0] - pos[rows, p, 0], pos[rows, m, 1] - pos[rows, p, 1]
+                    )
+                    worst = np.maximum(worst, np.abs(have - want))
+                errors[name][rows] = worst
+    return stamps, {n: e for n, e in errors.items() if not np.all(np.isnan(e))}
+
+
+def min_separation(data: RunData) -> dict:
+    """Smallest distance between any two UAVs over the run, with when and who."""
+    stamps, pos, _ = aligned_positions(data)
+    names = data.uav_names
+    best = {"distance_m": float("inf"), "t_s": None, "pair": None}
+    for i in range(len(names)):
+        for j in range(i + 1, len(names)):
+            d = np.linalg.norm(pos[:, i] - pos[:, j], axis=1)
+            k = int(np.argmin(d))
+            if d[k] < best["distance_m"]:
+                best = {
+                    "distance_m": float(d[k]),
+                    "t_s": float((stamps[k] - stamps[0]) / 1e9),
+                    "pair": [names[i], names[j]],
+                }
+    return best
