@@ -53,13 +53,20 @@ class FormationGains:
     smc : λ [1/s], k [m/s²], ρ [m/s] of eq (16) + (8), the same on x, y and z.
     max_reconfiguration_speed_m_s : peak speed of a follower's target during a blend [m/s].
     min_transition_s : shortest blend [s].
-    min_separation_m : no two UAVs are commanded closer than this [m].
+    min_separation_m : no two UAVs are ever commanded closer than this [m].
+    separation_margin_m : the safety layer keeps commanded positions this much further out,
+        so that tracking lag does not eat into ``min_separation_m`` [m].
     """
 
     smc: SmcGains = SmcGains(slope=1.0, switching_gain=0.5, boundary_layer=0.5)
     max_reconfiguration_speed_m_s: float = 0.6
     min_transition_s: float = 3.0
     min_separation_m: float = 0.5
+    separation_margin_m: float = 0.3
+
+    @property
+    def command_separation_m(self) -> float:
+        return self.min_separation_m + self.separation_margin_m
 
 
 MIN_JERK_PEAK = 1.875  # peak / mean speed of 10s³ - 15s⁴ + 6s⁵
@@ -86,6 +93,8 @@ class _Blend:
     old_point: np.ndarray | None
     start_s: float
     duration_s: float
+    climb_m: float = 0.0
+    """Height of the vertical detour flown mid-blend (0: straight path)."""
 
 
 class FormationController:
@@ -136,22 +145,47 @@ class FormationController:
                 MIN_JERK_PEAK * dist / self.gains.max_reconfiguration_speed_m_s,
             )
             plans.append([m, start, end, t, duration])
+        climbs = self._detours(plans, kin["p"])
         self._stagger(plans)
         for m, _start, _end, start_s, duration in plans:
             hold = None if old is not None else self._hold_point(m)
-            self.blends[m] = _Blend(old, hold, start_s, duration)
+            self.blends[m] = _Blend(old, hold, start_s, duration, climbs[m])
         self.formation = formation
 
     def _hold_point(self, m: int) -> np.ndarray:
         return self.initial_positions[m].copy()
 
+    def _detours(self, plans: list, positions: np.ndarray) -> dict[int, float]:
+        """Followers whose straight path passes near another UAV (where it is now or where it
+        will be) fly over it: a vertical detour of twice the command separation."""
+        sep = self.gains.command_separation_m
+        ends = {m: end for m, _s, end, _t, _d in plans}
+        climbs = {}
+        for m, start, end, _t, _d in plans:
+            others = [positions[j] for j in range(positions.shape[0]) if j != m]
+            others += [e for j, e in ends.items() if j != m]
+            climbs[m] = 0.0
+            for u in np.linspace(0.05, 0.95, 19):
+                point = start + (end - start) * u
+                if any(np.linalg.norm(point - q) < sep for q in others):
+                    climbs[m] = 2.0 * sep
+                    break
+        return climbs
+
     def _stagger(self, plans: list) -> None:
         """Delay blends whose straight paths would pass closer than the minimum separation."""
-        sep = self.gains.min_separation_m
-        for j in range(len(plans)):
-            for i in range(j):
-                if self._paths_conflict(plans[i], plans[j], sep):
-                    plans[j][3] = max(plans[j][3], plans[i][3] + plans[i][4])
+        sep = self.gains.command_separation_m
+        for _ in range(len(plans)):
+            moved = False
+            for j in range(len(plans)):
+                for i in range(j):
+                    if self._paths_conflict(plans[i], plans[j], sep):
+                        start = plans[i][3] + plans[i][4]
+                        if plans[j][3] < start:
+                            plans[j][3] = start
+                            moved = True
+            if not moved:
+                return
 
     @staticmethod
     def _paths_conflict(a, b, sep: float) -> bool:
@@ -233,6 +267,15 @@ class FormationController:
         pos = old[0] + s * dp
         vel = old[1] + s * dv + ds * dp
         acc = old[2] + s * (new[2] - old[2]) + 2 * ds * dv + dds * dp
+        if blend.climb_m:
+            # Vertical detour h·16u²(1-u)²: zero with zero slope at both ends, h at mid-blend.
+            T = blend.duration_s
+            bump = 16 * u * u * (1 - u) ** 2
+            dbump = 16 * (2 * u - 6 * u**2 + 4 * u**3) / T
+            ddbump = 16 * (2 - 12 * u + 12 * u**2) / T**2
+            pos = pos + np.array([0.0, 0.0, blend.climb_m * bump])
+            vel = vel + np.array([0.0, 0.0, blend.climb_m * dbump])
+            acc = acc + np.array([0.0, 0.0, blend.climb_m * ddbump])
         return pos, vel, acc, new[3], new[4]
 
     def compute(self, t: float, odom: Odometry) -> Setpoint:
@@ -259,7 +302,7 @@ class FormationController:
     def _separate(self, sp: Setpoint, positions: np.ndarray) -> None:
         """Safety layer: no commanded position closer than the minimum separation to another
         UAV's current position; no commanded velocity or acceleration toward it there."""
-        sep = self.gains.min_separation_m
+        sep = self.gains.command_separation_m
         for row, m in enumerate(self.followers):
             for _ in range(2):
                 for j in range(positions.shape[0]):

@@ -175,6 +175,7 @@ FORMATION = Obj(
                 ),
                 "min_transition_s": Num(gt=0, default=_DEFAULT_FORMATION.min_transition_s),
                 "min_separation_m": Num(gt=0, default=_DEFAULT_FORMATION.min_separation_m),
+                "separation_margin_m": Num(ge=0, default=_DEFAULT_FORMATION.separation_margin_m),
             }
         ),
         "schedule": List(
@@ -324,7 +325,8 @@ def _build_formation(mission: dict, entry: dict, version: int, path: str) -> For
             followers,
             version,
             names,
-            mission["formation"]["gains"]["min_separation_m"],
+            mission["formation"]["gains"]["min_separation_m"]
+            + mission["formation"]["gains"]["separation_margin_m"],
         )
     except GraphError as exc:
         raise MissionError(f"{path}: {exc}") from None
@@ -438,6 +440,7 @@ class Mission:
             max_reconfiguration_speed_m_s=g["max_reconfiguration_speed_m_s"],
             min_transition_s=g["min_transition_s"],
             min_separation_m=g["min_separation_m"],
+            separation_margin_m=g["separation_margin_m"],
         )
 
     @property
