@@ -85,6 +85,109 @@ def bench_dynamics_us(calls: int, repeats: int) -> list[float]:
     return out
 
 
+def controller_comparison(repeats: int) -> list[dict]:
+    """Each controller type on ``ellipse`` and ``diamond-gust`` (in-process, metrics from the
+    bag as in ``summary.json``), plus its cost per step for one UAV."""
+    import yaml
+
+    from quad_controller.references import Ellipse
+    from quad_controller.variants import CONTROLLER_TYPES, make_controller
+    from quad_dynamics.model import QuadrotorDynamics, initial_state
+    from swarm_analysis.bagdata import load_run
+    from swarm_analysis.metrics import mission_metrics
+    from swarm_bringup.mission import builtin_missions, parse_mission
+    from swarm_bringup.simulator import simulate, write_run_bag
+    from swarm_interfaces.airframe import DEFAULT_AIRFRAME
+
+    rows = []
+    for kind in CONTROLLER_TYPES:
+        ctrl = make_controller(kind, [DEFAULT_AIRFRAME], None, 0.01)
+        dyn = QuadrotorDynamics(DEFAULT_AIRFRAME, initial_state(np.array([[16.0, 0.0, 2.0]])))
+        odom, sp = dyn.odometry(0.0), Ellipse().setpoint(0.0)
+        costs = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            for _ in range(3000):
+                ctrl.compute(odom, sp)
+            costs.append((time.perf_counter() - t0) / 3000 * 1e6)
+        for name in ("ellipse", "diamond-gust"):
+            data = yaml.safe_load(builtin_missions()[name].read_text())
+            data.setdefault("controller", {})["type"] = kind
+            mission = parse_mission(data, f"{name}.yaml")
+            result = simulate(mission)
+            with tempfile.TemporaryDirectory() as tmp:
+                bag = write_run_bag(result, Path(tmp) / "bag")
+                gusts = [
+                    (g["start_s"], g["start_s"] + g["duration_s"])
+                    for g in mission.data["disturbances"]
+                ]
+                metrics = mission_metrics(load_run(bag), mission.data["tolerances"], gusts=gusts)
+            formation = metrics["formation"]
+            u = result.cmd[:, :, 1:3]
+            chatter = float(np.abs(np.diff(u, axis=0)).sum(axis=(0, 2)).mean() / result.time_s[-1])
+            rows.append(
+                {
+                    "mission": name,
+                    "controller": kind,
+                    "tracking_rms_m": metrics["uavs"]["uav0"]["tracking_rms_m"],
+                    "formation_max_m": max(
+                        (f.get("max_outside_gusts_m", 0.0) for f in formation.values()),
+                        default=None,
+                    ),
+                    "gust_peak_m": max(
+                        (g["peak_m"] for f in formation.values() for g in f.get("gusts", [])),
+                        default=None,
+                    ),
+                    "chattering_n_m_per_s": chatter,
+                    "cost_us": statistics.median(costs),
+                }
+            )
+            print(
+                f"{name:14s} {kind:9s} tracking {rows[-1]['tracking_rms_m']:.4f} m"
+                f"  chattering {chatter:.4f} N m/s  cost {rows[-1]['cost_us']:.1f} µs",
+                flush=True,
+            )
+    return rows
+
+
+def comparison_lines(rows: list[dict]) -> list[str]:
+    def fmt(v, spec):
+        return "-" if v is None else format(v, spec)
+
+    lines = [
+        "## Controller comparison",
+        "",
+        "The source claims LQR (position) + SMC (attitude) is as accurate and robust as a full SMC"
+        " with less computation and less chattering. The same missions under each controller"
+        " (in-process, identical gains inside the boundary layers, see"
+        " `src/quad_controller/variants.py`): leader tracking RMS after 10 s, worst follower"
+        " formation error from 15 s on outside the gust window, peak formation error under the"
+        " gust, chattering as the total variation of U2 and U3 per second (mean over UAVs), and"
+        " the controller's cost per step for one UAV.",
+        "",
+        "| mission | controller | tracking RMS [m] | formation max [m] | gust peak [m] |"
+        " chattering [N m/s] | cost [µs/step] |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['mission']} | {r['controller']} | {fmt(r['tracking_rms_m'], '.4f')} |"
+            f" {fmt(r['formation_max_m'], '.4f')} | {fmt(r['gust_peak_m'], '.3f')} |"
+            f" {fmt(r['chattering_n_m_per_s'], '.4f')} | {fmt(r['cost_us'], '.1f')} |"
+        )
+    best = {}
+    for r in rows:
+        for key in ("tracking_rms_m", "chattering_n_m_per_s", "cost_us", "gust_peak_m"):
+            if r[key] is not None:
+                cur = best.get((r["mission"], key))
+                if cur is None or r[key] < cur[1]:
+                    best[(r["mission"], key)] = (r["controller"], r[key])
+    lines += ["", "Lowest per mission and figure (measured, whichever way it came out):", ""]
+    for (mission, key), (ctrl, value) in sorted(best.items()):
+        lines.append(f"- {mission}, {key}: {ctrl} ({value:.4g})")
+    return lines + [""]
+
+
 def machine() -> str:
     cpu = platform.processor() or platform.machine()
     try:
@@ -141,6 +244,7 @@ def main() -> int:
         "µs",
         "{:.1f}",
     )
+    comparison = controller_comparison(args.repeats)
 
     lines = [
         "# Performance",
@@ -155,6 +259,7 @@ def main() -> int:
         "|---|---:|---:|---|",
         *[f"| {n} | {m} | {s} | {u} |" for n, m, s, u in rows],
         "",
+        *comparison_lines(comparison),
     ]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines))

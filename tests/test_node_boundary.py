@@ -20,7 +20,7 @@ from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from helpers import SWARM, max_position_difference, swarm, wait_for
-from quad_controller.controller import ControllerConfig
+from quad_controller.controller import LqrSmcController
 from quad_controller.node import ControllerNode
 from quad_dynamics.model import initial_state
 from quad_dynamics.node import DynamicsNode
@@ -54,7 +54,7 @@ def _odom_msg(stamp_ns, position=(0.0, 0.0, 1.0)):
 
 def test_controller_rejects_garbage_and_still_answers_good_input(ros_context, monkeypatch):
     monkeypatch.setattr(rclpy.node.Node, "__init__", _with_context(ros_context))
-    node = ControllerNode("uav0", DEFAULT_AIRFRAME, ControllerConfig(), PERIOD)
+    node = ControllerNode("uav0", LqrSmcController([DEFAULT_AIRFRAME]), PERIOD)
     sent = []
     node.cmd_pub.publish = sent.append
     bad = _odom_msg(0)

@@ -126,6 +126,16 @@ class LqrSmcController:
         limit = self.config.max_tilt_rad
         return np.clip(roll_ref, -limit, limit), np.clip(pitch_ref, -limit, limit)
 
+    # -- channel laws (overridden by the comparison variants) -----------------------------------
+    def vertical_acceleration(self, e_z, de_z, reference_acc_z) -> np.ndarray:
+        """Altitude law: eq (6) + (8), signs derived in :mod:`quad_controller.smc` [m/s²]."""
+        return sliding_acceleration(e_z, de_z, reference_acc_z, self.config.altitude)
+
+    def angular_acceleration(self, axis: int, error, error_rate, reference_acc) -> np.ndarray:
+        """Roll (0), pitch (1), yaw (2) laws: eq (12), (13), (7) + (8) [rad/s²]."""
+        gains = (self.config.roll, self.config.pitch, self.config.yaw)[axis]
+        return sliding_acceleration(error, error_rate, reference_acc, gains)
+
     # -- whole cascade --------------------------------------------------------------------------
     def compute(self, odometry: Odometry, setpoint: Setpoint) -> np.ndarray:
         """Control inputs ``(N, 4)`` ``[U1 N, U2 N m, U3 N m, U4 N m]`` for one sample."""
@@ -136,10 +146,10 @@ class LqrSmcController:
         velocity = odometry.world_velocity()
         phi, theta, psi = euler[:, 0], euler[:, 1], euler[:, 2]
 
-        # Altitude (eq 6 + 8, signs derived in quad_controller.smc).
+        # Altitude: the fully actuated subsystem of eq (3).
         e_z = setpoint.position[:, 2] - position[:, 2]
         de_z = setpoint.velocity[:, 2] - velocity[:, 2]
-        vertical_acc = sliding_acceleration(e_z, de_z, setpoint.acceleration[:, 2], cfg.altitude)
+        vertical_acc = self.vertical_acceleration(e_z, de_z, setpoint.acceleration[:, 2])
         tilt_cos = np.maximum(np.cos(theta) * np.cos(phi), np.cos(cfg.max_tilt_rad + 0.3))
         thrust = (
             p.mass_kg
@@ -148,19 +158,19 @@ class LqrSmcController:
         )
         thrust = np.maximum(thrust, 0.0)
 
-        # Position (LQR, eq 9-11) -> roll/pitch references.
+        # Position (outer loop) -> roll/pitch references.
         horizontal_acc = self.desired_horizontal_acceleration(position, velocity, setpoint)
         roll_ref, pitch_ref = self.attitude_references(
             horizontal_acc, setpoint.acceleration[:, 2], psi
         )
         yaw_ref = setpoint.yaw
 
-        # Attitude and heading (eq 12-13, 7, + 8).
+        # Attitude and heading (inner loop).
         zero = np.zeros_like(phi)
-        roll_acc = sliding_acceleration(roll_ref - phi, -rates[:, 0], zero, cfg.roll)
-        pitch_acc = sliding_acceleration(pitch_ref - theta, -rates[:, 1], zero, cfg.pitch)
-        yaw_acc = sliding_acceleration(
-            wrap_angle(yaw_ref - psi), setpoint.yaw_rate - rates[:, 2], zero, cfg.yaw
+        roll_acc = self.angular_acceleration(0, roll_ref - phi, -rates[:, 0], zero)
+        pitch_acc = self.angular_acceleration(1, pitch_ref - theta, -rates[:, 1], zero)
+        yaw_acc = self.angular_acceleration(
+            2, wrap_angle(yaw_ref - psi), setpoint.yaw_rate - rates[:, 2], zero
         )
         U2 = p.inertia_xx_kg_m2 * roll_acc + p.arm_length_m * p.drag_roll_n_s * rates[:, 0]
         U3 = p.inertia_yy_kg_m2 * pitch_acc + p.arm_length_m * p.drag_pitch_n_s * rates[:, 1]

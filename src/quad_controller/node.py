@@ -1,4 +1,4 @@
-"""ControllerNode: the LQR + SMC cascade of one UAV.
+"""ControllerNode: the LQR + SMC cascade (or a comparison variant) of one UAV.
 
 Subscribes ``/uavN/odom`` and ``/uavN/setpoint``, publishes ``/uavN/cmd``. Lockstep: computes the
 command of step k once both the odometry and the setpoint stamped k are in, and stamps it k.
@@ -13,9 +13,8 @@ from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry as OdometryMsg
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from quad_controller.controller import ControllerConfig, LqrSmcController
+from quad_controller.controller import LqrSmcController
 from swarm_interfaces import topics
-from swarm_interfaces.airframe import Airframe
 from swarm_interfaces.conversions import (
     MalformedMessageError,
     msg_to_odometry,
@@ -31,8 +30,7 @@ class ControllerNode(SwarmNode):
     def __init__(
         self,
         uav: str,
-        airframe: Airframe,
-        config: ControllerConfig,
+        controller: LqrSmcController,
         control_period_ns: int,
         *,
         lockstep: bool = True,
@@ -40,7 +38,7 @@ class ControllerNode(SwarmNode):
         super().__init__(f"{uav}_controller", lockstep=lockstep)
         self.uav = uav
         self.period_ns = int(control_period_ns)
-        self.controller = LqrSmcController([airframe], config, self.period_ns / 1e9)
+        self.controller = controller
         self.odom: dict[int, Odometry] = {}
         self.setpoints: dict[int, Setpoint] = {}
         self.latest_setpoint: Setpoint | None = None

@@ -32,6 +32,7 @@ from quad_controller.references import (
     Waypoints,
 )
 from quad_controller.smc import SmcGains
+from quad_controller.variants import CONTROLLER_TYPES, make_controller
 from quad_dynamics.disturbance import DisturbanceSchedule, Gust
 from swarm_bringup.schema import (
     List,
@@ -69,7 +70,7 @@ _DEFAULT_LQR = LqrWeights()
 
 CONTROLLER = Obj(
     fields={
-        "type": Str(choices=("lqr_smc",), default="lqr_smc"),
+        "type": Str(choices=CONTROLLER_TYPES, default="lqr_smc"),
         "lqr": Obj(
             fields={
                 "position": Num(gt=0, default=_DEFAULT_LQR.position),
@@ -417,6 +418,19 @@ class Mission:
 
     def reference(self) -> Reference:
         return build_reference(self.data["reference"])
+
+    @property
+    def controller_type(self) -> str:
+        return self.data["controller"]["type"]
+
+    def make_controller(self, indices: list[int]):
+        """The mission's controller type for the UAVs ``indices``."""
+        return make_controller(
+            self.controller_type,
+            [self.airframe(i) for i in indices],
+            self.controller_config(),
+            self.control_period_ns / 1e9,
+        )
 
     @property
     def has_formation(self) -> bool:

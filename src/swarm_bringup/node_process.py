@@ -97,9 +97,7 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool):
             lockstep=lockstep,
         )
     if kind == "controller":
-        return ControllerNode(
-            uav, mission.airframe(index), mission.controller_config(), period, lockstep=lockstep
-        )
+        return ControllerNode(uav, mission.make_controller([index]), period, lockstep=lockstep)
     if kind == "reference":
         return ReferenceNode(uav, mission.reference(), period, lockstep=lockstep)
     if kind == "formation":

@@ -19,7 +19,6 @@ import numpy as np
 
 from formation_controller.formation import FormationController
 from formation_controller.graph import Formation
-from quad_controller.controller import LqrSmcController
 from quad_dynamics.model import QuadrotorDynamics, initial_state
 from swarm_bringup.mission import Mission
 from swarm_interfaces.conversions import ns_to_s
@@ -93,9 +92,7 @@ class Simulation:
             initial_state(mission.initial_positions(), mission.initial_yaws()),
             physics_rate_hz=mission.physics_rate_hz,
         )
-        self.controller = LqrSmcController(
-            airframes, mission.controller_config(), mission.control_period_ns / 1e9
-        )
+        self.controller = mission.make_controller(list(range(len(airframes))))
         self.reference = mission.reference()
         self.disturbances = mission.disturbances()
         self.vehicles = list(range(len(airframes)))

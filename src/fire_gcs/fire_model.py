@@ -1,0 +1,239 @@
+"""Fire-front model: elliptical growth of eq (17) and Richards' (1990) front propagation (eq 18).
+
+Coordinates: world ENU metres; time in seconds; spread rates in m/s inside the model (the
+Canadian FBP System tabulates m/min: see :mod:`fire_gcs.fbp`).
+
+**Elliptical growth (eq 17).** From a point ignition under constant conditions the front at time
+t is an ellipse. In the wind frame (x lateral to the right, y along the wind)::
+
+    x(s, t) = a t cos s,      y(s, t) = c t + b t sin s        0 <= s < 2π
+
+with the centre offset ``c t`` the source's eq (17) omits (DESIGN.md section 5): the head moves at
+``v = b + c``, the back at ``w = b - c``, the flanks at ``a``. The wind direction θ is measured
+clockwise from +y (eq 18), so the wind frame's y axis is ``(sin θ, cos θ)`` in the world and its
+x axis ``(cos θ, -sin θ)``.
+
+**Front propagation (eq 18, Richards 1990).** Under changing or uneven conditions the front is a
+closed polygon with counter-clockwise vertices. Each vertex is an ignition point of a small
+ellipse with its own ``(a, b, c, θ)``; in time dt it moves to the point of that ellipse that
+lies furthest along the front's outward normal n (the envelope of all small ellipses, Huygens'
+principle). In the wind frame, with ``n = (n_x, n_y)``::
+
+    dx/dt = a² n_x / √(a² n_x² + b² n_y²),      dy/dt = b² n_y / √(a² n_x² + b² n_y²) + c
+
+which is Richards' equation written with the outward normal instead of the curve's tangent.
+Integration is forward Euler with a fixed step: exact for a point ignition under constant
+conditions (each vertex then moves at a constant velocity). Normals come from central
+differences of neighbours, exact on an ellipse whose vertices are evenly spaced in its parameter;
+the front is resampled (periodic cubic spline, even arc length) only when its spacing becomes
+coarser than ``max_spacing_m``, which keeps the vertex count bounded by the front's length.
+
+Pure numpy; imports neither rclpy nor messages.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SpreadRates:
+    """Elliptical spread parameters [m/s] and wind direction θ [rad, clockwise from +y].
+
+    ``a``: lateral (flank) rate, ``b``: semi-axis rate along the wind, ``c``: centre drift along
+    the wind; head rate ``b + c``, back rate ``b - c`` (requires ``b >= c >= 0``).
+    """
+
+    a: float
+    b: float
+    c: float
+    theta: float = 0.0
+
+    def __post_init__(self):
+        for name in ("a", "b", "c", "theta"):
+            if not np.isfinite(getattr(self, name)):
+                raise ValueError(f"spread rate {name} must be finite (got {getattr(self, name)})")
+        if self.a <= 0 or self.b <= 0:
+            raise ValueError(f"spread rates a and b must be > 0 (got a={self.a}, b={self.b})")
+        if not 0 <= self.c <= self.b:
+            raise ValueError(f"need 0 <= c <= b (back rate b - c >= 0); got b={self.b}, c={self.c}")
+
+    @property
+    def head_rate(self) -> float:
+        return self.b + self.c
+
+    @property
+    def back_rate(self) -> float:
+        return self.b - self.c
+
+    def scaled(self, factor: float) -> SpreadRates:
+        return SpreadRates(self.a * factor, self.b * factor, self.c * factor, self.theta)
+
+
+def wind_axes(theta) -> tuple[np.ndarray, np.ndarray]:
+    """World unit vectors of the wind frame's x (lateral, right) and y (downwind) axes."""
+    theta = np.asarray(theta, dtype=float)
+    x_axis = np.stack([np.cos(theta), -np.sin(theta)], axis=-1)
+    y_axis = np.stack([np.sin(theta), np.cos(theta)], axis=-1)
+    return x_axis, y_axis
+
+
+def ellipse_front(ignition, rates: SpreadRates, t: float, vertices: int = 360) -> np.ndarray:
+    """Exact front of eq (17) at time ``t`` [s]: ``(vertices, 2)`` counter-clockwise points."""
+    s = np.linspace(0.0, 2 * np.pi, vertices, endpoint=False)
+    x = rates.a * t * np.cos(s)
+    y = rates.c * t + rates.b * t * np.sin(s)
+    ex, ey = wind_axes(rates.theta)
+    pts = np.asarray(ignition, dtype=float) + np.outer(x, ex) + np.outer(y, ey)
+    return pts if polygon_area(pts) >= 0 else pts[::-1].copy()
+
+
+def polygon_area(points: np.ndarray) -> float:
+    """Signed area (shoelace): positive for counter-clockwise vertices [m²]."""
+    x, y = points[:, 0], points[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def polygon_perimeter(points: np.ndarray) -> float:
+    return float(np.sum(np.linalg.norm(np.roll(points, -1, axis=0) - points, axis=1)))
+
+
+def support(points: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """Support function ``h(n) = max_i n·p_i`` of a polygon for unit directions ``(K, 2)``."""
+    return np.max(directions @ points.T, axis=1)
+
+
+def outward_normals(points: np.ndarray) -> np.ndarray:
+    """Unit outward normals of a counter-clockwise polygon (central differences)."""
+    tangent = np.roll(points, -1, axis=0) - np.roll(points, 1, axis=0)
+    normal = np.stack([tangent[:, 1], -tangent[:, 0]], axis=1)
+    return normal / np.linalg.norm(normal, axis=1, keepdims=True)
+
+
+def vertex_velocity(normals: np.ndarray, a, b, c, theta) -> np.ndarray:
+    """Richards' vertex velocity ``(M, 2)`` [m/s] for outward normals and per-vertex rates."""
+    ex, ey = wind_axes(theta)
+    nx = np.sum(normals * ex, axis=-1)
+    ny = np.sum(normals * ey, axis=-1)
+    a, b, c = (np.asarray(v, dtype=float) for v in (a, b, c))
+    root = np.sqrt(a * a * nx * nx + b * b * ny * ny)
+    vx = a * a * nx / root
+    vy = b * b * ny / root + c
+    return vx[..., None] * ex + vy[..., None] * ey
+
+
+RateField = Callable[[np.ndarray, float], tuple]
+"""``(vertices (M, 2), t) -> (a, b, c, theta)`` arrays (M,) or scalars, m/s and rad."""
+
+
+class FireFront:
+    """A fire front: a counter-clockwise polygon advanced by Richards' propagation.
+
+    Parameters
+    ----------
+    points : (M, 3 > 2) initial front; a clockwise polygon is reoriented (``reoriented`` True).
+    rates : a :class:`SpreadRates` (uniform, constant) or a :data:`RateField`.
+    max_spacing_m : resample when two neighbours are further apart than this [m].
+    """
+
+    def __init__(self, points: np.ndarray, rates: SpreadRates | RateField,
+                 max_spacing_m: float = 2.0, t0: float = 0.0):
+        pts = np.asarray(points, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 3:
+            raise ValueError("a front needs at least 3 vertices as an (M, 2) array")
+        if not np.all(np.isfinite(pts)):
+            raise ValueError("front vertices must be finite")
+        area = polygon_area(pts)
+        if area == 0.0:
+            raise ValueError("a front must enclose an area (its vertices are collinear)")
+        self.reoriented = area < 0
+        self.points = pts[::-1].copy() if self.reoriented else pts.copy()
+        self.rates = rates
+        self.max_spacing_m = float(max_spacing_m)
+        self.t = float(t0)
+        self.suppression: list[tuple[np.ndarray, float, float]] = []
+        """(vertex mask source points, until time, factor): suppressed zones (fighting phase)."""
+
+    @classmethod
+    def from_ignition(cls, ignition, rates: SpreadRates | RateField, radius_m: float = 0.05,
+                      vertices: int = 360, **kwargs) -> FireFront:
+        """A small front around a point ignition: the exact eq (17) ellipse of the rates at the
+        time it takes to reach ``radius_m`` (a circle for a rate field)."""
+        if isinstance(rates, SpreadRates):
+            t = radius_m / rates.a
+            return cls(ellipse_front(ignition, rates, t, vertices), rates, t0=t, **kwargs)
+        s = np.linspace(0, 2 * np.pi, vertices, endpoint=False)
+        pts = np.asarray(ignition, dtype=float) + radius_m * np.stack([np.cos(s), np.sin(s)], 1)
+        return cls(pts, rates, **kwargs)
+
+    def rates_at(self, t: float) -> tuple:
+        if isinstance(self.rates, SpreadRates):
+            r = self.rates
+            a, b, c, theta = (np.full(len(self.points), v) for v in (r.a, r.b, r.c, r.theta))
+        else:
+            a, b, c, theta = (np.broadcast_to(np.asarray(v, dtype=float), (len(self.points),))
+                              .copy() for v in self.rates(self.points, t))
+        factor = np.ones(len(self.points))
+        for centre, radius, until, slow in self.suppression:
+            if t < until:
+                # Smooth in space (Gaussian of width ``radius``) so the front stays smooth.
+                d2 = np.sum((self.points - centre) ** 2, axis=1) / radius**2
+                factor = np.minimum(factor, 1.0 - (1.0 - slow) * np.exp(-d2))
+        return a * factor, b * factor, c * factor, theta
+
+    def suppress(self, centre, radius_m: float, until_s: float, factor: float) -> int:
+        """Suppressant released around ``centre``: vertices spread at down to ``factor`` of
+        their rate (smoothly: ``1 - (1 - factor) exp(-(d/radius)²)``) until ``until_s``;
+        returns the number of vertices within ``radius_m`` now."""
+        centre = np.asarray(centre, dtype=float)
+        self.suppression.append((centre, float(radius_m), float(until_s), float(factor)))
+        return int(np.sum(np.linalg.norm(self.points - centre, axis=1) <= radius_m))
+
+    def step(self, dt: float) -> None:
+        """Advance the front by ``dt`` [s] (one Euler step), then resample if too coarse."""
+        a, b, c, theta = self.rates_at(self.t)
+        velocity = vertex_velocity(outward_normals(self.points), a, b, c, theta)
+        self.points = self.points + dt * velocity
+        self.t += dt
+        spacing = np.linalg.norm(np.roll(self.points, -1, axis=0) - self.points, axis=1)
+        if spacing.max() > self.max_spacing_m:
+            self.resample(self.max_spacing_m / 2.0)
+
+    def advance(self, duration: float, dt: float) -> None:
+        steps = int(round(duration / dt))
+        for _ in range(steps):
+            self.step(dt)
+
+    def resample(self, spacing_m: float) -> None:
+        """Even arc-length resampling with a periodic cubic spline through the vertices."""
+        from scipy.interpolate import CubicSpline
+
+        closed = np.vstack([self.points, self.points[:1]])
+        seg = np.linalg.norm(np.diff(closed, axis=0), axis=1)
+        arc = np.concatenate([[0.0], np.cumsum(seg)])
+        spline = CubicSpline(arc, closed, axis=0, bc_type="periodic")
+        count = max(len(self.points), int(np.ceil(arc[-1] / spacing_m)))
+        self.points = spline(np.linspace(0.0, arc[-1], count, endpoint=False))
+
+    @property
+    def area(self) -> float:
+        return polygon_area(self.points)
+
+    @property
+    def perimeter(self) -> float:
+        return polygon_perimeter(self.points)
+
+    def contains(self, xy: np.ndarray) -> np.ndarray:
+        """Even-odd point-in-polygon test for points ``(K, 2)``."""
+        xy = np.atleast_2d(np.asarray(xy, dtype=float))
+        x, y = xy[:, 0][:, None], xy[:, 1][:, None]
+        p = self.points
+        x1, y1 = p[:, 0][None], p[:, 1][None]
+        x2, y2 = np.roll(p[:, 0], -1)[None], np.roll(p[:, 1], -1)[None]
+        crosses = ((y1 > y) != (y2 > y)) & (
+            x < (x2 - x1) * (y - y1) / np.where(y2 == y1, 1e-300, y2 - y1) + x1
+        )
+        return np.count_nonzero(crosses, axis=1) % 2 == 1

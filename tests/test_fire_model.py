@@ -1,0 +1,159 @@
+"""Fire-front model against closed forms (eq 17-18, Richards 1990) and the FBP relations."""
+
+import math
+
+import numpy as np
+import pytest
+
+from fire_gcs.fbp import (
+    accelerated_distance,
+    acceleration_factor,
+    flank_rate,
+    length_to_breadth,
+    rates_from_fbp,
+)
+from fire_gcs.fire_model import (
+    FireFront,
+    SpreadRates,
+    ellipse_front,
+    polygon_area,
+    polygon_perimeter,
+    support,
+    wind_axes,
+)
+
+RATES = SpreadRates(a=0.05, b=0.15, c=0.10, theta=math.radians(30))
+IGNITION = np.array([10.0, -5.0])
+
+
+def ellipse_residual(points, ignition, rates, t):
+    """|(x/(a t))² + ((y - c t)/(b t))² - 1| in the wind frame, per vertex."""
+    ex, ey = wind_axes(rates.theta)
+    rel = points - ignition
+    x, y = rel @ ex, rel @ ey
+    return np.abs((x / (rates.a * t)) ** 2 + ((y - rates.c * t) / (rates.b * t)) ** 2 - 1.0)
+
+
+def test_point_ignition_stays_on_the_exact_ellipse():
+    front = FireFront.from_ignition(IGNITION, RATES, radius_m=0.05, max_spacing_m=1e9)
+    front.advance(600.0, 1.0)
+    t = front.t
+    assert np.max(ellipse_residual(front.points, IGNITION, RATES, t)) < 1e-6
+    exact_area = math.pi * RATES.a * RATES.b * t * t
+    assert front.area == pytest.approx(exact_area, rel=1e-4)
+    ex, ey = wind_axes(RATES.theta)
+    head = np.max((front.points - IGNITION) @ ey)
+    assert head == pytest.approx(RATES.head_rate * t, rel=1e-6)
+    back = -np.min((front.points - IGNITION) @ ey)
+    assert back == pytest.approx(RATES.back_rate * t, rel=1e-6)
+
+
+def test_area_and_perimeter_do_not_depend_on_wind_direction():
+    areas, perimeters = [], []
+    for theta in np.radians([0, 37, 90, 200, 333]):
+        rates = SpreadRates(RATES.a, RATES.b, RATES.c, float(theta))
+        front = FireFront.from_ignition(IGNITION, rates, max_spacing_m=1e9)
+        front.advance(300.0, 1.0)
+        areas.append(front.area)
+        perimeters.append(front.perimeter)
+    np.testing.assert_allclose(areas, areas[0], rtol=1e-9)
+    np.testing.assert_allclose(perimeters, perimeters[0], rtol=1e-9)
+
+
+def test_wind_shift_gives_the_minkowski_sum_of_the_two_ellipses():
+    first = SpreadRates(0.04, 0.12, 0.08, math.radians(0))
+    second = SpreadRates(0.04, 0.12, 0.08, math.radians(90))
+    t1, t2 = 300.0, 300.0
+
+    def field(points, t):
+        r = first if t < t1 else second
+        return r.a, r.b, r.c, r.theta
+
+    front = FireFront.from_ignition(IGNITION, first, radius_m=0.05, max_spacing_m=1e9)
+    front.rates = field
+    front.advance(t1 + t2, 1.0)
+    directions = np.stack([np.cos(phi := np.linspace(0, 2 * np.pi, 720, endpoint=False)),
+                           np.sin(phi)], 1)
+    # Support functions add: h(front) = h(E1 t1) + h(E2 t2) (+ the tiny initial ellipse).
+    start = first.a and 0.05 / first.a
+    expected = (support(ellipse_front(IGNITION, first, t1 + start, 2000), directions)
+                + support(ellipse_front(np.zeros(2), second, t2, 2000), directions))
+    got = support(front.points, directions)
+    scale = np.max(expected - directions @ IGNITION)
+    assert np.max(np.abs(got - expected)) / scale < 2e-3
+
+
+def test_clockwise_input_is_reoriented():
+    ccw = ellipse_front(IGNITION, RATES, 10.0, 100)
+    front = FireFront(ccw[::-1], RATES)
+    assert front.reoriented and polygon_area(front.points) > 0
+    np.testing.assert_allclose(front.points, ccw)
+    with pytest.raises(ValueError, match="collinear"):
+        FireFront(np.array([[0, 0], [1, 1], [2, 2.0]]), RATES)
+
+
+def test_resampling_keeps_the_front_and_bounds_spacing():
+    front = FireFront.from_ignition(IGNITION, RATES, vertices=60, max_spacing_m=1.0)
+    front.advance(900.0, 1.0)
+    spacing = np.linalg.norm(np.roll(front.points, -1, 0) - front.points, axis=1)
+    assert spacing.max() <= 1.0 + 1e-9
+    assert front.area == pytest.approx(math.pi * RATES.a * RATES.b * front.t**2, rel=5e-3)
+
+
+def test_suppression_slows_the_front_where_it_is_applied():
+    free = FireFront.from_ignition(IGNITION, RATES, max_spacing_m=1e9)
+    fought = FireFront.from_ignition(IGNITION, RATES, max_spacing_m=1e9)
+    free.advance(200.0, 1.0)
+    fought.advance(200.0, 1.0)
+    ex, ey = wind_axes(RATES.theta)
+    head_point = fought.points[np.argmax((fought.points - IGNITION) @ ey)]
+    hit = fought.suppress(head_point, 5.0, until_s=fought.t + 300.0, factor=0.2)
+    assert hit > 0
+    free.advance(300.0, 1.0)
+    fought.advance(300.0, 1.0)
+    assert fought.area < free.area
+    assert np.max((fought.points - IGNITION) @ ey) < np.max((free.points - IGNITION) @ ey) - 10
+
+
+def test_point_in_polygon():
+    front = FireFront(ellipse_front(IGNITION, RATES, 100.0, 200), RATES)
+    ex, ey = wind_axes(RATES.theta)
+    centre = IGNITION + RATES.c * 100.0 * ey
+    inside = front.contains(np.array([centre, centre + 0.9 * RATES.a * 100 * ex]))
+    outside = front.contains(np.array([centre + 1.1 * RATES.a * 100 * ex]))
+    assert inside.all() and not outside.any()
+
+
+@pytest.mark.parametrize("wsv", [0.0, 5.0, 10.0, 20.0, 30.0, 50.0])
+def test_fbp_length_to_breadth_and_derived_rates(wsv):
+    lb = 1 + 8.729 * (1 - math.exp(-0.030 * wsv)) ** 2.155
+    assert length_to_breadth(wsv) == pytest.approx(lb, rel=1e-12)
+    hros, bros = 12.0, 1.5
+    assert flank_rate(hros, bros, wsv) == pytest.approx((hros + bros) / (2 * lb), rel=1e-12)
+    rates = rates_from_fbp(hros, bros, wsv, math.radians(45))
+    assert rates.b == pytest.approx((hros + bros) / 2 / 60, rel=1e-12)
+    assert rates.c == pytest.approx((hros - bros) / 2 / 60, rel=1e-12)
+    assert rates.a == pytest.approx((hros + bros) / (2 * lb) / 60, rel=1e-12)
+    assert rates.head_rate * 60 == pytest.approx(hros) and rates.back_rate * 60 == pytest.approx(
+        bros)
+    # Length over breadth of the resulting ellipse is LB.
+    assert (rates.b / rates.a) == pytest.approx(lb, rel=1e-12)
+
+
+def test_fbp_calm_air_is_circular_and_acceleration_builds_up():
+    assert length_to_breadth(0.0) == 1.0
+    assert acceleration_factor(0.0) == 0.0
+    assert acceleration_factor(3600.0) == pytest.approx(1 - math.exp(-0.115 * 60))
+    # D(t) is the integral of ROS(t): check by quadrature.
+    t = np.linspace(0, 20 * 60, 20001)
+    ros = 5.0 * np.array([acceleration_factor(v) for v in t]) / 60.0  # m/s
+    quad = float(np.sum(0.5 * (ros[1:] + ros[:-1]) * np.diff(t)))
+    assert accelerated_distance(5.0, 20 * 60) == pytest.approx(quad, rel=1e-6)
+
+
+def test_bad_rates_are_refused_with_the_reason():
+    with pytest.raises(ValueError, match="need 0 <= c <= b"):
+        SpreadRates(a=0.1, b=0.1, c=0.2)
+    with pytest.raises(ValueError, match="head >= back"):
+        rates_from_fbp(1.0, 2.0, 10.0)
+    assert polygon_perimeter(np.array([[0, 0], [1, 0], [1, 1], [0, 1.0]])) == 4.0
