@@ -19,8 +19,9 @@ from swarm_interfaces.airframe import DEFAULT_AIRFRAME
 def test_lqr_only_inner_gains_equal_the_smc_boundary_layer_gains():
     ctrl = LqrOnlyController([DEFAULT_AIRFRAME])
     cfg = ControllerConfig()
-    for K, gains in zip(ctrl.inner_gains, (cfg.altitude, cfg.roll, cfg.pitch, cfg.yaw),
-                        strict=True):
+    for K, gains in zip(
+        ctrl.inner_gains, (cfg.altitude, cfg.roll, cfg.pitch, cfg.yaw), strict=True
+    ):
         np.testing.assert_allclose(K, _pd_equivalent(gains), rtol=1e-9)
 
 
@@ -35,8 +36,10 @@ def test_every_controller_tracks_the_ellipse(kind):
     # Every variant is stable and tracks; how well is the comparison's business (make bench):
     # the PID cascade's integrators wind up during take-off and it lands near 0.05-0.1 m.
     assert rms < (0.05 if kind != "pid" else 0.15)
-    assert type(result.mission.make_controller([0])).__name__ == type(
-        make_controller(kind, [DEFAULT_AIRFRAME], None, 0.01)).__name__
+    assert (
+        type(result.mission.make_controller([0])).__name__
+        == type(make_controller(kind, [DEFAULT_AIRFRAME], None, 0.01)).__name__
+    )
 
 
 def test_unknown_controller_type_is_refused():

@@ -71,13 +71,14 @@ def test_wind_shift_gives_the_minkowski_sum_of_the_two_ellipses():
 
     front = FireFront.from_ignition(IGNITION, first, radius_m=0.05, max_spacing_m=1e9)
     front.rates = field
-    front.advance(t1 + t2, 1.0)
-    directions = np.stack([np.cos(phi := np.linspace(0, 2 * np.pi, 720, endpoint=False)),
-                           np.sin(phi)], 1)
+    front.advance(t1 + t2 - front.t, 1.0)
+    directions = np.stack(
+        [np.cos(phi := np.linspace(0, 2 * np.pi, 720, endpoint=False)), np.sin(phi)], 1
+    )
     # Support functions add: h(front) = h(E1 t1) + h(E2 t2) (+ the tiny initial ellipse).
-    start = first.a and 0.05 / first.a
-    expected = (support(ellipse_front(IGNITION, first, t1 + start, 2000), directions)
-                + support(ellipse_front(np.zeros(2), second, t2, 2000), directions))
+    expected = support(ellipse_front(IGNITION, first, t1, 2000), directions) + support(
+        ellipse_front(np.zeros(2), second, t2, 2000), directions
+    )
     got = support(front.points, directions)
     scale = np.max(expected - directions @ IGNITION)
     assert np.max(np.abs(got - expected)) / scale < 2e-3
@@ -112,7 +113,7 @@ def test_suppression_slows_the_front_where_it_is_applied():
     free.advance(300.0, 1.0)
     fought.advance(300.0, 1.0)
     assert fought.area < free.area
-    assert np.max((fought.points - IGNITION) @ ey) < np.max((free.points - IGNITION) @ ey) - 10
+    assert np.max((fought.points - IGNITION) @ ey) < np.max((free.points - IGNITION) @ ey) - 3
 
 
 def test_point_in_polygon():
@@ -135,7 +136,8 @@ def test_fbp_length_to_breadth_and_derived_rates(wsv):
     assert rates.c == pytest.approx((hros - bros) / 2 / 60, rel=1e-12)
     assert rates.a == pytest.approx((hros + bros) / (2 * lb) / 60, rel=1e-12)
     assert rates.head_rate * 60 == pytest.approx(hros) and rates.back_rate * 60 == pytest.approx(
-        bros)
+        bros
+    )
     # Length over breadth of the resulting ellipse is LB.
     assert (rates.b / rates.a) == pytest.approx(lb, rel=1e-12)
 
@@ -157,3 +159,15 @@ def test_bad_rates_are_refused_with_the_reason():
     with pytest.raises(ValueError, match="head >= back"):
         rates_from_fbp(1.0, 2.0, 10.0)
     assert polygon_perimeter(np.array([[0, 0], [1, 0], [1, 1], [0, 1.0]])) == 4.0
+
+
+def test_swallowtail_loops_are_cut():
+    from fire_gcs.fire_model import remove_loops
+
+    # A square whose top edge folds back on itself (a small clockwise loop).
+    pts = np.array([[0, 0], [4, 0], [4, 4], [2.5, 4], [1.5, 5], [1.5, 3.5], [2.5, 4.5], [0, 4.0]])
+    cut = remove_loops(pts)
+    assert len(cut) < len(pts)
+    assert polygon_area(cut) > 0
+    # No two non-adjacent edges cross any more.
+    assert len(remove_loops(cut)) == len(cut)

@@ -37,8 +37,12 @@ def flank_rate(head_rate: float, back_rate: float, wind_speed_km_h: float) -> fl
     return (head_rate + back_rate) / (2.0 * length_to_breadth(wind_speed_km_h))
 
 
-def rates_from_fbp(head_rate_m_min: float, back_rate_m_min: float, wind_speed_km_h: float,
-                   wind_direction_rad: float = 0.0) -> SpreadRates:
+def rates_from_fbp(
+    head_rate_m_min: float,
+    back_rate_m_min: float,
+    wind_speed_km_h: float,
+    wind_direction_rad: float = 0.0,
+) -> SpreadRates:
     """Eq (17)'s (a, b, c) [m/s] from FBP head and back rates [m/min] and the wind."""
     if not head_rate_m_min >= back_rate_m_min >= 0 or head_rate_m_min <= 0:
         raise ValueError(
@@ -52,14 +56,14 @@ def rates_from_fbp(head_rate_m_min: float, back_rate_m_min: float, wind_speed_km
     return SpreadRates(a=a, b=b, c=c, theta=wind_direction_rad)
 
 
-def acceleration_factor(t_s: float, alpha_per_min: float = OPEN_FUEL_ACCELERATION_PER_MIN
-                        ) -> float:
+def acceleration_factor(t_s: float, alpha_per_min: float = OPEN_FUEL_ACCELERATION_PER_MIN) -> float:
     """``ROS(t) / ROS_eq = 1 - exp(-α t)`` for a point ignition, t in seconds."""
     return 1.0 - math.exp(-alpha_per_min * t_s / 60.0)
 
 
-def accelerated_distance(ros_eq_m_min: float, t_s: float,
-                         alpha_per_min: float = OPEN_FUEL_ACCELERATION_PER_MIN) -> float:
+def accelerated_distance(
+    ros_eq_m_min: float, t_s: float, alpha_per_min: float = OPEN_FUEL_ACCELERATION_PER_MIN
+) -> float:
     """Distance [m] travelled from a point ignition in ``t_s`` seconds."""
     t = t_s / 60.0
     return ros_eq_m_min * (t + (math.exp(-alpha_per_min * t) - 1.0) / alpha_per_min)

@@ -125,6 +125,42 @@ def vertex_velocity(normals: np.ndarray, a, b, c, theta) -> np.ndarray:
     return vx[..., None] * ex + vy[..., None] * ey
 
 
+def remove_loops(points: np.ndarray) -> np.ndarray:
+    """Cut the swallowtail loops a propagating front forms where it folds onto itself (behind a
+    slowed stretch, in concave corners): for each pair of crossing non-adjacent edges, the
+    shorter side of the crossing is replaced by the crossing point."""
+    pts = points
+    for _ in range(50):
+        n = len(pts)
+        p, q = pts, np.roll(pts, -1, axis=0)
+        d = q - p
+        # Edges i and j cross when each separates the other's end points.
+        cross = d[:, None, 0] * (p[None, :, 1] - p[:, None, 1]) - d[:, None, 1] * (
+            p[None, :, 0] - p[:, None, 0]
+        )
+        cross_end = d[:, None, 0] * (q[None, :, 1] - p[:, None, 1]) - d[:, None, 1] * (
+            q[None, :, 0] - p[:, None, 0]
+        )
+        sides = (cross * cross_end) < 0
+        hits = np.argwhere(np.triu(sides & sides.T, k=2))
+        hits = hits[(hits[:, 1] - hits[:, 0]) % n != n - 1]
+        if not len(hits):
+            return pts
+        i, j = (int(v) for v in hits[0])
+        # Crossing point of edges i and j.
+        den = d[i, 0] * d[j, 1] - d[i, 1] * d[j, 0]
+        u = ((p[j, 0] - p[i, 0]) * d[j, 1] - (p[j, 1] - p[i, 1]) * d[j, 0]) / den
+        x = p[i] + u * d[i]
+        inner = j - i  # vertices i+1 .. j form one side, the rest the other
+        if inner <= n - inner:
+            pts = np.vstack([pts[: i + 1], x[None], pts[j + 1 :]])
+        else:
+            pts = np.vstack([x[None], pts[i + 1 : j + 1]])
+        if len(pts) < 3:
+            return points
+    return pts
+
+
 RateField = Callable[[np.ndarray, float], tuple]
 """``(vertices (M, 2), t) -> (a, b, c, theta)`` arrays (M,) or scalars, m/s and rad."""
 
@@ -139,8 +175,14 @@ class FireFront:
     max_spacing_m : resample when two neighbours are further apart than this [m].
     """
 
-    def __init__(self, points: np.ndarray, rates: SpreadRates | RateField,
-                 max_spacing_m: float = 2.0, t0: float = 0.0):
+    def __init__(
+        self,
+        points: np.ndarray,
+        rates: SpreadRates | RateField,
+        max_spacing_m: float = 2.0,
+        t0: float = 0.0,
+        max_spacing_ratio: float = 6.0,
+    ):
         pts = np.asarray(points, dtype=float)
         if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 3:
             raise ValueError("a front needs at least 3 vertices as an (M, 2) array")
@@ -153,13 +195,20 @@ class FireFront:
         self.points = pts[::-1].copy() if self.reoriented else pts.copy()
         self.rates = rates
         self.max_spacing_m = float(max_spacing_m)
+        self.max_spacing_ratio = float(max_spacing_ratio)
         self.t = float(t0)
         self.suppression: list[tuple[np.ndarray, float, float]] = []
         """(vertex mask source points, until time, factor): suppressed zones (fighting phase)."""
 
     @classmethod
-    def from_ignition(cls, ignition, rates: SpreadRates | RateField, radius_m: float = 0.05,
-                      vertices: int = 360, **kwargs) -> FireFront:
+    def from_ignition(
+        cls,
+        ignition,
+        rates: SpreadRates | RateField,
+        radius_m: float = 0.05,
+        vertices: int = 360,
+        **kwargs,
+    ) -> FireFront:
         """A small front around a point ignition: the exact eq (17) ellipse of the rates at the
         time it takes to reach ``radius_m`` (a circle for a rate field)."""
         if isinstance(rates, SpreadRates):
@@ -174,8 +223,10 @@ class FireFront:
             r = self.rates
             a, b, c, theta = (np.full(len(self.points), v) for v in (r.a, r.b, r.c, r.theta))
         else:
-            a, b, c, theta = (np.broadcast_to(np.asarray(v, dtype=float), (len(self.points),))
-                              .copy() for v in self.rates(self.points, t))
+            a, b, c, theta = (
+                np.broadcast_to(np.asarray(v, dtype=float), (len(self.points),)).copy()
+                for v in self.rates(self.points, t)
+            )
         factor = np.ones(len(self.points))
         for centre, radius, until, slow in self.suppression:
             if t < until:
@@ -196,11 +247,13 @@ class FireFront:
         """Advance the front by ``dt`` [s] (one Euler step), then resample if too coarse."""
         a, b, c, theta = self.rates_at(self.t)
         velocity = vertex_velocity(outward_normals(self.points), a, b, c, theta)
-        self.points = self.points + dt * velocity
+        self.points = remove_loops(self.points + dt * velocity)
         self.t += dt
         spacing = np.linalg.norm(np.roll(self.points, -1, axis=0) - self.points, axis=1)
-        if spacing.max() > self.max_spacing_m:
-            self.resample(self.max_spacing_m / 2.0)
+        if spacing.max() > self.max_spacing_m or spacing.max() > self.max_spacing_ratio * max(
+            spacing.min(), 1e-12
+        ):
+            self.resample(min(self.max_spacing_m / 2.0, float(np.mean(spacing))))
 
     def advance(self, duration: float, dt: float) -> None:
         steps = int(round(duration / dt))
@@ -208,15 +261,15 @@ class FireFront:
             self.step(dt)
 
     def resample(self, spacing_m: float) -> None:
-        """Even arc-length resampling with a periodic cubic spline through the vertices."""
-        from scipy.interpolate import CubicSpline
-
+        """Even arc-length resampling (linear along the polygon: robust at kinks)."""
         closed = np.vstack([self.points, self.points[:1]])
         seg = np.linalg.norm(np.diff(closed, axis=0), axis=1)
         arc = np.concatenate([[0.0], np.cumsum(seg)])
-        spline = CubicSpline(arc, closed, axis=0, bc_type="periodic")
-        count = max(len(self.points), int(np.ceil(arc[-1] / spacing_m)))
-        self.points = spline(np.linspace(0.0, arc[-1], count, endpoint=False))
+        count = max(16, int(np.ceil(arc[-1] / spacing_m)))
+        s = np.linspace(0.0, arc[-1], count, endpoint=False)
+        self.points = np.stack(
+            [np.interp(s, arc, closed[:, 0]), np.interp(s, arc, closed[:, 1])], axis=1
+        )
 
     @property
     def area(self) -> float:
