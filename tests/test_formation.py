@@ -92,7 +92,7 @@ def test_graph_validation_names_the_defect(graph, message):
 def test_unreachable_follower_and_cycle_are_named():
     # uav2 and uav3 follow each other: a cycle cut off from the leader.
     g = np.array([[0, 1, 0, 0], [0, 0, 0, 0], [0, 0, 0, 1], [0, 0, 1, 0]])
-    with pytest.raises(GraphError, match="cycle: uav2 -> uav3 -> uav2|cycle: uav3 -> uav2"):
+    with pytest.raises(GraphError, match=r"cycle: .*\(uav2, uav3 cannot reach the leader uav0\)"):
         validate_graph(g, NAMES)
 
 

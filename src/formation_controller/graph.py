@@ -70,7 +70,13 @@ def validate_graph(graph: np.ndarray, names: list[str] | None = None) -> None:
         for parent in np.flatnonzero(g[:, m]):
             if state[parent] == 1:
                 loop = path[path.index(parent) :] + [parent]
-                raise GraphError("cycle: " + " -> ".join(_name(names, i) for i in loop))
+                members = ", ".join(_name(names, i) for i in sorted(set(loop)))
+                leader = _name(names, leaders[0])
+                raise GraphError(
+                    "cycle: "
+                    + " -> ".join(_name(names, i) for i in loop)
+                    + f" ({members} cannot reach the leader {leader})"
+                )
             if state[parent] == 0:
                 visit(parent, path + [parent])
         state[m] = 2
