@@ -65,10 +65,12 @@ def perimeter_path(
     t_start: float,
     laps: float = 2.0,
     spacing_m: float = 2.0,
+    ahead_m: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(times (K,), points (K, 3))`` of ``laps`` counter-clockwise orbits of the front at
     ``offset_m`` outside it, at ``altitude_m``, flown at ``speed_m_s`` from ``t_start`` [s],
-    beginning at the orbit point nearest ``start_from`` (x, y)."""
+    beginning at the orbit point nearest ``start_from`` (x, y), moved ``ahead_m`` further along
+    the orbit (so a leader already circling counter-clockwise never turns back)."""
     if polygon_area(front) <= 0:
         front = front[::-1]
     ring = offset_polygon(front, offset_m)
@@ -76,6 +78,7 @@ def perimeter_path(
     count = max(16, int(np.ceil(length / spacing_m)))
     ring = resample_closed(ring, count)
     first = int(np.argmin(np.sum((ring - np.asarray(start_from, dtype=float)[:2]) ** 2, axis=1)))
+    first = (first + int(round(ahead_m / (length / count)))) % count
     ring = np.roll(ring, -first, axis=0)
     total = int(np.ceil(laps * count)) + 1
     idx = np.arange(total) % count

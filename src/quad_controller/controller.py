@@ -175,5 +175,16 @@ class LqrSmcController:
         U2 = p.inertia_xx_kg_m2 * roll_acc + p.arm_length_m * p.drag_roll_n_s * rates[:, 0]
         U3 = p.inertia_yy_kg_m2 * pitch_acc + p.arm_length_m * p.drag_pitch_n_s * rates[:, 1]
         U4 = p.inertia_zz_kg_m2 * yaw_acc + p.drag_yaw_n_m_s * rates[:, 2]
+        U4 = self.yaw_within_authority(thrust, U2, U3, U4)
         self.attitude_reference = np.stack([roll_ref, pitch_ref, yaw_ref], 1)
         return np.stack([thrust, U2, U3, U4], 1)
+
+    def yaw_within_authority(self, U1, U2, U3, U4) -> np.ndarray:
+        """Yaw has the lowest priority: limit U4 so that, with U1..U3 as commanded, every rotor
+        force of eq (2) stays in [0, F_max] (a yaw demand never steals lift)."""
+        p = self.params
+        L, K, f_max = p.arm_length_m, p.yaw_moment_per_thrust_m, p.rotor_thrust_max_n
+        roll, pitch = 2.0 * np.abs(U2) / L, 2.0 * np.abs(U3) / L
+        low = np.maximum(pitch - U1, U1 + roll - 4.0 * f_max)
+        high = np.minimum(U1 - roll, 4.0 * f_max - U1 - pitch)
+        return np.where(low <= high, np.clip(U4 / K, low, high), 0.0) * K

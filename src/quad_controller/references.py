@@ -12,7 +12,8 @@
   leader path); held at both ends.
 
 Yaw is either a constant ``yaw`` [rad] or, with ``yaw="velocity"``, the heading of the horizontal
-velocity (held when slower than 0.05 m/s).
+velocity: held when slower than ``HEADING_MIN_SPEED_M_S``, its rate limited to
+``MAX_YAW_RATE_RAD_S`` (a slow, tight turn must not ask for a yaw spin).
 
 Pure numpy; imports neither rclpy nor messages.
 """
@@ -26,6 +27,8 @@ import numpy as np
 from swarm_interfaces.state import Setpoint
 
 TWO_PI = 2.0 * np.pi
+HEADING_MIN_SPEED_M_S = 0.2
+MAX_YAW_RATE_RAD_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -62,9 +65,10 @@ class Reference:
         p, v, a = self.kinematics(float(t))
         if self.yaw == "velocity":
             speed2 = v[0] ** 2 + v[1] ** 2
-            if speed2 > 0.05**2:
+            if speed2 > HEADING_MIN_SPEED_M_S**2:
                 yaw = float(np.arctan2(v[1], v[0]))
                 yaw_rate = float((v[0] * a[1] - v[1] * a[0]) / speed2)
+                yaw_rate = float(np.clip(yaw_rate, -MAX_YAW_RATE_RAD_S, MAX_YAW_RATE_RAD_S))
             else:
                 yaw, yaw_rate = self._held_yaw(t), 0.0
         else:
@@ -75,7 +79,7 @@ class Reference:
         # Heading of the first moving sample after t (or 0): keeps yaw continuous at a stop.
         for dt in (0.5, 1.0, 2.0, 5.0):
             _, v, _ = self.kinematics(t + dt)
-            if v[0] ** 2 + v[1] ** 2 > 0.05**2:
+            if v[0] ** 2 + v[1] ** 2 > HEADING_MIN_SPEED_M_S**2:
                 return float(np.arctan2(v[1], v[0]))
         return 0.0
 
@@ -246,9 +250,11 @@ class TimedPath(Reference):
     yaw : constant [rad] or ``"velocity"``.
     boundary : spline end condition: ``"clamped"`` (zero velocity at the ends, default) or
         ``"natural"``.
+    start_velocity : (3,) velocity at the first point [m/s] (overrides the start condition), so
+        a re-planned path continues the previous one without a kink.
     """
 
-    def __init__(self, times, points, yaw=0.0, boundary: str = "clamped"):
+    def __init__(self, times, points, yaw=0.0, boundary: str = "clamped", start_velocity=None):
         t = np.asarray(times, dtype=float).reshape(-1)
         pts = np.asarray(points, dtype=float)
         if t.size < 2 or pts.shape != (t.size, 3):
@@ -258,7 +264,11 @@ class TimedPath(Reference):
         self.times, self.points, self.yaw = t, pts, yaw
         from scipy.interpolate import CubicSpline
 
-        self._spline = CubicSpline(t, pts, axis=0, bc_type=boundary)
+        bc = boundary
+        if start_velocity is not None:
+            end = (1, np.zeros(3)) if boundary == "clamped" else (2, np.zeros(3))
+            bc = ((1, np.asarray(start_velocity, dtype=float)), end)
+        self._spline = CubicSpline(t, pts, axis=0, bc_type=bc)
         self._d1 = self._spline.derivative(1)
         self._d2 = self._spline.derivative(2)
 
@@ -272,3 +282,19 @@ class TimedPath(Reference):
             np.asarray(self._d1(t), dtype=float),
             np.asarray(self._d2(t), dtype=float),
         )
+
+
+def continue_path(previous: Reference, times, points, t_apply: float, yaw="velocity") -> TimedPath:
+    """A new timed path that takes over from ``previous`` at ``t_apply`` without a jump: it
+    starts at the previous reference's position and velocity at ``t_apply`` and joins the new
+    points after it (points at or before ``t_apply`` are dropped)."""
+    here = previous.sample(t_apply)
+    times = np.asarray(times, dtype=float)
+    points = np.asarray(points, dtype=float)
+    keep = times > t_apply + 1e-6
+    t_new = np.concatenate([[t_apply], times[keep]])
+    p_new = np.vstack([here.position[None], points[keep]])
+    if len(t_new) < 2:
+        t_new = np.array([t_apply, t_apply + 1.0])
+        p_new = np.vstack([here.position, here.position])
+    return TimedPath(t_new, p_new, yaw=yaw, start_velocity=here.velocity)

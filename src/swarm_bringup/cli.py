@@ -47,7 +47,7 @@ def _write_summary(out: Path, mission: Mission, info: dict) -> dict:
         "metrics": mission_metrics(
             data,
             mission.data["tolerances"],
-            hover=mission.data["reference"]["type"] == "hover",
+            hover=mission.data.get("reference", {}).get("type") == "hover",
             gusts=[
                 (g["start_s"], g["start_s"] + g["duration_s"]) for g in mission.data["disturbances"]
             ],

@@ -187,7 +187,73 @@ FORMATION = Obj(
                 }
             ),
             min_len=1,
-            required=True,
+        ),
+    },
+    optional=True,
+)
+
+FOLLOWERS = Map(value=FOLLOWER, key_pattern=r"[a-z][a-z0-9_]*", required=True)
+
+FIRE = Obj(
+    fields={
+        "area": Obj(
+            fields={"min": Vec(length=2, required=True), "max": Vec(length=2, required=True)}
+        ),
+        "ignition": Obj(
+            fields={
+                "position": Vec(length=2, required=True),
+                # Negative: the fire was already burning this long before the mission started.
+                "time_s": Num(ge=-86400.0, required=True),
+            }
+        ),
+        "spread": Obj(
+            fields={
+                "head_rate_m_min": Num(gt=0, required=True),
+                "back_rate_m_min": Num(ge=0, required=True),
+                "wind_speed_km_h": Num(ge=0, required=True),
+                "wind_direction_deg": Num(default=0.0),
+            }
+        ),
+        "sensors": Obj(
+            fields={
+                "field_of_view_deg": Num(gt=0, lt=180, default=60.0),
+                "miss_probability": Num(ge=0, le=1, default=0.0),
+                "false_positive_rate": Num(ge=0, le=1, default=0.0),
+                "seed": Num(ge=0, integer=True, default=0),
+                "confirmation_window_s": Num(gt=0, default=300.0),
+            }
+        ),
+        "search": Obj(
+            fields={
+                "altitude_m": Num(gt=0, default=6.0),
+                "speed_m_s": Num(gt=0, default=1.5),
+                "swath_m": Num(gt=0, default=12.0),
+            }
+        ),
+        "perimeter": Obj(
+            fields={
+                "offset_m": Num(gt=0, default=2.0),
+                "altitude_m": Num(gt=0, default=6.0),
+                "speed_m_s": Num(gt=0, default=1.0),
+                "lookahead_s": Num(ge=0, default=30.0),
+                "replan_period_s": Num(gt=0, default=10.0),
+            }
+        ),
+        "fighting": Obj(
+            fields={
+                "after_s": Num(ge=0, required=True),
+                "duration_s": Num(gt=0, default=60.0),
+                "suppression_s": Num(gt=0, default=120.0),
+                "factor": Num(ge=0, lt=1, default=0.2),
+            },
+            optional=True,
+        ),
+        "formations": Obj(
+            fields={
+                "search": FOLLOWERS,
+                "detection": FOLLOWERS,
+                "fighting": Map(value=FOLLOWER, key_pattern=r"[a-z][a-z0-9_]*"),
+            }
         ),
     },
     optional=True,
@@ -262,6 +328,7 @@ MISSION = Obj(
         "reference": REFERENCE,
         "controller": CONTROLLER,
         "formation": FORMATION,
+        "fire": FIRE,
         "disturbances": List(item=GUST, default=[]),
         "tolerances": Obj(
             fields={
@@ -337,7 +404,21 @@ def _check_team(mission: dict) -> None:
     names = [u["name"] for u in mission["uavs"]]
     if len(names) > 1 and "formation" not in mission:
         raise MissionError("formation: is required when a mission has more than one UAV")
-    if "formation" in mission:
+    if "fire" not in mission and "reference" not in mission:
+        raise MissionError("reference: is required (the leader's path)")
+    if "fire" in mission:
+        fire = mission["fire"]
+        lo, hi = fire["area"]["min"], fire["area"]["max"]
+        if not (hi[0] > lo[0] and hi[1] > lo[1]):
+            raise MissionError(f"fire.area: empty coverage area (min {lo}, max {hi})")
+        if fire["spread"]["back_rate_m_min"] > fire["spread"]["head_rate_m_min"]:
+            raise MissionError("fire.spread.back_rate_m_min: must be <= head_rate_m_min (b >= c)")
+        for phase, entry in fire["formations"].items():
+            if entry:
+                _build_formation(mission, {"followers": entry}, 0, f"fire.formations.{phase}")
+    if "formation" in mission and "schedule" not in mission["formation"] and "fire" not in mission:
+        raise MissionError("formation.schedule: is required")
+    if "formation" in mission and "schedule" in mission["formation"]:
         if len(names) < 2:
             raise MissionError("formation: needs at least two UAVs")
         times = [e["at_s"] for e in mission["formation"]["schedule"]]
@@ -439,6 +520,61 @@ class Mission:
     @property
     def followers(self) -> list[int]:
         return list(range(1, len(self.uav_names))) if self.has_formation else []
+
+    @property
+    def has_fire(self) -> bool:
+        return "fire" in self.data
+
+    def fire_config(self):
+        """The ground station's :class:`~fire_gcs.ground_station.FireMissionConfig`."""
+        from fire_gcs.detection import SensorSpec
+        from fire_gcs.fbp import rates_from_fbp
+        from fire_gcs.ground_station import FireMissionConfig
+
+        f = self.data["fire"]
+        s = f["spread"]
+        rates = rates_from_fbp(
+            s["head_rate_m_min"],
+            s["back_rate_m_min"],
+            s["wind_speed_km_h"],
+            math.radians(s["wind_direction_deg"]),
+        )
+        formations = {
+            phase: _build_formation(self.data, {"followers": entry}, 0, f"fire.formations.{phase}")
+            for phase, entry in f["formations"].items()
+            if entry
+        }
+        sens = f["sensors"]
+        spec = SensorSpec(
+            math.radians(sens["field_of_view_deg"]),
+            sens["miss_probability"],
+            sens["false_positive_rate"],
+        )
+        fight = f.get("fighting")
+        return FireMissionConfig(
+            area_min=tuple(f["area"]["min"]),
+            area_max=tuple(f["area"]["max"]),
+            ignition=tuple(f["ignition"]["position"]),
+            ignition_time_s=f["ignition"]["time_s"],
+            rates=rates,
+            formations=formations,
+            sensors=(spec,) * len(self.uav_names),
+            search_altitude_m=f["search"]["altitude_m"],
+            search_speed_m_s=f["search"]["speed_m_s"],
+            swath_m=f["search"]["swath_m"],
+            perimeter_offset_m=f["perimeter"]["offset_m"],
+            perimeter_altitude_m=f["perimeter"]["altitude_m"],
+            perimeter_speed_m_s=f["perimeter"]["speed_m_s"],
+            lookahead_s=f["perimeter"]["lookahead_s"],
+            replan_period_s=f["perimeter"]["replan_period_s"],
+            fighting_after_s=None if fight is None else fight["after_s"],
+            fighting_duration_s=60.0 if fight is None else fight["duration_s"],
+            suppression_s=120.0 if fight is None else fight["suppression_s"],
+            suppression_factor=0.2 if fight is None else fight["factor"],
+            seed=sens["seed"],
+            confirmation_window_s=sens["confirmation_window_s"],
+            fire_step_s=self.planner_period_steps * self.control_period_ns / 1e9,
+        )
 
     def formation_schedule(self) -> FormationSchedule:
         entries = tuple(

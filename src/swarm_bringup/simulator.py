@@ -19,6 +19,7 @@ import numpy as np
 
 from formation_controller.formation import FormationController
 from formation_controller.graph import Formation
+from quad_controller.references import TimedPath, continue_path
 from quad_dynamics.model import QuadrotorDynamics, initial_state
 from swarm_bringup.mission import Mission
 from swarm_interfaces.conversions import ns_to_s
@@ -45,6 +46,8 @@ class SimulationResult:
     wall_time_s: float = 0.0
     events: list[dict] = field(default_factory=list)
     formations: list = field(default_factory=list)
+    plans: list = field(default_factory=list)
+    """``(planner step, Plan)`` of every planner tick."""
     """``(planner step, Formation)`` of every plan the planner published."""
 
     @property
@@ -75,10 +78,55 @@ class SimulationResult:
         )
 
 
+@dataclass
+class Plan:
+    """What a planner tick publishes: the formation in force and, when it changed, the leader's
+    new path ``(version, times, points)``; events of the tick."""
+
+    formation: Formation | None
+    path: tuple | None = None
+    events: list = field(default_factory=list)
+    front: np.ndarray | None = None
+
+
+class SchedulePlanner:
+    """Formation missions: the mission's formation schedule; the leader's reference is static."""
+
+    def __init__(self, mission: Mission):
+        self.schedule = mission.formation_schedule()
+        self.initial_formation = self.schedule.initial
+        self.initial_reference = mission.reference()
+
+    def tick(self, t: float, odom: Odometry) -> Plan:
+        return Plan(self.schedule.at(t))
+
+
+class FirePlanner:
+    """The fire mission: the ground station decides formations and the leader's path."""
+
+    def __init__(self, mission: Mission):
+        from fire_gcs.ground_station import FireGroundStation
+
+        self.station = FireGroundStation(mission.fire_config(), mission.initial_positions())
+        self.initial_formation = self.station.formation
+        self.initial_reference = TimedPath(
+            self.station.path_times, self.station.path_points, yaw="velocity"
+        )
+        self._path_version = self.station.path_version
+
+    def tick(self, t: float, odom: Odometry) -> Plan:
+        out = self.station.tick(t, odom.position)
+        path = None
+        if out.path_version != self._path_version:
+            self._path_version = out.path_version
+            path = (out.path_version, out.path_times, out.path_points, out.path_yaw)
+        return Plan(out.formation, path, out.events, out.front)
+
+
 class Simulation:
     """One mission, all vehicles in one vectorised core (leading vehicle axis).
 
-    Step k mirrors the lockstep graph: odometry k; formation plan of tick
+    Step k mirrors the lockstep graph: odometry k; the plan of planner tick
     ``M·floor((k-1)/M)`` applied (the planner publishes every M steps, effective one step
     later); leader setpoint from the reference, follower setpoints from the formation layer;
     commands; planner tick at k; disturbance sampled at t_k; dynamics k -> k+1.
@@ -93,26 +141,37 @@ class Simulation:
             physics_rate_hz=mission.physics_rate_hz,
         )
         self.controller = mission.make_controller(list(range(len(airframes))))
-        self.reference = mission.reference()
         self.disturbances = mission.disturbances()
         self.vehicles = list(range(len(airframes)))
+        self.planner = None
+        if mission.has_fire:
+            self.planner = FirePlanner(mission)
+        elif mission.has_formation:
+            self.planner = SchedulePlanner(mission)
+        self.reference = (
+            self.planner.initial_reference if self.planner is not None else mission.reference()
+        )
         self.formation = None
-        self.schedule = None
         if mission.has_formation:
-            self.schedule = mission.formation_schedule()
             self.formation = FormationController(
                 mission.followers,
                 mission.initial_positions(),
                 mission.formation_gains(),
                 mission.control_period_ns / 1e9,
             )
-        self.pending_plan = None
+        self.pending_plan: Plan | None = None
         self.formation_log: list[tuple[int, Formation]] = []
+        self.plan_log: list[tuple[int, Plan]] = []
 
     def setpoints(self, step: int, stamp: float, odometry: Odometry) -> Setpoint:
-        """Setpoints of every vehicle at ``stamp``: the leader samples the mission reference,
-        followers come from the formation layer."""
+        """Setpoints of every vehicle at ``stamp``: the leader samples its reference (the
+        mission's, or the ground station's latest path), followers come from the formation
+        layer."""
         n = odometry.count
+        plan = self.plan_in_force(step)
+        if plan is not None and plan.path is not None:
+            _version, times, points, yaw = plan.path
+            self.reference = continue_path(self.reference, times, points, stamp, yaw)
         lead = self.reference.sample(stamp)
         sp = Setpoint.hold(stamp, np.zeros((n, 3)))
         sp.position[0], sp.velocity[0], sp.acceleration[0] = (
@@ -122,9 +181,10 @@ class Simulation:
         )
         sp.yaw[0], sp.yaw_rate[0] = lead.yaw, lead.yaw_rate
         if self.formation is not None:
-            plan = self.plan_in_force(step)
-            if plan is not None:
-                self.formation.set_formation(plan, stamp, odometry)
+            if step == 0:
+                self.formation.set_formation(self.planner.initial_formation, stamp, odometry)
+            elif plan is not None and plan.formation is not None:
+                self.formation.set_formation(plan.formation, stamp, odometry)
             followers = self.formation.compute(stamp, odometry)
             rows = self.mission.followers
             sp.position[rows], sp.velocity[rows] = followers.position, followers.velocity
@@ -132,18 +192,18 @@ class Simulation:
             sp.yaw[rows], sp.yaw_rate[rows] = followers.yaw, followers.yaw_rate
         return sp.through_wire()
 
-    def plan_in_force(self, step: int) -> Formation | None:
-        """The formation to apply at ``step`` (None: keep the current one)."""
-        if step == 0:
-            return self.schedule.initial
-        if (step - 1) % self.mission.planner_period_steps == 0:
+    def plan_in_force(self, step: int) -> Plan | None:
+        """The plan published at the last tick, applied at the step after it (else None)."""
+        if step > 0 and (step - 1) % self.mission.planner_period_steps == 0:
             return self.pending_plan
         return None
 
-    def planner_tick(self, step: int, stamp: float) -> None:
-        if self.schedule is not None and step % self.mission.planner_period_steps == 0:
-            self.pending_plan = self.schedule.at(stamp)
-            self.formation_log.append((step, self.pending_plan))
+    def planner_tick(self, step: int, stamp: float, odom: Odometry) -> None:
+        if self.planner is not None and step % self.mission.planner_period_steps == 0:
+            self.pending_plan = self.planner.tick(stamp, odom)
+            self.plan_log.append((step, self.pending_plan))
+            if self.pending_plan.formation is not None:
+                self.formation_log.append((step, self.pending_plan.formation))
 
     def run(self, progress: Callable[[float], None] | None = None) -> SimulationResult:
         mission = self.mission
@@ -175,7 +235,7 @@ class Simulation:
             odom = self.dynamics.odometry(stamp)
             sp = self.setpoints(k, stamp, odom)
             inputs = self.controller.compute(odom, sp)
-            self.planner_tick(k, stamp)
+            self.planner_tick(k, stamp, odom)
             res.odom_position[k] = odom.position
             res.odom_orientation[k] = odom.orientation
             res.odom_linear_velocity[k] = odom.linear_velocity
@@ -195,6 +255,18 @@ class Simulation:
                 progress(stamp)
         res.wall_time_s = time.perf_counter() - started
         res.formations = list(self.formation_log)
+        res.plans = list(self.plan_log)
+        gcs_events = [
+            {
+                "stamp_ns": int(round(e["t_s"] * 1e9)),
+                "kind": e["kind"],
+                "source": "ground_station",
+                "message": e.get("message", ""),
+                "values": {k: v for k, v in e.items() if k not in ("kind", "t_s", "message")},
+            }
+            for _step, plan in self.plan_log
+            for e in plan.events
+        ]
         res.events = [
             {"stamp_ns": 0, "kind": "run.start", "source": "simulator", "message": "started"},
             {
@@ -204,6 +276,7 @@ class Simulation:
                 "message": f"{steps} steps",
             },
         ]
+        res.events[1:1] = gcs_events
         return res
 
 
@@ -249,4 +322,10 @@ def write_run_bag(result: SimulationResult, bag_dir: Path) -> Path:
 def _event(event: dict):
     from swarm_interfaces.conversions import event_msg
 
-    return event_msg(event["stamp_ns"], event["source"], event["kind"], event.get("message", ""))
+    return event_msg(
+        event["stamp_ns"],
+        event["source"],
+        event["kind"],
+        event.get("message", ""),
+        **event.get("values", {}),
+    )

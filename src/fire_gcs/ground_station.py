@@ -1,0 +1,325 @@
+"""The ground station's mission logic (section 4.3): phases, the leader's path, formations.
+
+Phases, as the source's scenario runs them:
+
+1. **search** — the team sweeps the area in triangular formation along a planned lawn-mower path
+   (Assumption 2);
+2. **detection** — a sensor sees fire: the alarm goes to the leader and the ground station, which
+   predicts the front with the fire model, plans the leader's orbit around the predicted
+   perimeter at a safety offset and altitude, and sends the in-line formation (followers at
+   1 m / 180° and 4 m / 180°, appendix B.3);
+3. **confirmation** — the team flies the perimeter until a second, different sensor sees the fire
+   (Assumption 3). An alarm no other sensor confirms within the window is rejected and the
+   team resumes the search where it left it;
+4. **observation** — the team keeps circling the growing front, the orbit re-planned every
+   ``replan_period_s`` around the newly predicted front;
+5. **fighting** — from ``fighting_after_s`` past confirmation, the team flies across the head of
+   the fire in line abreast and releases suppressant: every UAV over the front slows the front's
+   vertices under its footprint for ``suppression_s``.
+
+In simulation the ground station also hosts the world's fire (a :class:`FireFront` started at the
+mission's ignition) and the team's sensors (:class:`DetectionModel`); its own prediction is that
+front advanced by the planning look-ahead with the model's rates (perfect knowledge of the
+rates; the front it starts from is what its sensors map, here the simulated truth).
+
+``tick(t, positions)`` runs once per planner tick and returns what the ground station publishes.
+Pure numpy; imports neither rclpy nor messages.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fire_gcs.detection import DetectionModel, SensorSpec
+from fire_gcs.fire_model import FireFront, SpreadRates, wind_axes
+from fire_gcs.planning import lawnmower, perimeter_path
+from formation_controller.graph import Formation
+
+SEARCH, DETECTION, CONFIRMATION, OBSERVATION, FIGHTING = (
+    "search",
+    "detection",
+    "confirmation",
+    "observation",
+    "fighting",
+)
+PHASES = (SEARCH, DETECTION, CONFIRMATION, OBSERVATION, FIGHTING)
+
+
+@dataclass(frozen=True)
+class FireMissionConfig:
+    """Everything the ground station needs to run the fire mission (SI units)."""
+
+    area_min: tuple[float, float]
+    area_max: tuple[float, float]
+    ignition: tuple[float, float]
+    ignition_time_s: float
+    rates: SpreadRates
+    formations: dict[str, Formation]
+    """Formations by phase name: at least ``search`` and ``detection``; ``fighting`` optional."""
+    sensors: tuple[SensorSpec, ...]
+    search_altitude_m: float = 6.0
+    search_speed_m_s: float = 1.5
+    swath_m: float = 12.0
+    perimeter_offset_m: float = 2.0
+    perimeter_altitude_m: float = 6.0
+    perimeter_speed_m_s: float = 1.0
+    lookahead_s: float = 30.0
+    replan_period_s: float = 10.0
+    fighting_after_s: float | None = None
+    fighting_duration_s: float = 60.0
+    suppression_s: float = 120.0
+    suppression_factor: float = 0.2
+    seed: int = 0
+    confirmation_window_s: float = 300.0
+    fire_step_s: float = 0.1
+
+
+@dataclass
+class GroundStationOutput:
+    """What one tick publishes: the formation in force, the leader's path (times, points),
+    events of this tick, the fire front and this tick's detections."""
+
+    formation: Formation
+    path_times: np.ndarray
+    path_points: np.ndarray
+    events: list[dict] = field(default_factory=list)
+    front: np.ndarray | None = None
+    detections: list = field(default_factory=list)
+    path_version: int = 0
+    path_yaw: float | str = "velocity"
+
+
+class FireGroundStation:
+    def __init__(self, config: FireMissionConfig, start_positions: np.ndarray):
+        self.cfg = config
+        self.phase = SEARCH
+        self.front: FireFront | None = None
+        self.detection = DetectionModel(
+            list(config.sensors),
+            seed=config.seed,
+            confirmation_window_s=config.confirmation_window_s,
+        )
+        lead = np.asarray(start_positions[0], dtype=float)
+        sweep = lawnmower(
+            config.area_min, config.area_max, config.swath_m, config.search_altitude_m
+        )
+        climb = np.array([[lead[0], lead[1], config.search_altitude_m]])
+        self.search_points = np.vstack([climb, sweep])
+        self.path_times, self.path_points = self._timed(
+            self.search_points, 0.0, config.search_speed_m_s, hold_s=8.0
+        )
+        self.path_version = 0
+        self.formation = config.formations[SEARCH]
+        self.phase_times: dict[str, float] = {SEARCH: 0.0}
+        self._last_replan = -np.inf
+        self._search_resume_index = 0
+        self._formation_version = 0
+        self.releases = 0
+        self.suppressed_vertices = 0
+        self.path_yaw: float | str = "velocity"
+        """Heading the leader holds along the current path (``velocity``: face the motion)."""
+
+    # -- helpers --------------------------------------------------------------------------------
+    @staticmethod
+    def _timed(points: np.ndarray, t0: float, speed: float, hold_s: float = 0.0):
+        seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+        times = t0 + hold_s + np.concatenate([[0.0], np.cumsum(seg / speed)])
+        return np.concatenate([[t0], times]), np.vstack([points[:1], points])
+
+    def _set_formation(self, name: str) -> None:
+        base = self.cfg.formations[name]
+        self._formation_version += 1
+        self.formation = Formation(base.graph, base.slots, self._formation_version)
+
+    def _set_path(self, times: np.ndarray, points: np.ndarray) -> None:
+        self.path_times, self.path_points = times, points
+        self.path_version += 1
+
+    def _enter(self, phase: str, t: float, events: list, message: str, **values) -> None:
+        self.phase = phase
+        self.phase_times[phase] = t
+        events.append({"kind": f"phase.{phase}", "t_s": t, "message": message, **values})
+
+    def predicted_front(self, horizon_s: float) -> np.ndarray:
+        """The front advanced ``horizon_s`` ahead with the model (a copy; the world is not
+        touched)."""
+        ahead = FireFront(
+            self.front.points.copy(), self.front.rates, self.front.max_spacing_m, self.front.t
+        )
+        ahead.suppression = list(self.front.suppression)
+        ahead.advance(horizon_s, max(self.cfg.fire_step_s, horizon_s / 50.0))
+        return ahead.points
+
+    def _plan_orbit(self, t: float, leader_xy: np.ndarray) -> None:
+        self.path_yaw = "velocity"
+        front = self.predicted_front(self.cfg.lookahead_s)
+        times, points = perimeter_path(
+            front,
+            self.cfg.perimeter_offset_m,
+            self.cfg.perimeter_altitude_m,
+            self.cfg.perimeter_speed_m_s,
+            leader_xy,
+            t,
+            laps=3.0,
+            ahead_m=2.0 if self.phase in (OBSERVATION, FIGHTING) else 0.0,
+        )
+        # Reach the orbit's first point at cruise speed (plus a second to turn), not at once.
+        join = float(np.linalg.norm(points[0, :2] - leader_xy)) / self.cfg.perimeter_speed_m_s
+        start = np.array([[leader_xy[0], leader_xy[1], self.cfg.perimeter_altitude_m]])
+        self._set_path(np.concatenate([[t], times + join + 1.0]), np.vstack([start, points]))
+        self._last_replan = t
+
+    def _plan_head_pass(self, t: float, leader_xy: np.ndarray) -> None:
+        """One pass along the head of the fire, across the wind, at constant heading (the team
+        in line along the head; no turn-backs that would swing the formation round)."""
+        theta = self.front.rates.theta if isinstance(self.front.rates, SpreadRates) else 0.0
+        ex, ey = wind_axes(theta)
+        rel = self.front.points - np.asarray(self.cfg.ignition)
+        head = self.front.points[int(np.argmax(rel @ ey))]
+        half = 0.5 * (np.max(rel @ ex) - np.min(rel @ ex)) + self.cfg.perimeter_offset_m
+        a, b = head - ex * half, head + ex * half
+        if np.linalg.norm(leader_xy - b) < np.linalg.norm(leader_xy - a):
+            a, b = b, a
+        z = self.cfg.perimeter_altitude_m
+        pts = np.array([[leader_xy[0], leader_xy[1], z], [a[0], a[1], z], [b[0], b[1], z]])
+        times, points = self._timed(pts, t, self.cfg.perimeter_speed_m_s)
+        self.path_yaw = float(np.arctan2(b[1] - a[1], b[0] - a[0]))
+        self._set_path(times[1:], points[1:])
+
+    # -- one tick -------------------------------------------------------------------------------
+    def tick(self, t: float, positions: np.ndarray) -> GroundStationOutput:
+        cfg, events = self.cfg, []
+        if self.front is None and t >= cfg.ignition_time_s:
+            self.front = FireFront.from_ignition(
+                np.asarray(cfg.ignition), cfg.rates, radius_m=0.5, vertices=120, max_spacing_m=1.5
+            )
+            self.front.t = t
+            events.append(
+                {
+                    "kind": "fire.ignition",
+                    "t_s": t,
+                    "message": "ignition",
+                    "x": float(cfg.ignition[0]),
+                    "y": float(cfg.ignition[1]),
+                }
+            )
+        if self.front is not None:
+            while self.front.t < t - 1e-9:
+                self.front.step(min(cfg.fire_step_s, t - self.front.t))
+        pending_before = list(self.detection.pending)
+        confirmed_before = self.detection.confirmed
+        detections = self.detection.look(
+            t,
+            positions,
+            None if self.front is None else self.front.points,
+            None if self.front is None else self.front.contains,
+        )
+        for alarm in self.detection.pending:
+            if alarm not in pending_before:
+                events.append(
+                    {
+                        "kind": "fire.alarm",
+                        "t_s": t,
+                        "uav": alarm.uav,
+                        "message": f"uav{alarm.uav} sees fire",
+                        "x": alarm.position[0],
+                        "y": alarm.position[1],
+                        "genuine": alarm.genuine,
+                    }
+                )
+        if self.detection.confirmed and not confirmed_before:
+            c = self.detection.confirmation
+            events.append(
+                {
+                    "kind": "fire.confirmed",
+                    "t_s": t,
+                    "uav": c.uav,
+                    "message": f"uav{c.uav} confirms uav{self.detection.alarm.uav}'s alarm",
+                    "x": c.position[0],
+                    "y": c.position[1],
+                }
+            )
+        leader_xy = np.asarray(positions[0][:2], dtype=float)
+
+        if self.phase == SEARCH and self.detection.first_alarm is not None:
+            alarm = self.detection.first_alarm
+            self._enter(DETECTION, t, events, f"alarm from uav{alarm.uav}", uav=alarm.uav)
+            self._set_formation(DETECTION)
+            if self.front is not None:
+                self._plan_orbit(t, leader_xy)
+            self._enter(CONFIRMATION, t, events, "orbiting the predicted front")
+        elif self.phase == CONFIRMATION:
+            if self.detection.confirmed:
+                conf = self.detection.confirmation
+                self._enter(
+                    OBSERVATION,
+                    t,
+                    events,
+                    f"confirmed by uav{conf.uav}",
+                    uav=conf.uav,
+                    alarm_uav=self.detection.alarm.uav,
+                )
+            elif self.detection.first_alarm is None:  # rejected: resume the search
+                self._enter(SEARCH, t, events, "alarm rejected: no second sensor agreed")
+                self._set_formation(SEARCH)
+                remaining = self.search_points[1:]
+                self._set_path(
+                    *self._timed(
+                        np.vstack([[[*leader_xy, cfg.search_altitude_m]], remaining]),
+                        t,
+                        cfg.search_speed_m_s,
+                    )
+                )
+        elif self.phase == OBSERVATION:
+            fight_at = (
+                None
+                if cfg.fighting_after_s is None
+                else self.phase_times[OBSERVATION] + cfg.fighting_after_s
+            )
+            if (
+                fight_at is not None
+                and t >= fight_at
+                and FIGHTING in cfg.formations
+                and FIGHTING not in self.phase_times
+            ):
+                self._enter(FIGHTING, t, events, "suppressing the head of the fire")
+                self._set_formation(FIGHTING)
+                self._plan_head_pass(t, leader_xy)
+            elif t - self._last_replan >= cfg.replan_period_s:
+                self._plan_orbit(t, leader_xy)
+                events.append({"kind": "plan.orbit", "t_s": t, "message": "orbit re-planned"})
+        elif self.phase == FIGHTING:
+            for uav, p in enumerate(positions):
+                radius = cfg.sensors[uav].footprint_radius(p[2])
+                if radius > 0:
+                    hit = self.front.suppress(
+                        p[:2], radius, t + cfg.suppression_s, cfg.suppression_factor
+                    )
+                    self.suppressed_vertices += hit
+                    self.releases += int(hit > 0)
+            if t >= self.phase_times[FIGHTING] + cfg.fighting_duration_s:
+                events.append(
+                    {
+                        "kind": "fire.suppression",
+                        "t_s": t,
+                        "message": f"{self.releases} releases over the front",
+                        "releases": self.releases,
+                        "vertices_hit": self.suppressed_vertices,
+                    }
+                )
+                self._enter(OBSERVATION, t, events, "suppression done, observing")
+                self._set_formation(DETECTION)
+                self._plan_orbit(t, leader_xy)
+
+        return GroundStationOutput(
+            formation=self.formation,
+            path_times=self.path_times,
+            path_points=self.path_points,
+            events=events,
+            front=None if self.front is None else self.front.points.copy(),
+            detections=detections,
+            path_version=self.path_version,
+            path_yaw=self.path_yaw,
+        )
