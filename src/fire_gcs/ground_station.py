@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fire_gcs.detection import DetectionModel, SensorSpec
-from fire_gcs.fire_model import FireFront, SpreadRates, wind_axes
+from fire_gcs.fire_model import FireFront, SpreadRates, outward_normals, support, wind_axes
 from fire_gcs.planning import lawnmower, perimeter_path
 from formation_controller.graph import Formation
 
@@ -67,6 +67,8 @@ class FireMissionConfig:
     perimeter_speed_m_s: float = 1.0
     lookahead_s: float = 30.0
     replan_period_s: float = 10.0
+    replan_drift_m: float = 1.0
+    """Re-plan the orbit when the predicted one has moved this far from the flown one [m]."""
     fighting_after_s: float | None = None
     fighting_duration_s: float = 60.0
     suppression_s: float = 120.0
@@ -163,6 +165,7 @@ class FireGroundStation:
             leader_xy,
             t,
             laps=3.0,
+            spacing_m=0.5,
             ahead_m=2.0 if self.phase in (OBSERVATION, FIGHTING) else 0.0,
         )
         # Reach the orbit's first point at cruise speed (plus a second to turn), not at once.
@@ -170,6 +173,17 @@ class FireGroundStation:
         start = np.array([[leader_xy[0], leader_xy[1], self.cfg.perimeter_altitude_m]])
         self._set_path(np.concatenate([[t], times + join + 1.0]), np.vstack([start, points]))
         self._last_replan = t
+
+    def _orbit_drift(self) -> float:
+        """How far [m] the predicted orbit has moved from the one being flown (support
+        functions compared over all directions): re-plan only when it matters, since every
+        re-plan is a join the followers must absorb."""
+        front = self.predicted_front(self.cfg.lookahead_s)
+        ring = front + self.cfg.perimeter_offset_m * outward_normals(front)
+        phi = np.linspace(0.0, 2 * np.pi, 72, endpoint=False)
+        dirs = np.stack([np.cos(phi), np.sin(phi)], 1)
+        flown = self.path_points[1:, :2]
+        return float(np.max(np.abs(support(ring, dirs) - support(flown, dirs))))
 
     def _plan_head_pass(self, t: float, leader_xy: np.ndarray) -> None:
         """One pass along the head of the fire, across the wind, at constant heading (the team
@@ -288,8 +302,19 @@ class FireGroundStation:
                 self._set_formation(FIGHTING)
                 self._plan_head_pass(t, leader_xy)
             elif t - self._last_replan >= cfg.replan_period_s:
-                self._plan_orbit(t, leader_xy)
-                events.append({"kind": "plan.orbit", "t_s": t, "message": "orbit re-planned"})
+                drift = self._orbit_drift()
+                self._last_replan = t
+                remaining = self.path_times[-1] - t
+                if drift > cfg.replan_drift_m or remaining < cfg.replan_period_s * 2:
+                    self._plan_orbit(t, leader_xy)
+                    events.append(
+                        {
+                            "kind": "plan.orbit",
+                            "t_s": t,
+                            "message": "orbit re-planned",
+                            "drift_m": drift,
+                        }
+                    )
         elif self.phase == FIGHTING:
             for uav, p in enumerate(positions):
                 radius = cfg.sensors[uav].footprint_radius(p[2])

@@ -68,6 +68,12 @@ def formation_metrics(data: RunData, tolerances: dict, gusts: list[tuple[float, 
     quiet = t >= settle
     for start, end in gusts:
         quiet &= ~((t >= start) & (t < end + RECOVERY_S))
+    # Each reconfiguration (a new plan version) gets RECOVERY_S to settle, like a gust.
+    t0 = stamps[0]
+    for prev, plan in zip(data.plans[:-1], data.plans[1:], strict=True):
+        if plan.version != prev.version:
+            start = (plan.stamp_ns - t0) / 1e9
+            quiet &= ~((t >= start) & (t < start + RECOVERY_S))
     out, checks = {}, []
     for name, err in errors.items():
         m = {
@@ -79,7 +85,7 @@ def formation_metrics(data: RunData, tolerances: dict, gusts: list[tuple[float, 
             m["max_outside_gusts_m"] = float(np.max(err[quiet]))
             checks.append(
                 _check(
-                    f"{name} formation error from {settle:g} s on [m]",
+                    f"{name} formation error from {settle:g} s on, outside changes [m]",
                     m["max_outside_gusts_m"],
                     tol,
                 )

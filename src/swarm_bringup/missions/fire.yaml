@@ -10,7 +10,7 @@
 # Search: lanes along y, 12 m apart, over (0, 0)-(48, 60) at 6 m and 1.5 m/s; sensors see a disc
 # of 3.5 m radius under each UAV (60° field of view at 6 m).
 name: fire
-description: "Appendix B.3: search in triangle, detection, reconfiguration to in-line, confirmation, observation, fighting"
+description: "Appendix B.3: search, detection, in-line reconfiguration, confirmation, observation, fighting (in-process only so far)"
 duration_s: 200.0
 rates: {physics_hz: 1000.0, control_hz: 100.0}
 uavs:
@@ -19,6 +19,7 @@ uavs:
   - {name: uav2, initial_position: [4.0, -4.0, 0.0]}
 formation:
   rate_hz: 10.0
+  gains: {max_reconfiguration_speed_m_s: 1.0}
 fire:
   area: {min: [0.0, 0.0], max: [48.0, 60.0]}
   ignition: {position: [12.0, 30.0], time_s: -300.0}
