@@ -81,7 +81,8 @@ def test_suppression_slows_the_fire(fire_run):
     result, _ = fire_run
     data = yaml.safe_load(builtin_missions()["fire"].read_text())
     del data["fire"]["fighting"]
+    data["duration_s"] = 140.0  # fighting runs 94-134 s; compare just after it
     free = simulate(parse_mission(data, "fire-unfought.yaml"))
-    fought_area = polygon_area(result.plans[-1][1].front)
-    free_area = polygon_area(free.plans[-1][1].front)
-    assert fought_area < 0.97 * free_area
+    step, free_plan = free.plans[-1]
+    fought_plan = dict(result.plans)[step]
+    assert polygon_area(fought_plan.front) < 0.97 * polygon_area(free_plan.front)
