@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from fire_gcs.detection import DetectionModel, SensorSpec
-from fire_gcs.fire_model import FireFront, SpreadRates, ellipse_front, outward_normals
-from fire_gcs.planning import lawnmower, offset_polygon, perimeter_path
+from fire_gcs.fire_model import FireFront, SpreadRates, ellipse_front, outward_normals, support
+from fire_gcs.planning import lawnmower, orbit_ring, perimeter_path
 
 RATES = SpreadRates(a=0.02, b=0.05, c=0.03, theta=0.0)
 
@@ -88,7 +88,44 @@ def test_lawnmower_covers_the_area_within_half_a_swath():
         lawnmower([0, 0], [0, 10], 5.0, 6.0)
 
 
-def test_perimeter_path_orbits_at_the_offset_and_starts_near_the_leader():
+def distance_to_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    a, b = polygon, np.roll(polygon, -1, axis=0)
+    d = b - a
+    rel = points[:, None, :] - a[None]
+    u = np.clip(np.sum(rel * d, 2) / np.sum(d * d, 1), 0.0, 1.0)
+    return np.min(np.linalg.norm(rel - u[..., None] * d, axis=2), axis=1)
+
+
+def signed_area(xy: np.ndarray) -> float:
+    x, y = xy[:, 0], xy[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def test_orbit_ring_is_convex_smooth_and_clears_the_front_by_the_offset():
+    # A front with a dent and a spike: the ring must stay convex and clear both.
+    fire = small_fire().points.copy()
+    fire[10] += 8.0 * outward_normals(fire)[10]
+    fire[60] -= 3.0 * outward_normals(fire)[60]
+    ring = orbit_ring(fire, 2.0, smoothing_rad=0.25)
+    assert signed_area(ring) > 0
+    edges = np.roll(ring, -1, axis=0) - ring
+    turn = np.cross(edges, np.roll(edges, -1, axis=0))
+    assert np.all(turn > 0)  # convex, counter-clockwise
+    # Clearance: the support function exceeds the front's by the offset in every direction...
+    phi = np.linspace(0, 2 * np.pi, 3600, endpoint=False)
+    dirs = np.stack([np.cos(phi), np.sin(phi)], 1)
+    assert np.min(support(ring, dirs) - support(fire, dirs)) >= 2.0 - 1e-3
+    # ...so every ring point is at least the offset from the front, and it touches somewhere.
+    dist = distance_to_polygon(ring, fire)
+    assert dist.min() >= 2.0 - 1e-3 and dist.min() < 2.1
+    # Radius of curvature (arc length over turning angle) never below the offset.
+    heading = np.unwrap(np.arctan2(edges[:, 1], edges[:, 0]))
+    arc = np.linalg.norm(edges, axis=1)
+    radius = 0.5 * (arc + np.roll(arc, -1)) / np.diff(np.append(heading, heading[0] + 2 * np.pi))
+    assert radius.min() >= 2.0 * 0.99
+
+
+def test_perimeter_path_joins_tangentially_from_outside():
     fire = small_fire()
     leader = np.array([80.0, 40.0])
     times, points = perimeter_path(
@@ -96,17 +133,29 @@ def test_perimeter_path_orbits_at_the_offset_and_starts_near_the_leader():
     )
     assert times[0] == 30.0 and np.all(np.diff(times) > 0)
     assert np.all(points[:, 2] == 6.0)
-    # Every path point is ~5 m outside the front.
-    d = np.min(np.linalg.norm(points[:, None, :2] - fire.points[None], axis=2), axis=1)
-    assert np.all(np.abs(d - 5.0) < 0.5)
-    start = offset_polygon(fire.points, 5.0)
-    assert (
-        np.linalg.norm(points[0, :2] - leader)
-        <= np.min(np.linalg.norm(start - leader, axis=1)) + 2.0
-    )
+    np.testing.assert_array_equal(points[0, :2], leader)
+    # The straight join meets the orbit along its direction of travel.
+    join = points[1, :2] - points[0, :2]
+    along = points[2, :2] - points[1, :2]
+    cos = join @ along / np.linalg.norm(join) / np.linalg.norm(along)
+    assert cos > np.cos(np.radians(20))
+    # Every orbit point is at least 5 m outside the front.
+    assert np.min(distance_to_polygon(points[1:, :2], fire.points)) >= 5.0 - 1e-3
     speed = np.linalg.norm(np.diff(points[:, :2], axis=0), axis=1) / np.diff(times)
     np.testing.assert_allclose(speed, 1.5, rtol=1e-9)
-    # Counter-clockwise around the fire: positive signed area of the path.
-    x, y = points[:-1, 0], points[:-1, 1]
-    assert 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0
-    assert np.all(np.isfinite(outward_normals(fire.points)))
+    assert signed_area(points[1:-1, :2]) > 0  # counter-clockwise by default
+
+
+def test_perimeter_path_from_on_the_orbit_is_already_under_way_and_either_way_round():
+    fire = small_fire()
+    ring = orbit_ring(fire.points, 5.0)
+    leader = ring[100] + 0.3 * outward_normals(ring)[100]
+    for clockwise in (False, True):
+        times, points = perimeter_path(
+            fire.points, 5.0, 6.0, 1.0, leader, 50.0, laps=1.0, spacing_m=0.5, clockwise=clockwise
+        )
+        # Due at the nearest orbit point at t_start, with a few points of lead-in before it.
+        due = int(np.argmin(np.abs(times - 50.0)))
+        assert times[due] == 50.0 and due == 3
+        assert np.linalg.norm(points[due, :2] - leader) < 0.6
+        assert (signed_area(points[:-1, :2]) < 0) == clockwise

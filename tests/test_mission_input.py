@@ -123,10 +123,3 @@ def test_existing_output_folder_is_refused(tmp_path):
     proc = swarm("sim", "hover", "--out", str(tmp_path / "out"), check=False, timeout=60)
     assert proc.returncode == 2 and "already exists" in proc.stderr
     assert (tmp_path / "out" / "keep.txt").read_text() == "mine"
-
-
-def test_fire_mission_is_refused_by_the_ros_runner_for_now(tmp_path):
-    proc = swarm("run", "fire", "--out", str(tmp_path / "out"), check=False, timeout=60)
-    assert proc.returncode == 2
-    assert "in-process simulator only so far" in proc.stderr
-    assert not (tmp_path / "out").exists()

@@ -13,9 +13,11 @@ Phases, as the source's scenario runs them:
    team resumes the search where it left it;
 4. **observation** — the team keeps circling the growing front, the orbit re-planned every
    ``replan_period_s`` around the newly predicted front;
-5. **fighting** — from ``fighting_after_s`` past confirmation, the team flies across the head of
-   the fire in line abreast and releases suppressant: every UAV over the front slows the front's
-   vertices under its footprint for ``suppression_s``.
+5. **fighting** — from ``fighting_after_s`` past confirmation, once the leader's orbit comes up
+   to the head, the leader switches to the orbit of :meth:`fighting_front`, which runs straight
+   across the head over burning ground; the team, in file, releases suppressant: every UAV over the front slows the front's vertices under its
+   footprint for ``suppression_s``. When the last follower has crossed, the team is back on the
+   orbit, observing.
 
 In simulation the ground station also hosts the world's fire (a :class:`FireFront` started at the
 mission's ignition) and the team's sensors (:class:`DetectionModel`); its own prediction is that
@@ -33,8 +35,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fire_gcs.detection import DetectionModel, SensorSpec
-from fire_gcs.fire_model import FireFront, SpreadRates, outward_normals, support, wind_axes
-from fire_gcs.planning import lawnmower, perimeter_path
+from fire_gcs.fire_model import FireFront, SpreadRates, support, wind_axes
+from fire_gcs.planning import clip_half_plane, lawnmower, orbit_ring, perimeter_path
 from formation_controller.graph import Formation
 
 SEARCH, DETECTION, CONFIRMATION, OBSERVATION, FIGHTING = (
@@ -70,7 +72,6 @@ class FireMissionConfig:
     replan_drift_m: float = 1.0
     """Re-plan the orbit when the predicted one has moved this far from the flown one [m]."""
     fighting_after_s: float | None = None
-    fighting_duration_s: float = 60.0
     suppression_s: float = 120.0
     suppression_factor: float = 0.2
     seed: int = 0
@@ -90,7 +91,6 @@ class GroundStationOutput:
     front: np.ndarray | None = None
     detections: list = field(default_factory=list)
     path_version: int = 0
-    path_yaw: float | str = "velocity"
 
 
 class FireGroundStation:
@@ -120,8 +120,10 @@ class FireGroundStation:
         self._formation_version = 0
         self.releases = 0
         self.suppressed_vertices = 0
-        self.path_yaw: float | str = "velocity"
-        """Heading the leader holds along the current path (``velocity``: face the motion)."""
+        self.clockwise = False
+        """Direction of the perimeter orbit (chosen at detection)."""
+        self.pass_end_s: float | None = None
+        """When the leader reaches the end of the head pass [s]."""
 
     # -- helpers --------------------------------------------------------------------------------
     @staticmethod
@@ -154,53 +156,123 @@ class FireGroundStation:
         ahead.advance(horizon_s, max(self.cfg.fire_step_s, horizon_s / 50.0))
         return ahead.points
 
-    def _plan_orbit(self, t: float, leader_xy: np.ndarray) -> None:
-        self.path_yaw = "velocity"
+    def _orbit(self, t: float, start_xy: np.ndarray, laps: float = 3.0):
+        """(times, points) from ``start_xy`` at ``t`` onto the orbit of the predicted front."""
         front = self.predicted_front(self.cfg.lookahead_s)
-        times, points = perimeter_path(
+        self._ring = orbit_ring(front, self.cfg.perimeter_offset_m)
+        return perimeter_path(
             front,
             self.cfg.perimeter_offset_m,
             self.cfg.perimeter_altitude_m,
             self.cfg.perimeter_speed_m_s,
-            leader_xy,
+            start_xy,
             t,
-            laps=3.0,
+            laps=laps,
             spacing_m=0.5,
-            ahead_m=2.0 if self.phase in (OBSERVATION, FIGHTING) else 0.0,
+            clockwise=self.clockwise,
         )
-        # Reach the orbit's first point at cruise speed (plus a second to turn), not at once.
-        join = float(np.linalg.norm(points[0, :2] - leader_xy)) / self.cfg.perimeter_speed_m_s
-        start = np.array([[leader_xy[0], leader_xy[1], self.cfg.perimeter_altitude_m]])
-        self._set_path(np.concatenate([[t], times + join + 1.0]), np.vstack([start, points]))
+
+    def heading_at(self, t: float) -> np.ndarray:
+        """Unit direction [x, y] of the leader's current path at time ``t``."""
+        i = int(np.clip(np.searchsorted(self.path_times, t), 1, len(self.path_times) - 1))
+        for j in list(range(i, len(self.path_times))) + list(range(i - 1, 0, -1)):
+            d = self.path_points[j, :2] - self.path_points[j - 1, :2]
+            if np.linalg.norm(d) > 1e-9:
+                return d / np.linalg.norm(d)
+        return np.array([1.0, 0.0])
+
+    def _choose_direction(self, t: float, leader_xy: np.ndarray) -> None:
+        """Orbit the way the leader is already turning: clockwise when the fire lies on its
+        right, so the team joins the orbit without reversing (and swinging the in-line
+        formation round)."""
+        heading = self.heading_at(t)
+        to_fire = np.mean(self.front.points, axis=0) - leader_xy
+        self.clockwise = bool(heading[0] * to_fire[1] - heading[1] * to_fire[0] < 0)
+
+    def _plan_orbit(self, t: float, leader_xy: np.ndarray) -> None:
+        self._set_path(*self._orbit(t, leader_xy))
         self._last_replan = t
+
+    def _trail_s(self) -> float:
+        """Time [s] the last follower of the fighting formation flies behind the leader."""
+        slots = self.cfg.formations[FIGHTING].slots
+        reach = float(np.max(np.linalg.norm(slots[:, :2] - slots[0, :2], axis=1)))
+        return reach / self.cfg.perimeter_speed_m_s + 1.0
 
     def _orbit_drift(self) -> float:
         """How far [m] the predicted orbit has moved from the one being flown (support
         functions compared over all directions): re-plan only when it matters, since every
         re-plan is a join the followers must absorb."""
-        front = self.predicted_front(self.cfg.lookahead_s)
-        ring = front + self.cfg.perimeter_offset_m * outward_normals(front)
+        ring = orbit_ring(self.predicted_front(self.cfg.lookahead_s), self.cfg.perimeter_offset_m)
         phi = np.linspace(0.0, 2 * np.pi, 72, endpoint=False)
         dirs = np.stack([np.cos(phi), np.sin(phi)], 1)
-        flown = self.path_points[1:, :2]
-        return float(np.max(np.abs(support(ring, dirs) - support(flown, dirs))))
+        return float(np.max(np.abs(support(ring, dirs) - support(self._ring, dirs))))
+
+    HEAD_INSET_M = 1.0
+    """The fighting orbit crosses the head this far upwind of the head's most downwind point,
+    over burning ground [m]."""
+    PASS_LEAD_S = 12.0
+    """Fighting starts when the leader's orbit reaches the head this soon [s] (the new path's
+    hand-over takes ``PATH_BLEND_S`` of it)."""
+
+    def _downwind(self) -> np.ndarray:
+        theta = self.front.rates.theta if isinstance(self.front.rates, SpreadRates) else 0.0
+        return wind_axes(theta)[1]
+
+    def fighting_front(self) -> np.ndarray:
+        """The current front with its head cut off across the wind, ``perimeter_offset_m +
+        HEAD_INSET_M`` upwind of the head: the orbit around it (at the usual offset) keeps its
+        distance along the flanks and runs straight across the head, the team in file over the
+        burning edge, entering from the orbit and leaving onto it without turning back."""
+        ey = self._downwind()
+        along = self.front.points @ ey
+        limit = float(np.max(along)) - self.cfg.perimeter_offset_m - self.HEAD_INSET_M
+        return clip_half_plane(self.front.points, ey, limit)
+
+    def _time_at_head(self, t: float, leader_xy: np.ndarray) -> float | None:
+        """When the leader's current path next passes the head (its most downwind point
+        within one lap ahead) [s], or None."""
+        here = int(np.argmin(np.linalg.norm(self.path_points[:, :2] - leader_xy, axis=1)))
+        ahead_t, ahead_p = self.path_times[here:], self.path_points[here:, :2]
+        lap = ahead_t <= t + 1.5 * self._lap_s()
+        if np.count_nonzero(lap) < 2:
+            return None
+        i = int(np.argmax(ahead_p[lap] @ self._downwind()))
+        return float(ahead_t[lap][i])
+
+    def _lap_s(self) -> float:
+        ring = self._ring
+        length = float(np.sum(np.linalg.norm(np.roll(ring, -1, axis=0) - ring, axis=1)))
+        return length / self.cfg.perimeter_speed_m_s
+
+    def _pass_due(self, t: float, leader_xy: np.ndarray) -> bool:
+        at_head = self._time_at_head(t, leader_xy)
+        return at_head is not None and 0.0 < at_head - t <= self.PASS_LEAD_S
 
     def _plan_head_pass(self, t: float, leader_xy: np.ndarray) -> None:
-        """One pass along the head of the fire, across the wind, at constant heading (the team
-        in line along the head; no turn-backs that would swing the formation round)."""
-        theta = self.front.rates.theta if isinstance(self.front.rates, SpreadRates) else 0.0
-        ex, ey = wind_axes(theta)
-        rel = self.front.points - np.asarray(self.cfg.ignition)
-        head = self.front.points[int(np.argmax(rel @ ey))]
-        half = 0.5 * (np.max(rel @ ex) - np.min(rel @ ex)) + self.cfg.perimeter_offset_m
-        a, b = head - ex * half, head + ex * half
-        if np.linalg.norm(leader_xy - b) < np.linalg.norm(leader_xy - a):
-            a, b = b, a
-        z = self.cfg.perimeter_altitude_m
-        pts = np.array([[leader_xy[0], leader_xy[1], z], [a[0], a[1], z], [b[0], b[1], z]])
-        times, points = self._timed(pts, t, self.cfg.perimeter_speed_m_s)
-        self.path_yaw = float(np.arctan2(b[1] - a[1], b[0] - a[0]))
-        self._set_path(times[1:], points[1:])
+        """Switch the leader to the orbit of :meth:`fighting_front`; the pass ends when the
+        last follower has crossed the head."""
+        times, points = perimeter_path(
+            self.fighting_front(),
+            self.cfg.perimeter_offset_m,
+            self.cfg.perimeter_altitude_m,
+            self.cfg.perimeter_speed_m_s,
+            leader_xy,
+            t,
+            laps=2.0,
+            spacing_m=0.5,
+            clockwise=self.clockwise,
+        )
+        self._set_path(times, points)
+        along = points[:, :2] @ self._downwind()
+        top = (along >= np.max(along) - 0.05) & (times > t)
+        self.pass_end_s = float(times[np.flatnonzero(top)[0]]) if top.any() else t
+        # The straight part runs on from the first top point while it stays on top.
+        for k in range(np.flatnonzero(top)[0] if top.any() else len(times), len(times)):
+            if not top[k]:
+                break
+            self.pass_end_s = float(times[k])
+        self._last_replan = t
 
     # -- one tick -------------------------------------------------------------------------------
     def tick(self, t: float, positions: np.ndarray) -> GroundStationOutput:
@@ -262,6 +334,7 @@ class FireGroundStation:
             self._enter(DETECTION, t, events, f"alarm from uav{alarm.uav}", uav=alarm.uav)
             self._set_formation(DETECTION)
             if self.front is not None:
+                self._choose_direction(t, leader_xy)
                 self._plan_orbit(t, leader_xy)
             self._enter(CONFIRMATION, t, events, "orbiting the predicted front")
         elif self.phase == CONFIRMATION:
@@ -297,6 +370,7 @@ class FireGroundStation:
                 and t >= fight_at
                 and FIGHTING in cfg.formations
                 and FIGHTING not in self.phase_times
+                and self._pass_due(t, leader_xy)
             ):
                 self._enter(FIGHTING, t, events, "suppressing the head of the fire")
                 self._set_formation(FIGHTING)
@@ -324,7 +398,7 @@ class FireGroundStation:
                     )
                     self.suppressed_vertices += hit
                     self.releases += int(hit > 0)
-            if t >= self.phase_times[FIGHTING] + cfg.fighting_duration_s:
+            if t >= self.pass_end_s + self._trail_s():
                 events.append(
                     {
                         "kind": "fire.suppression",
@@ -346,5 +420,4 @@ class FireGroundStation:
             front=None if self.front is None else self.front.points.copy(),
             detections=detections,
             path_version=self.path_version,
-            path_yaw=self.path_yaw,
         )

@@ -2,9 +2,12 @@
 
 * :func:`lawnmower` — Assumption 2's planned coverage path: back-and-forth lanes over a
   rectangle, spaced by the team's swath (the width its sensor footprints cover in formation).
-* :func:`perimeter_path` — a closed path around a (predicted) fire front at a safety offset,
-  sampled evenly and timed at a cruise speed, counter-clockwise, starting from the point of the
-  offset front closest to where the leader is, so a re-plan continues without a jump.
+* :func:`orbit_ring` — a smooth convex curve around a (predicted) fire front that clears it by
+  a safety offset everywhere;
+* :func:`perimeter_path` — the leader's path onto that ring and around it (either way round),
+  sampled evenly and timed at a cruise speed, joining from where the leader is (tangentially
+  when outside the ring, a little ahead when already on it), so a re-plan never jumps or turns
+  back.
 
 Pure numpy; imports neither rclpy nor messages.
 """
@@ -13,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fire_gcs.fire_model import outward_normals, polygon_area
+from fire_gcs.fire_model import outward_normals, polygon_area, support
 
 
 def lawnmower(
@@ -44,6 +47,22 @@ def lawnmower(
     return np.array(points)
 
 
+def clip_half_plane(points: np.ndarray, normal, limit: float) -> np.ndarray:
+    """The part of a polygon ``(M, 2)`` where ``normal · p <= limit`` (Sutherland-Hodgman
+    against one half-plane; vertex order kept)."""
+    pts = np.asarray(points, dtype=float)
+    n = np.asarray(normal, dtype=float)
+    side = pts @ n - limit
+    out = []
+    for k in range(len(pts)):
+        p, q, sp, sq = pts[k], pts[(k + 1) % len(pts)], side[k], side[(k + 1) % len(pts)]
+        if sp <= 0:
+            out.append(p)
+        if (sp <= 0) != (sq <= 0):
+            out.append(p + (q - p) * (sp / (sp - sq)))
+    return np.array(out).reshape(-1, 2)
+
+
 def offset_polygon(points: np.ndarray, offset_m: float) -> np.ndarray:
     """Each vertex of a counter-clockwise polygon moved ``offset_m`` along its outward normal."""
     return points + offset_m * outward_normals(points)
@@ -56,6 +75,61 @@ def resample_closed(points: np.ndarray, count: int) -> np.ndarray:
     return np.stack([np.interp(s, arc, closed[:, 0]), np.interp(s, arc, closed[:, 1])], axis=1)
 
 
+def orbit_ring(
+    front: np.ndarray, offset_m: float, smoothing_rad: float = 0.25, samples: int = 720
+) -> np.ndarray:
+    """A smooth convex closed curve ``(samples, 2)``, counter-clockwise, around ``front`` that
+    keeps at least ``offset_m`` from it everywhere [m].
+
+    Built from support functions: ``h(φ) = max_i u(φ)·p_i`` is the convex hull's; a Gaussian of
+    ``smoothing_rad`` [rad] over φ rounds its corners (its radius of curvature ``h + h''`` stays
+    >= 0, so the curve stays convex); the result is pushed out until it clears the hull by
+    ``offset_m`` in every direction (``h_path >= h_hull + offset_m``), so the leader's heading
+    turns at most ``speed / offset_m`` [rad/s] and changes smoothly: what a 4 m in-line
+    formation can follow without swinging. The curve is ``x = h cos φ - h' sin φ``,
+    ``y = h sin φ + h' cos φ``.
+    """
+    front = np.asarray(front, dtype=float)
+    phi = np.linspace(0.0, 2 * np.pi, samples, endpoint=False)
+    unit = np.stack([np.cos(phi), np.sin(phi)], axis=1)
+    hull = support(front, unit)
+    k = np.fft.rfftfreq(samples, 1.0 / samples)  # integer wave numbers
+    spectrum = np.fft.rfft(hull) * np.exp(-0.5 * (k * smoothing_rad) ** 2)
+    smooth = np.fft.irfft(spectrum, samples)
+    lift = offset_m + max(0.0, float(np.max(hull - smooth)))
+    h = smooth + lift
+    dh = np.fft.irfft(1j * k * spectrum, samples)
+    return np.stack(
+        [h * np.cos(phi) - dh * np.sin(phi), h * np.sin(phi) + dh * np.cos(phi)], axis=1
+    )
+
+
+def _entry_index(
+    ring: np.ndarray, start_from: np.ndarray, ahead_m: float, spacing: float
+) -> tuple[int, int]:
+    """Where a leader at ``start_from`` joins ``ring`` (flown in its vertex order):
+    ``(index, True)`` for the tangent point (a straight join that meets the ring along its
+    direction of travel) when the leader is well outside it; else ``(nearest, False)``."""
+    tangent = np.roll(ring, -1, axis=0) - np.roll(ring, 1, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    to_ring = ring - start_from
+    dist = np.linalg.norm(to_ring, axis=1)
+    nearest = int(np.argmin(dist))
+    if not _inside(ring, start_from) and dist[nearest] > max(ahead_m, spacing):
+        cos = np.sum(to_ring * tangent, axis=1) / np.maximum(dist, 1e-12)
+        best = int(np.argmax(cos))
+        if cos[best] > np.cos(np.radians(20.0)):
+            return best, True
+    return nearest, False
+
+
+def _inside(ring: np.ndarray, p: np.ndarray) -> bool:
+    x, y = ring[:, 0] - p[0], ring[:, 1] - p[1]
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    crossing = ((y > 0) != (yn > 0)) & (x + (xn - x) * (0 - y) / np.where(yn == y, 1, yn - y) > 0)
+    return bool(np.count_nonzero(crossing) % 2)
+
+
 def perimeter_path(
     front: np.ndarray,
     offset_m: float,
@@ -65,25 +139,35 @@ def perimeter_path(
     t_start: float,
     laps: float = 2.0,
     spacing_m: float = 2.0,
-    ahead_m: float = 0.0,
+    smoothing_rad: float = 0.25,
+    clockwise: bool = False,
+    lead_in: int = 3,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``(times (K,), points (K, 3))`` of ``laps`` counter-clockwise orbits of the front at
-    ``offset_m`` outside it, at ``altitude_m``, flown at ``speed_m_s`` from ``t_start`` [s],
-    beginning at the orbit point nearest ``start_from`` (x, y), moved ``ahead_m`` further along
-    the orbit (so a leader already circling counter-clockwise never turns back)."""
+    """``(times (K,), points (K, 3))`` of ``laps`` orbits of :func:`orbit_ring`
+    (counter-clockwise, or ``clockwise``) at ``altitude_m``, flown at ``speed_m_s``.
+
+    A leader well outside the ring (at ``start_from`` (x, y) at ``t_start`` [s]) flies
+    straight to its tangent point first. A leader on or near it is due at the ring's nearest
+    point at ``t_start``; the path begins ``lead_in`` points earlier, so it is already at cruise
+    speed there, and the leader's reference hands over to it smoothly
+    (:func:`~quad_controller.references.continue_path`)."""
     if polygon_area(front) <= 0:
         front = front[::-1]
-    ring = offset_polygon(front, offset_m)
+    ring = orbit_ring(front, offset_m, smoothing_rad)
+    if clockwise:
+        ring = ring[::-1]
     length = float(np.sum(np.linalg.norm(np.roll(ring, -1, axis=0) - ring, axis=1)))
     count = max(16, int(np.ceil(length / spacing_m)))
     ring = resample_closed(ring, count)
-    first = int(np.argmin(np.sum((ring - np.asarray(start_from, dtype=float)[:2]) ** 2, axis=1)))
-    first = (first + int(round(ahead_m / (length / count)))) % count
-    ring = np.roll(ring, -first, axis=0)
-    total = int(np.ceil(laps * count)) + 1
-    idx = np.arange(total) % count
-    xy = ring[idx]
+    start = np.asarray(start_from, dtype=float)[:2]
+    first, tangent = _entry_index(ring, start, spacing_m, length / count)
+    behind = 0 if tangent else lead_in
+    ring = np.roll(ring, behind - first, axis=0)
+    xy = ring[np.arange(int(np.ceil(laps * count)) + 1 + behind) % count]
+    if tangent:
+        xy = np.vstack([start[None], xy])
     seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
-    times = t_start + np.concatenate([[0.0], np.cumsum(seg)]) / speed_m_s
-    points = np.column_stack([xy, np.full(total, altitude_m)])
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    times = t_start + (arc - arc[behind]) / speed_m_s
+    points = np.column_stack([xy, np.full(len(xy), altitude_m)])
     return times, points

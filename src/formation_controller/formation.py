@@ -5,15 +5,17 @@ odometry:
 
 * l-ψ (one parent p, slot offset ``o`` in p's frame, eq 14)::
 
-      p* = p_p + Rz(ψ_p) o,      v* = v_p + ψ̇_p ẑ × Rz(ψ_p) o,      a* = a_p - ψ̇_p² Rz(ψ_p) o
+      p* = p_p + Rz(ψ_p) o,   v* = v_p + ψ̇_p ẑ × Rz(ψ_p) o,
+      a* = a_p + ψ̈_p ẑ × Rz(ψ_p) o - ψ̇_p² Rz(ψ_p) o
 
   (a turning leader rotates the offset with it, so the formation does not shear);
 * l-l (parents a, b at distances d_a, d_b, on a given side of the line a -> b): p* is the
   intersection of the two circles on that side; v*, a* are its finite differences.
 
-``a_p`` is the parent's acceleration, estimated as the finite difference of its odometry
-velocity over one control period. The formation error ``e = p* - p_F`` (eq 15, the world-frame
-image of ``d^d - d``) and its rate drive the sliding mode of eq (16) + (8)::
+``a_p`` and ``ψ̈_p`` are the parent's acceleration and yaw acceleration, estimated as finite
+differences of its odometry velocity and yaw rate over one control period. The formation
+error ``e = p* - p_F`` (eq 15, the world-frame image of ``d^d - d``) and its rate drive the
+sliding mode of eq (16) + (8)::
 
     s = ė + λ e,      a_F = a* + λ ė + k sat(s / ρ)
 
@@ -124,6 +126,7 @@ class FormationController:
         self.formation: Formation | None = None
         self.blends: dict[int, _Blend] = {}
         self._prev_velocity: np.ndarray | None = None
+        self._prev_yaw_rate: np.ndarray | None = None
         self._prev_ll: dict[tuple[int, int], tuple] = {}
         """l-l target of the last step per (follower, version): (t, p*, v*, a*)."""
         self.last_targets: np.ndarray = np.zeros((len(self.followers), 3))
@@ -205,14 +208,17 @@ class FormationController:
         velocity = odom.world_velocity()
         if self._prev_velocity is None:
             accel = np.zeros_like(velocity)
+            yaw_accel = np.zeros(len(velocity))
         else:
             accel = (velocity - self._prev_velocity) / self.dt
+            yaw_accel = (rates[:, 2] - self._prev_yaw_rate) / self.dt
         return {
             "p": odom.position,
             "v": velocity,
             "a": accel,
             "yaw": euler[:, 2],
             "yaw_rate": rates[:, 2],
+            "yaw_accel": yaw_accel,
         }
 
     def _target(self, formation: Formation, m: int, kin: dict, t: float):
@@ -226,7 +232,12 @@ class FormationController:
             pos = kin["p"][p] + np.array([r_xy[0], r_xy[1], off[2]])
             spin = np.array([-yaw_rate * r_xy[1], yaw_rate * r_xy[0], 0.0])
             vel = kin["v"][p] + spin
-            acc = kin["a"][p] - yaw_rate**2 * np.array([r_xy[0], r_xy[1], 0.0])
+            yaw_accel = kin["yaw_accel"][p]
+            acc = (
+                kin["a"][p]
+                + yaw_accel * np.array([-r_xy[1], r_xy[0], 0.0])
+                - yaw_rate**2 * np.array([r_xy[0], r_xy[1], 0.0])
+            )
             return pos, vel, acc, yaw, yaw_rate
         if role == L_L:
             a, b = formation.parents(m)
@@ -297,6 +308,7 @@ class FormationController:
             out.yaw[row], out.yaw_rate[row] = yaw, yaw_rate
         self._separate(out, kin["p"])
         self._prev_velocity = kin["v"]
+        self._prev_yaw_rate = kin["yaw_rate"]
         return out
 
     def _separate(self, sp: Setpoint, positions: np.ndarray) -> None:

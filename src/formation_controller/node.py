@@ -104,16 +104,16 @@ class FormationNode(SwarmNode):
 
     def on_plan(self, msg: Float64MultiArray) -> None:
         try:
-            stamp, version, graph, slots, names = msg_to_formation(msg)
-            if names != self.uavs:
-                raise MalformedMessageError(f"formation for UAVs {names}, not {self.uavs}")
-            validate_graph(graph.astype(int), self.uavs)
+            got = msg_to_formation(msg)
+            if got.uavs != self.uavs:
+                raise MalformedMessageError(f"formation for UAVs {got.uavs}, not {self.uavs}")
+            validate_graph(got.graph.astype(int), self.uavs)
         except (MalformedMessageError, GraphError) as exc:
             self.reject(topics.FORMATION, str(exc))
             return
-        plan = Formation(graph=graph.astype(int), slots=slots, version=version)
+        plan = Formation(graph=got.graph.astype(int), slots=got.slots, version=got.version)
         if self.lockstep:
-            self.plans[stamp] = plan
+            self.plans[got.stamp_ns] = plan
             self._advance()
         else:
             self.latest_plan = plan

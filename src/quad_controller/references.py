@@ -252,9 +252,19 @@ class TimedPath(Reference):
         ``"natural"``.
     start_velocity : (3,) velocity at the first point [m/s] (overrides the start condition), so
         a re-planned path continues the previous one without a kink.
+    free_start : no condition on the velocity at the first point (zero second derivative
+        there): a path that is already under way when it takes over.
     """
 
-    def __init__(self, times, points, yaw=0.0, boundary: str = "clamped", start_velocity=None):
+    def __init__(
+        self,
+        times,
+        points,
+        yaw=0.0,
+        boundary: str = "clamped",
+        start_velocity=None,
+        free_start: bool = False,
+    ):
         t = np.asarray(times, dtype=float).reshape(-1)
         pts = np.asarray(points, dtype=float)
         if t.size < 2 or pts.shape != (t.size, 3):
@@ -265,9 +275,11 @@ class TimedPath(Reference):
         from scipy.interpolate import CubicSpline
 
         bc = boundary
+        end = (1, np.zeros(3)) if boundary == "clamped" else (2, np.zeros(3))
         if start_velocity is not None:
-            end = (1, np.zeros(3)) if boundary == "clamped" else (2, np.zeros(3))
             bc = ((1, np.asarray(start_velocity, dtype=float)), end)
+        elif free_start:
+            bc = ((2, np.zeros(3)), end)
         self._spline = CubicSpline(t, pts, axis=0, bc_type=bc)
         self._d1 = self._spline.derivative(1)
         self._d2 = self._spline.derivative(2)
@@ -284,17 +296,66 @@ class TimedPath(Reference):
         )
 
 
-def continue_path(previous: Reference, times, points, t_apply: float, yaw="velocity") -> TimedPath:
-    """A new timed path that takes over from ``previous`` at ``t_apply`` without a jump: it
-    starts at the previous reference's position and velocity at ``t_apply`` and joins the new
-    points after it (points at or before ``t_apply`` are dropped)."""
-    here = previous.sample(t_apply)
-    times = np.asarray(times, dtype=float)
-    points = np.asarray(points, dtype=float)
-    keep = times > t_apply + 1e-6
-    t_new = np.concatenate([[t_apply], times[keep]])
-    p_new = np.vstack([here.position[None], points[keep]])
-    if len(t_new) < 2:
-        t_new = np.array([t_apply, t_apply + 1.0])
-        p_new = np.vstack([here.position, here.position])
-    return TimedPath(t_new, p_new, yaw=yaw, start_velocity=here.velocity)
+class BlendedReference(Reference):
+    """``previous`` handing over to ``new`` over ``[t0, t0 + duration_s]`` with a minimum-jerk
+    weight w (zero first and second derivatives at both ends)::
+
+        p = (1 - w) p_prev + w p_new,   v = ... + w' (p_new - p_prev),
+        a = ... + 2 w' (v_new - v_prev) + w'' (p_new - p_prev)
+
+    so position, velocity and acceleration stay continuous: no step in the leader's
+    acceleration or heading rate that a follower several metres behind would feel."""
+
+    def __init__(self, previous: Reference, new: Reference, t0: float, duration_s: float):
+        self.previous, self.new = previous, new
+        self.t0, self.duration_s = float(t0), float(duration_s)
+        self.yaw = new.yaw
+
+    def kinematics(self, t):
+        u = (t - self.t0) / self.duration_s
+        if u >= 1.0:
+            return self.new.kinematics(t)
+        p0, v0, a0 = self.previous.kinematics(t)
+        if u <= 0.0:
+            return p0, v0, a0
+        p1, v1, a1 = self.new.kinematics(t)
+        w = 10 * u**3 - 15 * u**4 + 6 * u**5
+        dw = (30 * u**2 - 60 * u**3 + 30 * u**4) / self.duration_s
+        ddw = (60 * u - 180 * u**2 + 120 * u**3) / self.duration_s**2
+        dp, dv = p1 - p0, v1 - v0
+        return (
+            p0 + w * dp,
+            v0 + w * dv + dw * dp,
+            a0 + w * (a1 - a0) + 2 * dw * dv + ddw * dp,
+        )
+
+
+PATH_BLEND_S = 5.0
+"""How long a re-planned path takes to hand over from the previous one [s]."""
+
+
+def continue_path(
+    previous: Reference, times, points, t_apply: float, yaw="velocity"
+) -> BlendedReference:
+    """A new timed path that takes over from ``previous`` at ``t_apply`` without a jump.
+
+    The new points are splined as they are (free start, at rest at the end); a path that
+    starts after ``t_apply`` begins at the previous reference's position and velocity then.
+    The previous reference hands over to it over ``PATH_BLEND_S`` (:class:`BlendedReference`),
+    so position, velocity and acceleration stay continuous."""
+    if isinstance(previous, BlendedReference) and t_apply >= previous.t0 + previous.duration_s:
+        previous = previous.new  # the old hand-over is over: do not keep a chain of them
+    times = np.asarray(times, dtype=float).reshape(-1)
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    if len(times) >= 2 and times[0] <= t_apply:
+        path = TimedPath(times, points, yaw=yaw, free_start=True)
+    else:
+        here = previous.sample(t_apply)
+        keep = times > t_apply + 1e-6
+        t_new = np.concatenate([[t_apply], times[keep]])
+        p_new = np.vstack([here.position[None], points[keep]])
+        if len(t_new) < 2:
+            t_new = np.array([t_apply, t_apply + 1.0])
+            p_new = np.vstack([here.position, here.position])
+        path = TimedPath(t_new, p_new, yaw=yaw, start_velocity=here.velocity)
+    return BlendedReference(previous, path, t_apply, PATH_BLEND_S)

@@ -18,6 +18,8 @@ from swarm_interfaces.conversions import (
     MalformedMessageError,
     event_fields,
     msg_to_formation,
+    msg_to_path,
+    msg_to_polygon,
     time_ns,
 )
 
@@ -46,6 +48,16 @@ class Plan:
     version: int
     graph: np.ndarray
     slots: np.ndarray
+    leader_path_stamp_ns: int = -1
+
+
+@dataclass(frozen=True)
+class LeaderPath:
+    """A path from ``/swarm/leader_path``: the tick that published it, times [s], points [m]."""
+
+    stamp_ns: int
+    times_s: np.ndarray
+    points: np.ndarray
 
 
 @dataclass
@@ -57,6 +69,11 @@ class RunData:
     events: list[dict] = field(default_factory=list)
     diagnostics: list[dict] = field(default_factory=list)
     plans: list[Plan] = field(default_factory=list)
+    leader_paths: list[LeaderPath] = field(default_factory=list)
+    fronts: list[tuple[int, np.ndarray]] = field(default_factory=list)
+    """``(stamp_ns, vertices (M, 2))`` of every ``/fire/front`` message."""
+    detections: list[dict] = field(default_factory=list)
+    """Every ``/fire/detections`` status: stamp_ns, source (the UAV), values x, y, genuine."""
     metadata: dict | None = None
     truncated: bool = False
     warning: str | None = None
@@ -80,7 +97,7 @@ def _sorted(stamps: list[int], *arrays: list) -> tuple:
 def load_run(bag_dir: Path | str) -> RunData:
     reader = BagReader(bag_dir)
     raw: dict[str, dict[str, list]] = {}
-    events, diagnostics, plans = [], [], []
+    events, diagnostics, plans, paths, fronts, detections = [], [], [], [], [], []
     for bm, msg in reader.decoded():
         m = _UAV_TOPIC.match(bm.topic)
         if m:
@@ -117,10 +134,21 @@ def load_run(bag_dir: Path | str) -> RunData:
                 rec["cmd_log"].append(bm.log_time_ns)
         elif bm.topic == topics.FORMATION:
             try:
-                stamp, version, graph, slots, _names = msg_to_formation(msg)
+                p = msg_to_formation(msg)
             except MalformedMessageError:
                 continue
-            plans.append(Plan(stamp, version, graph.astype(int), slots))
+            plans.append(
+                Plan(p.stamp_ns, p.version, p.graph.astype(int), p.slots, p.leader_path_stamp_ns)
+            )
+        elif bm.topic == topics.LEADER_PATH:
+            try:
+                paths.append(LeaderPath(*msg_to_path(msg)))
+            except MalformedMessageError:
+                continue
+        elif bm.topic == topics.FIRE_FRONT:
+            fronts.append(msg_to_polygon(msg))
+        elif bm.topic == topics.FIRE_DETECTIONS:
+            detections.extend(event_fields(msg))
         elif bm.topic == topics.EVENTS:
             events.extend(event_fields(msg))
         elif bm.topic == topics.DIAGNOSTICS:
@@ -158,6 +186,9 @@ def load_run(bag_dir: Path | str) -> RunData:
         uavs=uavs,
         events=sorted(events, key=lambda e: e["stamp_ns"]),
         plans=sorted(plans, key=lambda p: p.stamp_ns),
+        leader_paths=sorted(paths, key=lambda p: p.stamp_ns),
+        fronts=sorted(fronts, key=lambda f: f[0]),
+        detections=sorted(detections, key=lambda d: d["stamp_ns"]),
         diagnostics=diagnostics,
         metadata=reader.metadata,
         truncated=reader.truncated,

@@ -81,11 +81,6 @@ def cmd_run(args) -> int:
     from swarm_bringup.orchestrator import Orchestrator
 
     mission = load_mission(args.mission).with_duration(args.duration)
-    if mission.has_fire:
-        raise MissionError(
-            f"{mission.source}: fire missions run in the in-process simulator only so far"
-            f" (swarm sim {mission.name}); the ground-station node is not built yet"
-        )
     out = Path(args.out) if args.out else _default_out(mission)
     _check_out(out)
     orch = Orchestrator(

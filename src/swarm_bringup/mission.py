@@ -242,7 +242,6 @@ FIRE = Obj(
         "fighting": Obj(
             fields={
                 "after_s": Num(ge=0, required=True),
-                "duration_s": Num(gt=0, default=60.0),
                 "suppression_s": Num(gt=0, default=120.0),
                 "factor": Num(ge=0, lt=1, default=0.2),
             },
@@ -498,6 +497,14 @@ class Mission:
         )
 
     def reference(self) -> Reference:
+        """The leader's reference at the start: the mission's, or (fire missions) the ground
+        station's search sweep."""
+        if self.has_fire:
+            from fire_gcs.ground_station import FireGroundStation
+            from quad_controller.references import TimedPath
+
+            station = FireGroundStation(self.fire_config(), self.initial_positions())
+            return TimedPath(station.path_times, station.path_points, yaw="velocity")
         return build_reference(self.data["reference"])
 
     @property
@@ -568,7 +575,6 @@ class Mission:
             lookahead_s=f["perimeter"]["lookahead_s"],
             replan_period_s=f["perimeter"]["replan_period_s"],
             fighting_after_s=None if fight is None else fight["after_s"],
-            fighting_duration_s=60.0 if fight is None else fight["duration_s"],
             suppression_s=120.0 if fight is None else fight["suppression_s"],
             suppression_factor=0.2 if fight is None else fight["factor"],
             seed=sens["seed"],

@@ -2,8 +2,9 @@
 
 ``python -m swarm_bringup.node_process --mission FILE --run-dir DIR --mode lockstep ROLE...``
 
-Roles: ``clock``, ``recorder``, ``planner``, ``<uav>/dynamics``, ``<uav>/controller``,
-``<uav>/reference`` (the leader), ``<uav>/formation`` (each follower).
+Roles: ``clock``, ``recorder``, ``planner`` (the formation schedule, or the ground station of a
+fire mission), ``<uav>/dynamics``, ``<uav>/controller``, ``<uav>/reference`` (the leader),
+``<uav>/formation`` (each follower).
 One role per process is the default; several roles compose into one process (``--single-process``).
 SIGINT/SIGTERM stop the process cleanly (the recorder finalises the bag).
 """
@@ -33,14 +34,14 @@ def plan_roles(mission: Mission) -> list[str]:
     return roles
 
 
-def node_name(role: str) -> str:
+def node_name(role: str, mission: Mission | None = None) -> str:
     """ROS node name of a role (what it announces on ``/swarm/ready``)."""
     if role == CLOCK:
         return "lockstep_clock"
     if role == RECORDER:
         return "recorder"
     if role == PLANNER:
-        return "formation_planner"
+        return "ground_station" if mission is not None and mission.has_fire else "formation_planner"
     uav, kind = role.split("/")
     return f"{uav}_{kind}"
 
@@ -58,19 +59,30 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool):
     roles = plan_roles(mission)
     period = mission.control_period_ns
     if role == CLOCK:
-        expected = [node_name(r) for r in roles if r != CLOCK]
+        expected = [node_name(r, mission) for r in roles if r != CLOCK]
         return LockstepClockNode(
             mission.uav_names, period, mission.step_count, expected, lockstep=lockstep
         )
     if role == RECORDER:
-        reporters = [node_name(r) for r in roles]
+        reporters = [node_name(r, mission) for r in roles]
         return RecorderNode(
             run_dir / "bag",
-            topics.mission_topics(mission.uav_names, mission.has_formation),
+            topics.mission_topics(mission.uav_names, mission.has_formation, mission.has_fire),
             reporters,
             period,
             lockstep=lockstep,
             custom_data={"mission": mission.name, "mode": "lockstep" if lockstep else "realtime"},
+        )
+    if role == PLANNER and mission.has_fire:
+        from fire_gcs.ground_station import FireGroundStation
+        from fire_gcs.node import GroundStationNode
+
+        return GroundStationNode(
+            mission.uav_names,
+            FireGroundStation(mission.fire_config(), mission.initial_positions()),
+            period,
+            mission.planner_period_steps,
+            lockstep=lockstep,
         )
     if role == PLANNER:
         return FormationPlannerNode(
@@ -99,7 +111,13 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool):
     if kind == "controller":
         return ControllerNode(uav, mission.make_controller([index]), period, lockstep=lockstep)
     if kind == "reference":
-        return ReferenceNode(uav, mission.reference(), period, lockstep=lockstep)
+        return ReferenceNode(
+            uav,
+            mission.reference(),
+            period,
+            lockstep=lockstep,
+            plan_period_steps=mission.planner_period_steps if mission.has_fire else None,
+        )
     if kind == "formation":
         return FormationNode(
             mission.uav_names,

@@ -214,7 +214,7 @@ class Orchestrator:
         env["PYTHONUNBUFFERED"] = "1"
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         roles = plan_roles(self.mission)
-        expected = {node_name(r) for r in roles}
+        expected = {node_name(r, self.mission) for r in roles}
         context = rclpy.Context()
         rclpy.init(
             context=context,

@@ -19,10 +19,10 @@ import numpy as np
 
 from formation_controller.formation import FormationController
 from formation_controller.graph import Formation
-from quad_controller.references import TimedPath, continue_path
+from quad_controller.references import continue_path
 from quad_dynamics.model import QuadrotorDynamics, initial_state
 from swarm_bringup.mission import Mission
-from swarm_interfaces.conversions import ns_to_s
+from swarm_interfaces.conversions import ns_to_s, path_through_wire
 from swarm_interfaces.state import Odometry, Setpoint
 
 
@@ -81,12 +81,15 @@ class SimulationResult:
 @dataclass
 class Plan:
     """What a planner tick publishes: the formation in force and, when it changed, the leader's
-    new path ``(version, times, points)``; events of the tick."""
+    new path ``(version, times, points)`` (times as they cross the wire); the tick's events,
+    fire front, detections and phase (fire missions)."""
 
     formation: Formation | None
     path: tuple | None = None
     events: list = field(default_factory=list)
     front: np.ndarray | None = None
+    detections: list = field(default_factory=list)
+    phase: str | None = None
 
 
 class SchedulePlanner:
@@ -109,18 +112,16 @@ class FirePlanner:
 
         self.station = FireGroundStation(mission.fire_config(), mission.initial_positions())
         self.initial_formation = self.station.formation
-        self.initial_reference = TimedPath(
-            self.station.path_times, self.station.path_points, yaw="velocity"
-        )
-        self._path_version = self.station.path_version
+        self.initial_reference = mission.reference()
+        self._path_version: int | None = None  # tick 0 publishes the initial path too
 
     def tick(self, t: float, odom: Odometry) -> Plan:
         out = self.station.tick(t, odom.position)
         path = None
         if out.path_version != self._path_version:
             self._path_version = out.path_version
-            path = (out.path_version, out.path_times, out.path_points, out.path_yaw)
-        return Plan(out.formation, path, out.events, out.front)
+            path = (out.path_version, path_through_wire(out.path_times), out.path_points)
+        return Plan(out.formation, path, out.events, out.front, out.detections, self.station.phase)
 
 
 class Simulation:
@@ -159,6 +160,8 @@ class Simulation:
                 mission.formation_gains(),
                 mission.control_period_ns / 1e9,
             )
+        self.path_version = 0
+        """Version of the leader path flown (0: the reference the leader starts with)."""
         self.pending_plan: Plan | None = None
         self.formation_log: list[tuple[int, Formation]] = []
         self.plan_log: list[tuple[int, Plan]] = []
@@ -169,9 +172,9 @@ class Simulation:
         layer."""
         n = odometry.count
         plan = self.plan_in_force(step)
-        if plan is not None and plan.path is not None:
-            _version, times, points, yaw = plan.path
-            self.reference = continue_path(self.reference, times, points, stamp, yaw)
+        if plan is not None and plan.path is not None and plan.path[0] != self.path_version:
+            self.path_version, times, points = plan.path
+            self.reference = continue_path(self.reference, times, points, stamp)
         lead = self.reference.sample(stamp)
         sp = Setpoint.hold(stamp, np.zeros((n, 3)))
         sp.position[0], sp.velocity[0], sp.acceleration[0] = (
@@ -290,9 +293,15 @@ def write_run_bag(result: SimulationResult, bag_dir: Path) -> Path:
     from swarm_interfaces import topics
     from swarm_interfaces.bag import BagWriter
 
-    uavs = result.mission.uav_names
-    specs = topics.mission_topics(uavs, result.mission.has_formation)
+    mission = result.mission
+    uavs = mission.uav_names
+    specs = topics.mission_topics(uavs, mission.has_formation, mission.has_fire)
     plans = {step: f for step, f in result.formations}
+    fire_ticks = dict(result.plans) if mission.has_fire else {}
+    tick_messages = None
+    if fire_ticks:
+        from fire_gcs.node import tick_messages
+    path_stamp, phase = cv.NO_LEADER_PATH, None
     with BagWriter(
         bag_dir, custom_data={"mission": result.mission.name, "mode": "in-process"}
     ) as bag:
@@ -310,7 +319,26 @@ def write_run_bag(result: SimulationResult, bag_dir: Path) -> Path:
                 bag.write_message(
                     topics.cmd(uav), cv.wrench_to_msg(result.cmd[k], i, uav, t_ns), t_ns
                 )
-            if k in plans:
+            if k in fire_ticks:
+                plan = fire_ticks[k]
+                if plan.path is not None:
+                    path_stamp = t_ns
+                messages = tick_messages(
+                    k // mission.planner_period_steps,
+                    t_ns,
+                    uavs,
+                    odom.position,
+                    plan.formation,
+                    None if plan.path is None else plan.path[1:],
+                    path_stamp,
+                    plan.front,
+                    plan.detections,
+                    plan.phase if plan.phase != phase else None,
+                )
+                phase = plan.phase
+                for topic, msg in messages:
+                    bag.write_message(topic, msg, t_ns)
+            elif k in plans:
                 f = plans[k]
                 msg = cv.formation_to_msg(f.graph, f.slots, f.version, t_ns, uavs)
                 bag.write_message(topics.FORMATION, msg, t_ns)

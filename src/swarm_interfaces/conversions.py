@@ -11,6 +11,8 @@ way on both sides of the wire (:func:`ns_to_s`), so the ROS and in-process runs 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -37,6 +39,10 @@ class MalformedMessageError(ValueError):
 
 def ns_to_s(ns: int) -> float:
     return ns / 1e9
+
+
+def s_to_ns(t: float) -> int:
+    return int(round(float(t) * NS_PER_S))
 
 
 def time_msg(ns: int) -> Time:
@@ -171,7 +177,7 @@ def event_msg(
     msg.header.frame_id = WORLD_FRAME
     status = DiagnosticStatus(level=LEVELS[level], name=kind, message=message, hardware_id=source)
     status.values = [
-        KeyValue(key=k, value=repr(v) if isinstance(v, float) else str(v))
+        KeyValue(key=k, value=repr(float(v)) if isinstance(v, float) else str(v))
         for k, v in values.items()
     ]
     msg.status = [status]
@@ -206,18 +212,28 @@ def diagnostics_msg(
 
 
 # -- formation plans -------------------------------------------------------------------------
-FORMATION_HEADER = ("stamp_ns", "version", "uav_count")
+FORMATION_HEADER = ("stamp_ns", "version", "uav_count", "leader_path_stamp_ns")
+NO_LEADER_PATH = -1
+"""``leader_path_stamp_ns`` of a plan whose leader flies the mission's own reference."""
 
 
 def formation_to_msg(
-    graph: np.ndarray, slots: np.ndarray, version: int, stamp_ns: int, uavs: list[str]
+    graph: np.ndarray,
+    slots: np.ndarray,
+    version: int,
+    stamp_ns: int,
+    uavs: list[str],
+    leader_path_stamp_ns: int = NO_LEADER_PATH,
 ):
-    """A formation (r, H) as ``std_msgs/Float64MultiArray`` on ``/swarm/formation``.
+    """The plan of one planner tick as ``std_msgs/Float64MultiArray`` on ``/swarm/formation``:
+    the formation (r, H) in force and which leader path goes with it.
 
-    ``data_offset = 3``: ``data[0:3] = [stamp_ns, version, N]``; then one row per UAV m of
-    ``N + 3`` values: column m of the adjacency matrix H (``H[n, m] = 1`` when m is controlled
-    relative to n), then m's slot ``(x, y, z)`` in the formation frame [m].
-    ``layout.dim[0].label`` lists the UAV names (``uav:uav0,uav1,...``).
+    ``data_offset = 4``: ``data[0:4] = [stamp_ns, version, N, leader_path_stamp_ns]`` (the
+    header stamp of the ``/swarm/leader_path`` message the leader flies, -1 for the mission's
+    own reference); then one row per UAV m of ``N + 3`` values: column m of the adjacency
+    matrix H (``H[n, m] = 1`` when m is controlled relative to n), then m's slot ``(x, y, z)``
+    in the formation frame [m]. ``layout.dim[0].label`` lists the UAV names
+    (``uav:uav0,uav1,...``).
     """
     from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
@@ -229,20 +245,176 @@ def formation_to_msg(
         MultiArrayDimension(label="uav:" + ",".join(uavs), size=n, stride=n * (n + 3)),
         MultiArrayDimension(label="graph_column,slot_x,slot_y,slot_z", size=n + 3, stride=n + 3),
     ]
-    msg.data = [float(stamp_ns), float(version), float(n)] + [float(v) for v in rows.ravel()]
+    header = [float(stamp_ns), float(version), float(n), float(leader_path_stamp_ns)]
+    msg.data = header + [float(v) for v in rows.ravel()]
     return msg
 
 
-def msg_to_formation(msg) -> tuple[int, int, np.ndarray, np.ndarray, list[str]]:
-    """``(stamp_ns, version, graph (N, N), slots (N, 3), uav names)``; raises
-    :class:`MalformedMessageError` when the layout does not fit."""
+@dataclass(frozen=True)
+class PlanMessage:
+    """A ``/swarm/formation`` message read back."""
+
+    stamp_ns: int
+    version: int
+    graph: np.ndarray
+    slots: np.ndarray
+    uavs: list[str]
+    leader_path_stamp_ns: int = NO_LEADER_PATH
+
+
+def msg_to_formation(msg) -> PlanMessage:
+    """Raises :class:`MalformedMessageError` when the layout does not fit."""
     data = np.asarray(msg.data, dtype=float)
-    if msg.layout.data_offset != len(FORMATION_HEADER) or len(msg.layout.dim) != 2 or len(data) < 3:
+    head = len(FORMATION_HEADER)
+    if msg.layout.data_offset != head or len(msg.layout.dim) != 2 or len(data) < head:
         raise MalformedMessageError("formation: unexpected layout")
-    n = int(data[2])
-    if n < 1 or len(data) != 3 + n * (n + 3) or not np.all(np.isfinite(data)):
+    n = int(data[2]) if np.isfinite(data[2]) else 0
+    if n < 1 or len(data) != head + n * (n + 3) or not np.all(np.isfinite(data)):
         raise MalformedMessageError(f"formation: {len(data)} values do not fit {n} UAVs")
     label = msg.layout.dim[0].label
     names = label[4:].split(",") if label.startswith("uav:") else []
-    rows = data[3:].reshape(n, n + 3)
-    return int(data[0]), int(data[1]), rows[:, :n].T.copy(), rows[:, n:].copy(), names
+    rows = data[head:].reshape(n, n + 3)
+    return PlanMessage(
+        int(data[0]), int(data[1]), rows[:, :n].T.copy(), rows[:, n:].copy(), names, int(data[3])
+    )
+
+
+# -- the leader's path, the fire front, detections, markers ----------------------------------
+def path_to_msg(times_s, points, stamp_ns: int, time_offset_ns: int = 0):
+    """The leader's timed path as ``nav_msgs/Path`` on ``/swarm/leader_path``: one pose per
+    point, its stamp the time the leader is due there (``time_offset_ns`` + t [ns]: simulation
+    time in lockstep, wall time in realtime), orientation the heading of the segment after it;
+    ``header.stamp`` the planner tick that published it (what ``/swarm/formation`` refers to)."""
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Path
+
+    pts = np.asarray(points, dtype=float)
+    heading = np.arctan2(np.diff(pts[:, 1]), np.diff(pts[:, 0]))
+    heading = np.append(heading, heading[-1:] if len(heading) else [0.0])
+    quat = yaw_to_quaternion(heading)
+    msg = Path()
+    msg.header.stamp = time_msg(stamp_ns)
+    msg.header.frame_id = WORLD_FRAME
+    poses = []
+    for t, p, q in zip(times_s, pts, quat, strict=True):
+        pose = PoseStamped()
+        pose.header.stamp = time_msg(time_offset_ns + s_to_ns(t))
+        pose.header.frame_id = WORLD_FRAME
+        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (float(v) for v in p)
+        o = pose.pose.orientation
+        o.x, o.y, o.z, o.w = (float(v) for v in q)
+        poses.append(pose)
+    msg.poses = poses
+    return msg
+
+
+def path_through_wire(times_s) -> np.ndarray:
+    """Path times as the receiver of :func:`path_to_msg` reads them (whole nanoseconds)."""
+    return np.array([ns_to_s(s_to_ns(t)) for t in times_s])
+
+
+def msg_to_path(msg, time_offset_ns: int = 0) -> tuple[int, np.ndarray, np.ndarray]:
+    """``(stamp_ns, times [s] (K,), points (K, 3))``; raises :class:`MalformedMessageError` on
+    fewer than two poses, non-finite or non-increasing times."""
+    if len(msg.poses) < 2:
+        raise MalformedMessageError(f"leader path: {len(msg.poses)} poses (need >= 2)")
+    times = np.array([ns_to_s(time_ns(p.header.stamp) - time_offset_ns) for p in msg.poses])
+    points = np.array(
+        [[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in msg.poses]
+    )
+    if not np.all(np.isfinite(points)) or not np.all(np.diff(times) > 0):
+        raise MalformedMessageError("leader path: non-finite points or times not increasing")
+    return time_ns(msg.header.stamp), times, points
+
+
+def polygon_msg(points, stamp_ns: int, z: float = 0.0):
+    """A fire front (counter-clockwise vertices (M, 2) [m]) as ``geometry_msgs/PolygonStamped``
+    on the ground (``Point32``: float32)."""
+    from geometry_msgs.msg import Point32, PolygonStamped
+
+    msg = PolygonStamped()
+    msg.header.stamp = time_msg(stamp_ns)
+    msg.header.frame_id = WORLD_FRAME
+    msg.polygon.points = [Point32(x=float(x), y=float(y), z=float(z)) for x, y in points]
+    return msg
+
+
+def msg_to_polygon(msg) -> tuple[int, np.ndarray]:
+    pts = np.array([[p.x, p.y] for p in msg.polygon.points], dtype=float).reshape(-1, 2)
+    return time_ns(msg.header.stamp), pts
+
+
+def detections_msg(stamp_ns: int, detections: list[dict]) -> DiagnosticArray:
+    """A tick's fire detections on ``/fire/detections``: one status per detection,
+    ``hardware_id`` = the UAV whose sensor saw it, ``values`` = x, y [m] and whether the fire
+    was really there (``genuine``, simulation truth)."""
+    msg = DiagnosticArray()
+    msg.header.stamp = time_msg(stamp_ns)
+    msg.header.frame_id = WORLD_FRAME
+    msg.status = [
+        DiagnosticStatus(
+            level=LEVELS["warn"],
+            name="fire.detection",
+            message=d["message"],
+            hardware_id=d["uav"],
+            values=[
+                KeyValue(key="x", value=repr(float(d["x"]))),
+                KeyValue(key="y", value=repr(float(d["y"]))),
+                KeyValue(key="genuine", value=str(bool(d["genuine"]))),
+            ],
+        )
+        for d in detections
+    ]
+    return msg
+
+
+def markers_msg(
+    stamp_ns: int,
+    uavs: list[str],
+    positions: np.ndarray,
+    graph: np.ndarray | None,
+    front: np.ndarray | None = None,
+    path_points: np.ndarray | None = None,
+):
+    """``visualization_msgs/MarkerArray`` for RViz or Foxglove: a sphere per UAV (namespace
+    ``uavs``), the formation's edges parent -> follower (``formation``), and, when given, the
+    fire front (``fire_front``, red) and the leader's path (``leader_path``, blue). Markers
+    not given this time keep their last state (same namespace and id)."""
+    from geometry_msgs.msg import Point
+    from std_msgs.msg import ColorRGBA
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    stamp = time_msg(stamp_ns)
+
+    def marker(ns: str, ident: int, kind: int, color, scale: float) -> Marker:
+        m = Marker()
+        m.header.stamp, m.header.frame_id = stamp, WORLD_FRAME
+        m.ns, m.id, m.type, m.action = ns, ident, kind, Marker.ADD
+        m.pose.orientation.w = 1.0
+        m.scale.x = m.scale.y = m.scale.z = scale
+        m.color = ColorRGBA(r=color[0], g=color[1], b=color[2], a=1.0)
+        return m
+
+    def point(p) -> Point:
+        return Point(x=float(p[0]), y=float(p[1]), z=float(p[2]) if len(p) > 2 else 0.0)
+
+    out = []
+    for i, name in enumerate(uavs):
+        m = marker("uavs", i, Marker.SPHERE, (0.1, 0.6, 0.1) if i else (0.9, 0.6, 0.0), 0.4)
+        m.pose.position = point(positions[i])
+        m.text = name
+        out.append(m)
+    if graph is not None:
+        edges = marker("formation", 0, Marker.LINE_LIST, (0.2, 0.2, 0.2), 0.05)
+        for parent, child in zip(*np.nonzero(graph), strict=True):
+            edges.points += [point(positions[parent]), point(positions[child])]
+        out.append(edges)
+    if front is not None:
+        ring = marker("fire_front", 0, Marker.LINE_STRIP, (0.9, 0.1, 0.0), 0.15)
+        ring.points = [point(p) for p in np.vstack([front, front[:1]])]
+        out.append(ring)
+    if path_points is not None:
+        path = marker("leader_path", 0, Marker.LINE_STRIP, (0.1, 0.3, 0.9), 0.05)
+        path.points = [point(p) for p in path_points]
+        out.append(path)
+    return MarkerArray(markers=out)

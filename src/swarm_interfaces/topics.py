@@ -21,6 +21,14 @@ EVENTS = "/swarm/events"
 LOCKSTEP_ACK = "/swarm/lockstep_ack"
 DIAGNOSTICS = "/diagnostics"
 FORMATION = "/swarm/formation"
+LEADER_PATH = "/swarm/leader_path"
+MARKERS = "/swarm/markers"
+FIRE_FRONT = "/fire/front"
+FIRE_DETECTIONS = "/fire/detections"
+FIRE_PHASE = "/fire/phase"
+
+FRONT_PERIOD_TICKS = 10
+"""The ground station publishes the fire front every this many planner ticks (1 s at 10 Hz)."""
 
 STEP_HISTORY_DEPTH = 200
 """Samples a writer keeps for late or lagging readers on per-step topics."""
@@ -38,9 +46,22 @@ EVENT_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 ACK_TYPE = "std_msgs/msg/Header"
 DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 FORMATION_TYPE = "std_msgs/msg/Float64MultiArray"
+PATH_TYPE = "nav_msgs/msg/Path"
+POLYGON_TYPE = "geometry_msgs/msg/PolygonStamped"
+MARKERS_TYPE = "visualization_msgs/msg/MarkerArray"
 
 STAMPED_TYPES = frozenset(
-    {CLOCK_TYPE, ODOM_TYPE, SETPOINT_TYPE, CMD_TYPE, ACK_TYPE, EVENT_TYPE, DIAGNOSTICS_TYPE}
+    {
+        CLOCK_TYPE,
+        ODOM_TYPE,
+        SETPOINT_TYPE,
+        CMD_TYPE,
+        ACK_TYPE,
+        EVENT_TYPE,
+        DIAGNOSTICS_TYPE,
+        PATH_TYPE,
+        POLYGON_TYPE,
+    }
 )
 """Types whose serialized form starts with a ``builtin_interfaces/Time`` (Header or Clock)."""
 
@@ -61,8 +82,9 @@ EVENT_QOS = _profile("reliable", "transient_local", 1000)
 ACK_QOS = _profile("reliable", "volatile", 100)
 """Lockstep acknowledgements (only the clock listens)."""
 PLAN_QOS = _profile("reliable", "transient_local", STEP_HISTORY_DEPTH)
-"""Formation plans, published every planner tick."""
-"""Lockstep acknowledgements (only the clock listens)."""
+"""Formation plans and leader paths, published every planner tick (paths when they change)."""
+FIRE_QOS = _profile("reliable", "transient_local", 50)
+"""The fire front, detections, phase and markers (a late viewer gets the recent state)."""
 
 
 def uav_name(index: int) -> str:
@@ -102,7 +124,7 @@ class TopicSpec:
     """True when exactly one sample is published per lockstep step."""
 
 
-def mission_topics(uavs: list[str], formation: bool = False) -> list[TopicSpec]:
+def mission_topics(uavs: list[str], formation: bool = False, fire: bool = False) -> list[TopicSpec]:
     """Every topic a mission with these UAVs publishes (what the recorder records)."""
     specs = [
         TopicSpec(CLOCK, CLOCK_TYPE, STEP_QOS, True),
@@ -111,6 +133,14 @@ def mission_topics(uavs: list[str], formation: bool = False) -> list[TopicSpec]:
     ]
     if formation:
         specs.append(TopicSpec(FORMATION, FORMATION_TYPE, PLAN_QOS, False))
+    if fire:
+        specs += [
+            TopicSpec(LEADER_PATH, PATH_TYPE, PLAN_QOS, False),
+            TopicSpec(FIRE_FRONT, POLYGON_TYPE, FIRE_QOS, False),
+            TopicSpec(FIRE_DETECTIONS, EVENT_TYPE, FIRE_QOS, False),
+            TopicSpec(FIRE_PHASE, STRING_TYPE, FIRE_QOS, False),
+            TopicSpec(MARKERS, MARKERS_TYPE, FIRE_QOS, False),
+        ]
     for uav in uavs:
         specs += [
             TopicSpec(odom(uav), ODOM_TYPE, STEP_QOS, True),

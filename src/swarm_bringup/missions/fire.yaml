@@ -10,7 +10,7 @@
 # Search: lanes along y, 12 m apart, over (0, 0)-(48, 60) at 6 m and 1.5 m/s; sensors see a disc
 # of 3.5 m radius under each UAV (60° field of view at 6 m).
 name: fire
-description: "Appendix B.3: search, detection, in-line reconfiguration, confirmation, observation, fighting (in-process only so far)"
+description: "Appendix B.3: search, detection, in-line reconfiguration, confirmation, observation, fighting"
 duration_s: 200.0
 rates: {physics_hz: 1000.0, control_hz: 100.0}
 uavs:
@@ -27,7 +27,7 @@ fire:
   sensors: {field_of_view_deg: 60.0, miss_probability: 0.0, false_positive_rate: 0.0, seed: 7, confirmation_window_s: 300.0}
   search: {altitude_m: 6.0, speed_m_s: 1.5, swath_m: 12.0}
   perimeter: {offset_m: 2.0, altitude_m: 6.0, speed_m_s: 1.0, lookahead_s: 20.0, replan_period_s: 10.0}
-  fighting: {after_s: 60.0, duration_s: 40.0, suppression_s: 120.0, factor: 0.2}
+  fighting: {after_s: 40.0, suppression_s: 120.0, factor: 0.2}
   formations:
     search:
       uav1: {parent: uav0, distance: 5.0, angle_deg: 150.0}
