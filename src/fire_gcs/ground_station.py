@@ -11,13 +11,14 @@ Phases, as the source's scenario runs them:
 3. **confirmation** — the team flies the perimeter until a second, different sensor sees the fire
    (Assumption 3). An alarm no other sensor confirms within the window is rejected and the
    team resumes the search where it left it;
-4. **observation** — the team keeps circling the growing front, the orbit re-planned every
-   ``replan_period_s`` around the newly predicted front;
+4. **observation** — the team keeps circling the growing front; every ``replan_period_s`` the
+   orbit is re-planned around the newly predicted front when it has moved more than
+   ``replan_drift_m``;
 5. **fighting** — from ``fighting_after_s`` past confirmation, once the leader's orbit comes up
    to the head, the leader switches to the orbit of :meth:`fighting_front`, which runs straight
-   across the head over burning ground; the team, in file, releases suppressant: every UAV over the front slows the front's vertices under its
-   footprint for ``suppression_s``. When the last follower has crossed, the team is back on the
-   orbit, observing.
+   across the head over burning ground; the team, in file, releases suppressant: every UAV
+   over the front slows the front's vertices under its footprint for ``suppression_s``. When
+   the last follower has crossed, the team is back on the orbit, observing.
 
 In simulation the ground station also hosts the world's fire (a :class:`FireFront` started at the
 mission's ignition) and the team's sensors (:class:`DetectionModel`); its own prediction is that
@@ -36,7 +37,13 @@ import numpy as np
 
 from fire_gcs.detection import DetectionModel, SensorSpec
 from fire_gcs.fire_model import FireFront, SpreadRates, support, wind_axes
-from fire_gcs.planning import clip_half_plane, lawnmower, orbit_ring, perimeter_path
+from fire_gcs.planning import (
+    clip_half_plane,
+    lawnmower,
+    orbit_ring,
+    perimeter_path,
+    rounded_polyline,
+)
 from formation_controller.graph import Formation
 
 SEARCH, DETECTION, CONFIRMATION, OBSERVATION, FIGHTING = (
@@ -69,7 +76,7 @@ class FireMissionConfig:
     perimeter_speed_m_s: float = 1.0
     lookahead_s: float = 30.0
     replan_period_s: float = 10.0
-    replan_drift_m: float = 1.0
+    replan_drift_m: float = 0.5
     """Re-plan the orbit when the predicted one has moved this far from the flown one [m]."""
     fighting_after_s: float | None = None
     suppression_s: float = 120.0
@@ -94,6 +101,9 @@ class GroundStationOutput:
 
 
 class FireGroundStation:
+    TAKE_OFF_S = 12.0
+    """The leader holds the sweep's first point this long [s]: the team climbs and forms up."""
+
     def __init__(self, config: FireMissionConfig, start_positions: np.ndarray):
         self.cfg = config
         self.phase = SEARCH
@@ -108,9 +118,9 @@ class FireGroundStation:
             config.area_min, config.area_max, config.swath_m, config.search_altitude_m
         )
         climb = np.array([[lead[0], lead[1], config.search_altitude_m]])
-        self.search_points = np.vstack([climb, sweep])
+        self.search_points = rounded_polyline(np.vstack([climb, sweep]), 0.5 * config.swath_m)
         self.path_times, self.path_points = self._timed(
-            self.search_points, 0.0, config.search_speed_m_s, hold_s=8.0
+            self.search_points, 0.0, config.search_speed_m_s, hold_s=self.TAKE_OFF_S
         )
         self.path_version = 0
         self.formation = config.formations[SEARCH]
@@ -332,6 +342,9 @@ class FireGroundStation:
         if self.phase == SEARCH and self.detection.first_alarm is not None:
             alarm = self.detection.first_alarm
             self._enter(DETECTION, t, events, f"alarm from uav{alarm.uav}", uav=alarm.uav)
+            self._search_resume_index = int(
+                np.argmin(np.linalg.norm(self.search_points[:, :2] - leader_xy, axis=1))
+            )
             self._set_formation(DETECTION)
             if self.front is not None:
                 self._choose_direction(t, leader_xy)
@@ -351,7 +364,7 @@ class FireGroundStation:
             elif self.detection.first_alarm is None:  # rejected: resume the search
                 self._enter(SEARCH, t, events, "alarm rejected: no second sensor agreed")
                 self._set_formation(SEARCH)
-                remaining = self.search_points[1:]
+                remaining = self.search_points[self._search_resume_index + 1 :]
                 self._set_path(
                     *self._timed(
                         np.vstack([[[*leader_xy, cfg.search_altitude_m]], remaining]),

@@ -20,12 +20,13 @@ from __future__ import annotations
 
 import numpy as np
 from nav_msgs.msg import Odometry as OdometryMsg
+from rclpy.serialization import deserialize_message
 
 from fire_gcs.ground_station import FireGroundStation
 from swarm_interfaces import conversions as cv
 from swarm_interfaces import topics
 from swarm_interfaces.bag import message_class
-from swarm_interfaces.ros import SwarmNode, qos
+from swarm_interfaces.ros import SwarmNode, cdr_header_stamp_ns, qos
 
 SOURCE = "ground_station"
 
@@ -137,14 +138,33 @@ class GroundStationNode(SwarmNode):
                 )
         step = qos(topics.STEP_QOS)
         for i, name in enumerate(self.uavs):
+            # Raw: in lockstep only the odometry of planner ticks (1 in plan_period_steps) is
+            # deserialized.
             self.create_subscription(
-                OdometryMsg, topics.odom(name), lambda msg, i=i: self.on_odom(i, msg), step
+                OdometryMsg,
+                topics.odom(name),
+                lambda data, i=i: self.on_odom(i, data),
+                step,
+                raw=True,
             )
         self.announce_ready()
 
-    def on_odom(self, index: int, msg: OdometryMsg) -> None:
+    def on_odom(self, index: int, data: bytes) -> None:
         topic = topics.odom(self.uavs[index])
-        odom = cv.msg_to_odometry(msg)
+        stamp = cdr_header_stamp_ns(data)
+        if stamp is None:
+            self.reject(topic, "unreadable")
+            return
+        if self.lockstep:
+            if stamp % self.period_ns:
+                self.reject(topic, "off-grid stamp")
+                return
+            if stamp % self.tick_ns:
+                return  # not a planner tick
+            if stamp < self.next_tick * self.tick_ns:
+                self.reject(topic, "stale stamp")
+                return
+        odom = cv.msg_to_odometry(deserialize_message(data, OdometryMsg))
         if not odom.is_finite().all():
             self.reject(topic, "non-finite")
             return
@@ -152,12 +172,6 @@ class GroundStationNode(SwarmNode):
         if not self.lockstep:
             self.latest[index] = position
             return
-        stamp = cv.time_ns(msg.header.stamp)
-        if stamp % self.period_ns or stamp < self.next_tick * self.tick_ns:
-            self.reject(topic, "stale or off-grid stamp")
-            return
-        if stamp % self.tick_ns:
-            return  # not a planner tick
         self.odom.setdefault(stamp, {})[index] = position
         while True:
             stamp = self.next_tick * self.tick_ns

@@ -2,6 +2,8 @@
 
 * :func:`lawnmower` — Assumption 2's planned coverage path: back-and-forth lanes over a
   rectangle, spaced by the team's swath (the width its sensor footprints cover in formation).
+* :func:`rounded_polyline` — that sweep with its corners turned into arcs (semicircles between
+  lanes), so the leader can fly it at constant speed without overshooting;
 * :func:`orbit_ring` — a smooth convex curve around a (predicted) fire front that clears it by
   a safety offset everywhere;
 * :func:`perimeter_path` — the leader's path onto that ring and around it (either way round),
@@ -45,6 +47,66 @@ def lawnmower(
             p[across], p[run], p[2] = off, end, altitude_m
             points.append(p)
     return np.array(points)
+
+
+def rounded_polyline(
+    points: np.ndarray, radius_m: float, spacing_m: float = 0.5, smoothing_m: float = 1.5
+) -> np.ndarray:
+    """The polyline ``(K, 3)`` with every corner replaced by a horizontal circular arc of
+    ``radius_m`` [m] (smaller where the segments are too short: an arc uses at most half of a
+    segment it shares with another corner, all of an end segment), sampled every
+    ``spacing_m`` [m], then smoothed along the path with a Gaussian of ``smoothing_m`` [m]. A
+    lawn-mower sweep with lanes ``2 r`` apart turns into semicircles between lanes: a path a
+    quadrotor flying at constant speed can follow, with no overshoot at the lane ends."""
+    pts = np.asarray(points, dtype=float)
+    pts = pts[np.concatenate([[True], np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-9])]
+    out = [pts[0]]
+
+    def line_to(q):
+        p = out[-1]
+        if np.linalg.norm(q - p) < 1e-6:
+            return
+        n = int(np.ceil(np.linalg.norm(q - p) / spacing_m))
+        out.extend(p + (q - p) * (i / n) for i in range(1, n + 1))
+
+    for k in range(1, len(pts) - 1):
+        before, corner, after = pts[k - 1], pts[k], pts[k + 1]
+        d1, d2 = corner - before, after - corner
+        l1, l2 = np.linalg.norm(d1[:2]), np.linalg.norm(d2[:2])
+        if l1 < 1e-9 or l2 < 1e-9:
+            line_to(corner)
+            continue
+        u1, u2 = d1[:2] / l1, d2[:2] / l2
+        turn = float(np.arctan2(u1[0] * u2[1] - u1[1] * u2[0], u1 @ u2))
+        if abs(turn) < 1e-6:
+            line_to(corner)
+            continue
+        half = np.tan(abs(turn) / 2)
+        # Segments shared with another corner give it half their length; end segments all.
+        reach = min(
+            radius_m * half, l1 if k == 1 else 0.5 * l1, l2 if k == len(pts) - 2 else 0.5 * l2
+        )
+        r = reach / half
+        a = corner - np.append(u1, d1[2] / l1) * reach
+        line_to(a)
+        left = np.array([-u1[1], u1[0]]) * np.sign(turn)
+        centre = a[:2] + r * left
+        start = np.arctan2(a[1] - centre[1], a[0] - centre[0])
+        n = max(2, int(np.ceil(r * abs(turn) / spacing_m)))
+        for i in range(1, n + 1):
+            ang = start + np.sign(turn) * abs(turn) * i / n
+            z = corner[2]
+            out.append(np.array([centre[0] + r * np.cos(ang), centre[1] + r * np.sin(ang), z]))
+    line_to(pts[-1])
+    path = np.array(out)
+    if smoothing_m > 0 and len(path) > 2:
+        # Arcs meet lines with a step in curvature (a step in the heading rate); a Gaussian
+        # along the path ramps it over a few metres.
+        from scipy.ndimage import gaussian_filter1d
+
+        sigma = smoothing_m / spacing_m
+        path[:, :2] = gaussian_filter1d(path[:, :2], sigma, axis=0, mode="nearest")
+    return path
 
 
 def clip_half_plane(points: np.ndarray, normal, limit: float) -> np.ndarray:

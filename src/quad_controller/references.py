@@ -297,14 +297,14 @@ class TimedPath(Reference):
 
 
 class BlendedReference(Reference):
-    """``previous`` handing over to ``new`` over ``[t0, t0 + duration_s]`` with a minimum-jerk
-    weight w (zero first and second derivatives at both ends)::
+    """``previous`` handing over to ``new`` over ``[t0, t0 + duration_s]`` with the weight
+    ``w = 35u⁴ - 84u⁵ + 70u⁶ - 20u⁷`` (first to third derivatives zero at both ends)::
 
         p = (1 - w) p_prev + w p_new,   v = ... + w' (p_new - p_prev),
         a = ... + 2 w' (v_new - v_prev) + w'' (p_new - p_prev)
 
-    so position, velocity and acceleration stay continuous: no step in the leader's
-    acceleration or heading rate that a follower several metres behind would feel."""
+    so position, velocity, acceleration and jerk stay continuous: no step in the leader's
+    heading rate or yaw acceleration that a follower several metres behind would feel."""
 
     def __init__(self, previous: Reference, new: Reference, t0: float, duration_s: float):
         self.previous, self.new = previous, new
@@ -319,9 +319,9 @@ class BlendedReference(Reference):
         if u <= 0.0:
             return p0, v0, a0
         p1, v1, a1 = self.new.kinematics(t)
-        w = 10 * u**3 - 15 * u**4 + 6 * u**5
-        dw = (30 * u**2 - 60 * u**3 + 30 * u**4) / self.duration_s
-        ddw = (60 * u - 180 * u**2 + 120 * u**3) / self.duration_s**2
+        w = u**4 * (35 - 84 * u + 70 * u**2 - 20 * u**3)
+        dw = 140 * u**3 * (1 - u) ** 3 / self.duration_s
+        ddw = 420 * u**2 * (1 - u) ** 2 * (1 - 2 * u) / self.duration_s**2
         dp, dv = p1 - p0, v1 - v0
         return (
             p0 + w * dp,
@@ -330,7 +330,7 @@ class BlendedReference(Reference):
         )
 
 
-PATH_BLEND_S = 5.0
+PATH_BLEND_S = 8.0
 """How long a re-planned path takes to hand over from the previous one [s]."""
 
 
@@ -343,7 +343,7 @@ def continue_path(
     starts after ``t_apply`` begins at the previous reference's position and velocity then.
     The previous reference hands over to it over ``PATH_BLEND_S`` (:class:`BlendedReference`),
     so position, velocity and acceleration stay continuous."""
-    if isinstance(previous, BlendedReference) and t_apply >= previous.t0 + previous.duration_s:
+    while isinstance(previous, BlendedReference) and t_apply >= previous.t0 + previous.duration_s:
         previous = previous.new  # the old hand-over is over: do not keep a chain of them
     times = np.asarray(times, dtype=float).reshape(-1)
     points = np.asarray(points, dtype=float).reshape(-1, 3)

@@ -582,6 +582,14 @@ class Mission:
             fire_step_s=self.planner_period_steps * self.control_period_ns / 1e9,
         )
 
+    def initial_formation(self):
+        """The formation in force at the start (fire missions: the search formation)."""
+        if self.has_fire:
+            from fire_gcs.ground_station import SEARCH
+
+            return self.fire_config().formations[SEARCH]
+        return self.formation_schedule().initial
+
     def formation_schedule(self) -> FormationSchedule:
         entries = tuple(
             (e["at_s"], _build_formation(self.data, e, i, f"formation.schedule[{i}]"))

@@ -123,7 +123,7 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool):
             mission.uav_names,
             index,
             mission.initial_positions(),
-            mission.formation_schedule().initial,
+            mission.initial_formation(),
             mission.formation_gains(),
             period,
             mission.planner_period_steps,

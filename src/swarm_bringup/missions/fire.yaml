@@ -38,4 +38,4 @@ fire:
     fighting:
       uav1: {parent: uav0, distance: 2.5, angle_deg: 180.0}
       uav2: {parent: uav1, distance: 2.5, angle_deg: 180.0}
-tolerances: {transient_s: 10.0, tracking_rms_m: 0.05, formation_settle_s: 15.0, formation_error_m: 0.05, min_separation_m: 0.5}
+tolerances: {transient_s: 10.0, tracking_rms_m: 0.05, formation_settle_s: 20.0, formation_error_m: 0.05, min_separation_m: 0.5}
