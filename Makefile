@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/swarm run ellipse
+	$(VENV)/bin/swarm run fire
 
 test: $(STAMP)
 	$(PY) -m pytest -q

@@ -7,8 +7,15 @@ import pytest
 import yaml
 
 from fire_gcs.fire_model import polygon_area
+from helpers import swarm
 from quad_controller.references import PATH_BLEND_S
 from swarm_analysis.bagdata import load_run
+from swarm_analysis.figures import (
+    FRONT_SNAPSHOTS,
+    distance_angle_figure,
+    paths_figure,
+    phase_starts,
+)
 from swarm_analysis.formation import formation_errors, min_separation
 from swarm_bringup.mission import builtin_missions, load_mission, parse_mission
 from swarm_bringup.simulator import simulate, write_run_bag
@@ -112,3 +119,74 @@ def test_suppression_slows_the_fire(fire_run):
     step, free_plan = free.plans[-1]
     fought_plan = dict(result.plans)[step]
     assert polygon_area(fought_plan.front) < 0.97 * polygon_area(free_plan.front)
+
+
+def test_path_figure_draws_the_bag_data(fire_run):
+    """Figure 8: each UAV's plotted top-view track is its odometry; the fronts drawn are fronts
+    of the bag, the last one included."""
+    _, data = fire_run
+    fig = paths_figure(data)
+    top = fig.axes[0]
+    lines = {line.get_label(): line for line in top.lines}
+    for name in data.uav_names:
+        np.testing.assert_array_equal(lines[name].get_xydata(), data.uavs[name].position[:, :2])
+    fronts = [line for label, line in lines.items() if label.startswith("fire front")]
+    assert len(fronts) == FRONT_SNAPSHOTS
+    np.testing.assert_allclose(fronts[-1].get_xydata()[:-1], data.fronts[-1][1])
+    # One phase marker per distinct phase start, on the leader's track.
+    markers = [line for line in top.lines if line.get_marker() == "^"]
+    assert len(markers) == len(phase_starts(data)) >= 4
+
+
+def test_distance_angle_figure_matches_an_independent_computation(fire_run):
+    """Figure 9: uav1's plotted distance and angle to uav0 equal eq (14) computed here from
+    the raw odometry, while uav0 is its parent."""
+    _, data = fire_run
+    fig = distance_angle_figure(data)
+    dist = {line.get_label(): line for line in fig.axes[0].lines}
+    ang = {line.get_label(): line for line in fig.axes[1].lines}
+    t_plot, d_plot = dist["uav1 d"].get_xydata().T
+    _, a_plot = ang["uav1 α"].get_xydata().T
+    lead, follower = data.uavs["uav0"], data.uavs["uav1"]
+    checked = 0
+    for k in range(0, len(t_plot), 997):
+        stamp = int(round(t_plot[k] * 1e9)) + int(lead.odom_ns[0])
+        i, j = np.searchsorted(lead.odom_ns, stamp), np.searchsorted(follower.odom_ns, stamp)
+        rel = follower.position[j, :2] - lead.position[i, :2]
+        x, y, z, w = lead.orientation[i]
+        yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        ahead = np.cos(yaw) * rel[0] + np.sin(yaw) * rel[1]
+        left = -np.sin(yaw) * rel[0] + np.cos(yaw) * rel[1]
+        assert d_plot[k] == pytest.approx(np.hypot(*rel), abs=1e-9)
+        assert a_plot[k] == pytest.approx(np.degrees(np.arctan2(left, ahead)) % 360, abs=1e-6)
+        checked += 1
+    assert checked >= 15
+    # 10 s after each reconfiguration the follower sits on its desired distance and angle.
+    d_want = dist["uav1 d desired"].get_xydata()[:, 1]
+    a_want = ang["uav1 α desired"].get_xydata()[:, 1]
+    t0 = int(lead.odom_ns[0])
+    changes = [
+        (q.stamp_ns - t0) / 1e9
+        for p, q in zip(data.plans, data.plans[1:], strict=False)
+        if q.version != p.version
+    ]
+    settled = np.zeros(len(t_plot), dtype=bool)
+    for start, end in zip(changes, changes[1:] + [np.inf], strict=True):
+        settled |= (t_plot >= start + 10.0) & (t_plot < end)
+    assert np.count_nonzero(settled) > 10000
+    assert np.max(np.abs(d_plot[settled] - d_want[settled])) < 0.05
+    assert np.max(np.abs(a_plot[settled] - a_want[settled])) < 1.0  # degrees
+
+
+def test_swarm_plot_writes_the_figures_of_a_bag(fire_run, tmp_path):
+    import matplotlib.image
+
+    _, data = fire_run
+    proc = swarm("plot", str(data.bag_dir), "--out", str(tmp_path / "figs"), timeout=120)
+    written = sorted(p.name for p in (tmp_path / "figs").glob("*.png"))
+    assert written == ["formation_distance_angle.png", "paths.png"]
+    assert "paths.png" in proc.stdout
+    for name in written:
+        image = matplotlib.image.imread(tmp_path / "figs" / name)
+        assert image.shape[0] > 500 and image.shape[1] > 1000
+        assert image.std() > 0.05  # not a blank canvas

@@ -42,6 +42,7 @@ from fire_gcs.planning import (
     lawnmower,
     orbit_ring,
     perimeter_path,
+    ramp_times,
     rounded_polyline,
 )
 from formation_controller.graph import Formation
@@ -103,6 +104,8 @@ class GroundStationOutput:
 class FireGroundStation:
     TAKE_OFF_S = 12.0
     """The leader holds the sweep's first point this long [s]: the team climbs and forms up."""
+    ACCELERATION_M_S2 = 0.5
+    """The leader speeds up from rest and slows to a stop at this rate [m/s²]."""
 
     def __init__(self, config: FireMissionConfig, start_positions: np.ndarray):
         self.cfg = config
@@ -120,7 +123,7 @@ class FireGroundStation:
         climb = np.array([[lead[0], lead[1], config.search_altitude_m]])
         self.search_points = rounded_polyline(np.vstack([climb, sweep]), 0.5 * config.swath_m)
         self.path_times, self.path_points = self._timed(
-            self.search_points, 0.0, config.search_speed_m_s, hold_s=self.TAKE_OFF_S
+            self.search_points, self.TAKE_OFF_S, config.search_speed_m_s
         )
         self.path_version = 0
         self.formation = config.formations[SEARCH]
@@ -137,10 +140,12 @@ class FireGroundStation:
 
     # -- helpers --------------------------------------------------------------------------------
     @staticmethod
-    def _timed(points: np.ndarray, t0: float, speed: float, hold_s: float = 0.0):
-        seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
-        times = t0 + hold_s + np.concatenate([[0.0], np.cumsum(seg / speed)])
-        return np.concatenate([[t0], times]), np.vstack([points[:1], points])
+    def _timed(points: np.ndarray, t0: float, speed: float, from_rest: bool = True):
+        """Times of ``points`` flown from ``t0`` at ``speed``; ``from_rest``: accelerating
+        from standstill at ``ACCELERATION_M_S2`` (the reference holds the first point before
+        ``t0``), else already at cruise speed. Both stop at the end."""
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+        return t0 + ramp_times(arc, speed, FireGroundStation.ACCELERATION_M_S2, from_rest), points
 
     def _set_formation(self, name: str) -> None:
         base = self.cfg.formations[name]
@@ -370,6 +375,7 @@ class FireGroundStation:
                         np.vstack([[[*leader_xy, cfg.search_altitude_m]], remaining]),
                         t,
                         cfg.search_speed_m_s,
+                        from_rest=False,
                     )
                 )
         elif self.phase == OBSERVATION:

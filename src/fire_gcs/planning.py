@@ -49,6 +49,38 @@ def lawnmower(
     return np.array(points)
 
 
+def ramp_times(arc_m: np.ndarray, speed_m_s: float, accel_m_s2: float, from_rest: bool = True):
+    """Times [s] at the cumulative arc lengths ``arc_m`` (from 0) of a trapezoidal speed
+    profile: from rest (or from ``speed_m_s`` when not ``from_rest``) up to ``speed_m_s`` at
+    ``accel_m_s2``, cruising, and down to rest at the end; a triangle when the path is short."""
+    arc = np.asarray(arc_m, dtype=float)
+    total = float(arc[-1])
+    v, a = float(speed_m_s), float(accel_m_s2)
+    ramp = v * v / (2 * a)
+    if from_rest and total < 2 * ramp:
+        v = np.sqrt(a * total)  # triangle: peak speed where both ramps meet
+        ramp = total / 2
+    elif not from_rest and total < ramp:
+        ramp = total
+
+    def time_to(s: np.ndarray, ramp_in: bool) -> np.ndarray:
+        # Time to cover s from the start: accelerating over the first `ramp` metres or not.
+        if not ramp_in:
+            return s / v
+        return np.where(s <= ramp, np.sqrt(2 * s / a), v / a + (s - ramp) / v)
+
+    t_forward = time_to(arc, from_rest)
+    t_end = float(time_to(np.array([total]), from_rest)[0])
+    # Slowing down: mirror of a ramp from rest, over the last `ramp` metres.
+    left = total - arc
+    stop = v / a
+    braking = left < ramp
+    t_forward = np.where(
+        braking, t_end - (ramp / v) + stop - np.sqrt(2 * np.maximum(left, 0) / a), t_forward
+    )
+    return t_forward
+
+
 def rounded_polyline(
     points: np.ndarray, radius_m: float, spacing_m: float = 0.5, smoothing_m: float = 1.5
 ) -> np.ndarray:

@@ -284,6 +284,21 @@ class TimedPath(Reference):
         self._d1 = self._spline.derivative(1)
         self._d2 = self._spline.derivative(2)
 
+    def _held_yaw(self, t: float) -> float:
+        # Before the path starts (or while it starts from rest) face its first leg; after it
+        # ends, its last leg.
+        steps = np.diff(self.points[:, :2], axis=0)
+        moving = np.flatnonzero(np.hypot(steps[:, 0], steps[:, 1]) > 1e-9)
+        if not len(moving):
+            return 0.0
+        if t <= self.times[min(moving[0] + 1, len(self.times) - 1)]:
+            d = steps[moving[0]]
+        elif t >= self.times[-1] or t >= self.times[moving[-1]]:
+            d = steps[moving[-1]]
+        else:
+            return super()._held_yaw(t)
+        return float(np.arctan2(d[1], d[0]))
+
     def kinematics(self, t):
         if t <= self.times[0]:
             return self.points[0].copy(), np.zeros(3), np.zeros(3)

@@ -94,3 +94,47 @@ def min_separation(data: RunData) -> dict:
                     "pair": [names[i], names[j]],
                 }
     return best
+
+
+def distance_angle(data: RunData) -> dict[str, dict[str, np.ndarray]]:
+    """Eq (14) per l-ψ follower against its desired values, for Figure 9 of the source.
+
+    ``{follower: {stamps_ns, distance_m, desired_distance_m, angle_deg, desired_angle_deg}}``:
+    ``d`` is the horizontal distance to the parent, ``α`` the bearing of the follower in the
+    parent's yaw frame (0° ahead, 90° left, 180° behind, in [0, 360)); the desired values come
+    from the slots of the plan in force. Samples where the UAV leads (or follows two parents)
+    are NaN.
+    """
+    if not data.plans:
+        return {}
+    stamps, pos, yaw = aligned_positions(data)
+    which = plan_index(data.plans, stamps)
+    names = data.uav_names
+    out = {
+        n: {
+            "stamps_ns": stamps,
+            **{
+                k: np.full(len(stamps), np.nan)
+                for k in ("distance_m", "desired_distance_m", "angle_deg", "desired_angle_deg")
+            },
+        }
+        for n in names
+    }
+    for k_plan, plan in enumerate(data.plans):
+        rows = np.flatnonzero(which == k_plan)
+        for m, name in enumerate(names):
+            parents = np.flatnonzero(plan.graph[:, m])
+            if len(rows) == 0 or len(parents) != 1:
+                continue
+            p = parents[0]
+            c, s = np.cos(yaw[rows, p]), np.sin(yaw[rows, p])
+            dx = pos[rows, m, 0] - pos[rows, p, 0]
+            dy = pos[rows, m, 1] - pos[rows, p, 1]
+            fx, fy = c * dx + s * dy, -s * dx + c * dy
+            want = plan.slots[m] - plan.slots[p]
+            rec = out[name]
+            rec["distance_m"][rows] = np.hypot(fx, fy)
+            rec["angle_deg"][rows] = np.degrees(np.arctan2(fy, fx)) % 360.0
+            rec["desired_distance_m"][rows] = np.hypot(want[0], want[1])
+            rec["desired_angle_deg"][rows] = np.degrees(np.arctan2(want[1], want[0])) % 360.0
+    return {n: r for n, r in out.items() if not np.all(np.isnan(r["distance_m"]))}

@@ -2,6 +2,7 @@
 
     swarm run MISSION [--out DIR] [--realtime] [--duration S] [--single-process]
     swarm sim MISSION [--out DIR] [--duration S]
+    swarm plot BAG [--out DIR]
     swarm missions
     swarm validate MISSION
 
@@ -36,7 +37,7 @@ def _check_out(out: Path) -> None:
         out.rmdir()
 
 
-def _write_summary(out: Path, mission: Mission, info: dict) -> dict:
+def _write_summary(out: Path, mission: Mission, info: dict, figures: bool = True) -> dict:
     from swarm_analysis.bagdata import load_run
     from swarm_analysis.metrics import mission_metrics
 
@@ -56,6 +57,10 @@ def _write_summary(out: Path, mission: Mission, info: dict) -> dict:
     if data.warning:
         summary["warning"] = data.warning
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if figures:
+        from swarm_analysis.figures import write_figures
+
+        summary["figures"] = [str(p) for p in write_figures(data, out / "figures")]
     return summary
 
 
@@ -64,6 +69,8 @@ def _print_result(out: Path, summary: dict) -> None:
     print(f"output:   {out}")
     print(f"bag:      {out / 'bag'}")
     print(f"summary:  {out / 'summary.json'}")
+    if summary.get("figures"):
+        print(f"figures:  {out / 'figures'} ({len(summary['figures'])} PNG)")
     rtf = summary.get("real_time_factor")
     print(
         f"run:      {summary['runner']} {summary['mode']}, {summary['sim_time_s']:.2f} s simulated"
@@ -107,7 +114,9 @@ def cmd_run(args) -> int:
         "failure": outcome.failure,
         "exit_codes": outcome.exit_codes,
     }
-    summary = _write_summary(out, mission, info) if (out / "bag").exists() else None
+    summary = (
+        _write_summary(out, mission, info, not args.no_figures) if (out / "bag").exists() else None
+    )
     if summary is not None:
         _print_result(out, summary)
     if outcome.interrupted:
@@ -140,7 +149,23 @@ def cmd_sim(args) -> int:
         "wall_time_s": result.wall_time_s,
         "real_time_factor": result.real_time_factor,
     }
-    _print_result(out, _write_summary(out, mission, info))
+    _print_result(out, _write_summary(out, mission, info, not args.no_figures))
+    return EXIT_OK
+
+
+def cmd_plot(args) -> int:
+    from swarm_analysis.bagdata import load_run
+    from swarm_analysis.figures import write_figures
+
+    bag = Path(args.bag)
+    if not (bag / "metadata.yaml").exists() and not list(bag.glob("*.mcap")):
+        raise MissionError(f"{bag}: not a bag folder (no metadata.yaml or .mcap file)")
+    data = load_run(bag)
+    if data.warning:
+        print(f"warning: {data.warning}", file=sys.stderr)
+    out = Path(args.out) if args.out else bag.parent / "figures"
+    for path in write_figures(data, out):
+        print(path)
     return EXIT_OK
 
 
@@ -187,6 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
                 help="override the mission's duration [s of simulated time]",
             )
             p.add_argument("--no-progress", action="store_true", help="no progress bar")
+            p.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
 
     p = sub.add_parser("run", help="run a mission through the ROS 2 stack (one process per node)")
     mission_args(p)
@@ -203,6 +229,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sim", help="run a mission in the in-process simulator (no ROS)")
     mission_args(p)
     p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("plot", help="write the PNG figures of a recorded run (any bag)")
+    p.add_argument("bag", metavar="BAG", help="a bag folder (runs/<run>/bag)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: next to the bag)")
+    p.set_defaults(func=cmd_plot)
 
     p = sub.add_parser("missions", help="list the built-in missions")
     p.set_defaults(func=cmd_missions)
