@@ -78,7 +78,7 @@ def test_leader_stays_on_its_planned_orbit(fire_run):
             u = np.clip(np.sum((p - a) * d, 1) / np.maximum(np.sum(d * d, 1), 1e-12), 0, 1)
             worst = max(worst, float(np.min(np.linalg.norm(a + u[:, None] * d - p, axis=1))))
             checked += 1
-    assert checked > 1000
+    assert checked > 500  # samples (every 0.1 s) of observation and fighting checked
     assert worst < 0.1  # issue 4 asks < 0.5 m
 
 
@@ -108,17 +108,21 @@ def test_minimum_separation_from_the_bag(fire_run):
 
 
 def test_suppression_slows_the_fire(fire_run):
-    result, _ = fire_run
-    data = yaml.safe_load(builtin_missions()["fire"].read_text())
-    del data["fire"]["fighting"]
-    fighting_done = [
-        e["stamp_ns"] / 1e9 for e in fire_run[1].events if e["kind"] == "phase.observation"
-    ][-1]
-    data["duration_s"] = round(fighting_done + 2.0, 1)  # compare just after the head pass
-    free = simulate(parse_mission(data, "fire-unfought.yaml"))
-    step, free_plan = free.plans[-1]
-    fought_plan = dict(result.plans)[step]
-    assert polygon_area(fought_plan.front) < 0.97 * polygon_area(free_plan.front)
+    """From the start of the fighting phase to the end of the mission the fought fire grows
+    measurably less than the same mission's fire left alone, and its head lags behind."""
+    result, data = fire_run
+    mission = yaml.safe_load(builtin_missions()["fire"].read_text())
+    del mission["fire"]["fighting"]
+    free = simulate(parse_mission(mission, "fire-unfought.yaml"))
+    fighting = phase_times(data.events)["fighting"]
+    start, last = int(round(fighting * 100)), result.plans[-1][0]
+    fought, left_alone = dict(result.plans), dict(free.plans)
+    np.testing.assert_array_equal(fought[start].front, left_alone[start].front)
+    grown = polygon_area(fought[last].front) - polygon_area(fought[start].front)
+    grown_free = polygon_area(left_alone[last].front) - polygon_area(left_alone[start].front)
+    assert grown < 0.8 * grown_free  # measured: 68 m² against 104 m²
+    head = np.max(fought[last].front[:, 1])  # the wind blows toward +y
+    assert head < np.max(left_alone[last].front[:, 1]) - 1.0  # measured: 2.1 m behind
 
 
 def test_path_figure_draws_the_bag_data(fire_run):

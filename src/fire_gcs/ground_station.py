@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fire_gcs.detection import DetectionModel, SensorSpec
-from fire_gcs.fire_model import FireFront, SpreadRates, support, wind_axes
+from fire_gcs.fire_model import FireFront, SpreadRates, ellipse_front, support, wind_axes
 from fire_gcs.planning import (
     clip_half_plane,
     lawnmower,
@@ -160,6 +160,27 @@ class FireGroundStation:
         self.phase = phase
         self.phase_times[phase] = t
         events.append({"kind": f"phase.{phase}", "t_s": t, "message": message, **values})
+
+    def _lit_front(self, t: float) -> FireFront:
+        """The world's fire at ``t`` [s], lit at ``ignition_time_s`` (which may be before the
+        mission starts): with constant rates the exact eq (17) ellipse of its age, otherwise a
+        small circle advanced over its age."""
+        cfg = self.cfg
+        age = t - cfg.ignition_time_s
+        ignition = np.asarray(cfg.ignition, dtype=float)
+        if isinstance(cfg.rates, SpreadRates):
+            age = max(age, 0.5 / cfg.rates.a)  # at least the 0.5 m starting radius
+            front = FireFront(
+                ellipse_front(ignition, cfg.rates, age, 120), cfg.rates, max_spacing_m=1.5
+            )
+        else:
+            front = FireFront.from_ignition(
+                ignition, cfg.rates, radius_m=0.5, vertices=120, max_spacing_m=1.5
+            )
+            front.t = cfg.ignition_time_s
+            front.advance(age, max(cfg.fire_step_s, 1.0))
+        front.t = t
+        return front
 
     def predicted_front(self, horizon_s: float) -> np.ndarray:
         """The front advanced ``horizon_s`` ahead with the model (a copy; the world is not
@@ -293,17 +314,15 @@ class FireGroundStation:
     def tick(self, t: float, positions: np.ndarray) -> GroundStationOutput:
         cfg, events = self.cfg, []
         if self.front is None and t >= cfg.ignition_time_s:
-            self.front = FireFront.from_ignition(
-                np.asarray(cfg.ignition), cfg.rates, radius_m=0.5, vertices=120, max_spacing_m=1.5
-            )
-            self.front.t = t
+            self.front = self._lit_front(t)
             events.append(
                 {
                     "kind": "fire.ignition",
                     "t_s": t,
-                    "message": "ignition",
+                    "message": f"lit {t - cfg.ignition_time_s:g} s ago",
                     "x": float(cfg.ignition[0]),
                     "y": float(cfg.ignition[1]),
+                    "age_s": float(t - cfg.ignition_time_s),
                 }
             )
         if self.front is not None:

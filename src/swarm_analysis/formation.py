@@ -22,19 +22,38 @@ def _yaw(q: np.ndarray) -> np.ndarray:
 
 
 def aligned_positions(data: RunData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(stamps (K,), positions (K, N, 3), yaws (K, N))`` at the stamps every UAV has."""
+    """``(stamps (K,), positions (K, N, 3), yaws (K, N))`` at common stamps.
+
+    Lockstep bags: the stamps every UAV has (samples exact). Realtime bags, where each
+    dynamics node stamps its own wall-clock samples: the first UAV's stamps within the time
+    every UAV covers, the others interpolated linearly (yaw unwrapped) onto them."""
     names = data.uav_names
-    stamps = data.uavs[names[0]].odom_ns
-    for n in names[1:]:
-        stamps = np.intersect1d(stamps, data.uavs[n].odom_ns)
+    tracks = [data.uavs[n] for n in names]
+    if any(len(t.odom_ns) == 0 for t in tracks):
+        return np.array([], dtype=np.int64), np.empty((0, len(names), 3)), np.empty((0, len(names)))
+    stamps = tracks[0].odom_ns
+    for t in tracks[1:]:
+        stamps = np.intersect1d(stamps, t.odom_ns)
+    if len(stamps) >= 0.5 * min(len(t.odom_ns) for t in tracks):
+        pos = np.empty((len(stamps), len(names), 3))
+        yaw = np.empty((len(stamps), len(names)))
+        for i, track in enumerate(tracks):
+            idx = np.searchsorted(track.odom_ns, stamps)
+            pos[:, i] = track.position[idx]
+            yaw[:, i] = _yaw(track.orientation[idx])
+        return stamps, pos, yaw
+    lo = max(int(t.odom_ns[0]) for t in tracks)
+    hi = min(int(t.odom_ns[-1]) for t in tracks)
+    stamps = tracks[0].odom_ns[(tracks[0].odom_ns >= lo) & (tracks[0].odom_ns <= hi)]
     pos = np.empty((len(stamps), len(names), 3))
     yaw = np.empty((len(stamps), len(names)))
-    for i, n in enumerate(names):
-        track = data.uavs[n]
-        idx = np.searchsorted(track.odom_ns, stamps)
-        pos[:, i] = track.position[idx]
-        yaw[:, i] = _yaw(track.orientation[idx])
-    return stamps, pos, yaw
+    for i, track in enumerate(tracks):
+        x = (track.odom_ns - lo).astype(float)
+        at = (stamps - lo).astype(float)
+        for axis in range(3):
+            pos[:, i, axis] = np.interp(at, x, track.position[:, axis])
+        yaw[:, i] = np.interp(at, x, np.unwrap(_yaw(track.orientation)))
+    return stamps, pos, (yaw + np.pi) % (2 * np.pi) - np.pi
 
 
 def plan_index(plans: list[Plan], stamps: np.ndarray) -> np.ndarray:
@@ -83,6 +102,8 @@ def min_separation(data: RunData) -> dict:
     stamps, pos, _ = aligned_positions(data)
     names = data.uav_names
     best = {"distance_m": float("inf"), "t_s": None, "pair": None}
+    if len(stamps) == 0:
+        return best
     for i in range(len(names)):
         for j in range(i + 1, len(names)):
             d = np.linalg.norm(pos[:, i] - pos[:, j], axis=1)
