@@ -104,3 +104,25 @@ def test_hover_altitude_error_below_a_millimetre():
     settled = result.time_s >= 10.0
     alt_err = np.abs(result.odom_position[settled, 0, 2] - 2.0)
     assert alt_err.max() < 1e-3
+
+
+def test_path_hand_over_keeps_position_velocity_and_acceleration_continuous():
+    """continue_path: a new path taking over from a moving reference (offset by 1 m) leaves
+    no step in position, velocity or acceleration at either end of the hand-over."""
+    from quad_controller.references import PATH_BLEND_S, BlendedReference, TimedPath, continue_path
+
+    t = np.linspace(0.0, 40.0, 81)
+    old = TimedPath(t, np.column_stack([t, np.zeros_like(t), np.full_like(t, 5.0)]))
+    new_points = np.column_stack([t, np.ones_like(t), np.full_like(t, 5.0)])
+    ref = continue_path(old, t, new_points, t_apply=10.0)
+    assert isinstance(ref, BlendedReference)
+    for edge in (10.0, 10.0 + PATH_BLEND_S):
+        before, after = ref.kinematics(edge - 1e-6), ref.kinematics(edge + 1e-6)
+        for a, b in zip(before, after, strict=True):
+            np.testing.assert_allclose(a, b, atol=1e-4)
+    # Before the hand-over the old path, after it the new one.
+    np.testing.assert_allclose(ref.kinematics(9.0)[0], old.kinematics(9.0)[0])
+    np.testing.assert_allclose(ref.kinematics(25.0)[0][1], 1.0, atol=1e-9)
+    # The lateral shift of 1 m takes the whole hand-over, with bounded acceleration.
+    ay = [abs(ref.kinematics(s)[2][1]) for s in np.linspace(10.0, 10.0 + PATH_BLEND_S, 400)]
+    assert max(ay) < 2.0 * 7.5 / PATH_BLEND_S**2  # septic step peak |w''| = 7.5 / T²

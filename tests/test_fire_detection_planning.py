@@ -7,7 +7,14 @@ import pytest
 
 from fire_gcs.detection import DetectionModel, SensorSpec
 from fire_gcs.fire_model import FireFront, SpreadRates, ellipse_front, outward_normals, support
-from fire_gcs.planning import lawnmower, orbit_ring, perimeter_path
+from fire_gcs.planning import (
+    clip_half_plane,
+    lawnmower,
+    orbit_ring,
+    perimeter_path,
+    ramp_times,
+    rounded_polyline,
+)
 
 RATES = SpreadRates(a=0.02, b=0.05, c=0.03, theta=0.0)
 
@@ -159,3 +166,38 @@ def test_perimeter_path_from_on_the_orbit_is_already_under_way_and_either_way_ro
         assert times[due] == 50.0 and due == 3
         assert np.linalg.norm(points[due, :2] - leader) < 0.6
         assert (signed_area(points[:-1, :2]) < 0) == clockwise
+
+
+def test_rounded_sweep_turns_on_arcs_without_overshoot():
+    sweep = lawnmower([0, 0], [48, 60], swath_m=12.0, altitude_m=6.0)
+    path = rounded_polyline(sweep, radius_m=6.0, spacing_m=0.5, smoothing_m=0.0)
+    # The U-turn between lanes x = 6 and x = 18 at the north end is a semicircle of radius 6.
+    turn = path[(path[:, 1] > 54.0 + 1e-9) & (path[:, 0] > 6.0) & (path[:, 0] < 18.0)]
+    assert len(turn) > 20
+    np.testing.assert_allclose(np.hypot(turn[:, 0] - 12.0, turn[:, 1] - 54.0), 6.0, atol=1e-9)
+    # Smoothed: never outside the swept rectangle's lanes, spacing about 0.5 m.
+    smooth = rounded_polyline(sweep, radius_m=6.0, spacing_m=0.5, smoothing_m=1.5)
+    assert smooth[:, 1].max() <= 60.0 + 1e-9 and smooth[:, 1].min() >= -1e-9
+    assert smooth[:, 0].min() >= 6.0 - 1e-9 and smooth[:, 0].max() <= 42.0 + 1e-9
+    step = np.linalg.norm(np.diff(smooth, axis=0), axis=1)
+    assert step.max() < 0.55
+
+
+def test_ramp_times_accelerate_cruise_and_stop():
+    arc = np.linspace(0.0, 20.0, 2001)
+    t = ramp_times(arc, speed_m_s=1.5, accel_m_s2=0.5)
+    # Closed form: 3 s to reach 1.5 m/s over 2.25 m, cruise, 3 s to stop.
+    assert t[-1] == pytest.approx(3.0 + (20.0 - 4.5) / 1.5 + 3.0, rel=1e-12)
+    speed = np.diff(arc) / np.diff(t)
+    assert speed.max() == pytest.approx(1.5, rel=1e-9) and speed[0] < 0.1 and speed[-1] < 0.1
+    accel = np.diff(speed) / np.diff(t[:-1])
+    assert np.max(np.abs(accel[10:-10])) < 0.5 * 1.05  # (finite differences: not at the very ends)
+    # A path too short to cruise: a triangle peaking at sqrt(a s).
+    short = ramp_times(np.linspace(0, 2.0, 201), 1.5, 0.5)
+    assert short[-1] == pytest.approx(2 * np.sqrt(2.0 / 0.5), rel=1e-9)
+
+
+def test_clip_half_plane_keeps_the_part_below_the_line():
+    square = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])
+    clipped = clip_half_plane(square, [0.0, 1.0], 1.5)
+    np.testing.assert_allclose(clipped, [[0, 0], [2, 0], [2, 1.5], [0, 1.5]], atol=1e-12)

@@ -231,8 +231,9 @@ class FireGroundStation:
 
     def _trail_s(self) -> float:
         """Time [s] the last follower of the fighting formation flies behind the leader."""
-        slots = self.cfg.formations[FIGHTING].slots
-        reach = float(np.max(np.linalg.norm(slots[:, :2] - slots[0, :2], axis=1)))
+        fighting = self.cfg.formations[FIGHTING]
+        slots = fighting.slots
+        reach = float(np.max(np.linalg.norm(slots[:, :2] - slots[fighting.leader, :2], axis=1)))
         return reach / self.cfg.perimeter_speed_m_s + 1.0
 
     def _orbit_drift(self) -> float:
@@ -397,7 +398,9 @@ class FireGroundStation:
                         from_rest=False,
                     )
                 )
-        elif self.phase == OBSERVATION:
+        elif self.phase == OBSERVATION and self.front is not None:
+            # (Without a fire to orbit, e.g. two agreeing false alarms before ignition, the
+            # team holds the path it has.)
             fight_at = (
                 None
                 if cfg.fighting_after_s is None
