@@ -133,7 +133,15 @@ def test_colliding_offsets_and_infeasible_distances_are_rejected():
 
 def _errors_from_bag(tmp_path, mission_name, **overrides):
     out = tmp_path / mission_name
-    swarm("sim", mission_name, "--out", str(out), "--no-progress", *overrides.get("args", []))
+    swarm(
+        "sim",
+        mission_name,
+        "--out",
+        str(out),
+        "--no-progress",
+        "--no-figures",
+        *overrides.get("args", []),
+    )
     data = load_run(out / "bag")
     stamps, errors = formation_errors(data)
     return data, (stamps - stamps[0]) / 1e9, errors

@@ -178,7 +178,7 @@ def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path):
         rclpy.try_shutdown(context=context)
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
-    swarm("sim", "hover", "--duration", "20", "--out", str(tmp_path / "sim"))
+    swarm("sim", "hover", "--duration", "20", "--out", str(tmp_path / "sim"), "--no-figures")
     assert max_position_difference(out / "bag", tmp_path / "sim" / "bag") < 1e-9
     rejected = rejected_inputs(load_run(out / "bag"))
     assert rejected["uav0_controller"] >= 2  # NaN odometry, empty setpoint

@@ -8,19 +8,20 @@ import numpy as np
 from helpers import max_position_difference, swarm
 from swarm_analysis.bagdata import load_run
 
-DURATION_S = "44"  # search, detection (35 s), in-line reconfiguration, confirmation (41 s)
+DURATION_S = "38"  # search, detection (32.8 s), in-line reconfiguration, confirmation (34.4 s)
 
 
 def test_lockstep_fire_reproduces_in_process_run(tmp_path):
-    swarm("run", "fire", "--duration", DURATION_S, "--out", str(tmp_path / "ros"), "--no-progress")
-    swarm("sim", "fire", "--duration", DURATION_S, "--out", str(tmp_path / "sim"), "--no-progress")
+    common = ("--duration", DURATION_S, "--no-progress", "--no-figures")
+    swarm("run", "fire", "--out", str(tmp_path / "ros"), *common)
+    swarm("sim", "fire", "--out", str(tmp_path / "sim"), *common)
     ros_bag, sim_bag = tmp_path / "ros" / "bag", tmp_path / "sim" / "bag"
     assert max_position_difference(ros_bag, sim_bag) < 1e-9
     ros, sim = load_run(ros_bag), load_run(sim_bag)
     # Every topic carries the same number of messages (diagnostics exist only in ROS runs).
     counts = {k: v for k, v in ros.counts.items() if k != "/diagnostics"}
     assert counts == {k: v for k, v in sim.counts.items() if k != "/diagnostics"}
-    assert counts["/swarm/formation"] == 441 and counts["/fire/front"] == 45
+    assert counts["/swarm/formation"] == 381 and counts["/fire/front"] == 39
 
     def gcs_events(data):
         return [

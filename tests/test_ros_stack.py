@@ -8,6 +8,7 @@ import json
 import signal
 import subprocess
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -31,8 +32,18 @@ def mcap_counts(bag_dir):
 @pytest.fixture(scope="module")
 def ellipse_runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("ellipse")
-    swarm("run", "ellipse", "--out", str(root / "ros"), "--no-progress")
-    swarm("sim", "ellipse", "--out", str(root / "sim"), "--no-progress")
+    # Half a lap of eq (27) (30 s of the 60 s period): take-off, transient, tracking.
+    swarm("run", "ellipse", "--duration", "30", "--out", str(root / "ros"), "--no-progress")
+    swarm(
+        "sim",
+        "ellipse",
+        "--duration",
+        "30",
+        "--out",
+        str(root / "sim"),
+        "--no-progress",
+        "--no-figures",
+    )
     return root / "ros", root / "sim"
 
 
@@ -40,10 +51,13 @@ def test_lockstep_ros_run_reproduces_in_process_run(ellipse_runs):
     ros, sim = ellipse_runs
     assert max_position_difference(ros / "bag", sim / "bag") < 1e-9
     ros_data = load_run(ros / "bag")
-    assert len(ros_data.uavs["uav0"].odom_ns) == 7001  # 70 s at 100 Hz, steps 0..7000
+    assert len(ros_data.uavs["uav0"].odom_ns) == 3001  # 30 s at 100 Hz, steps 0..3000
     summary = json.loads((ros / "summary.json").read_text())
     assert summary["metrics"]["uavs"]["uav0"]["tracking_rms_m"] < 0.05
     assert summary["failure"] is None and all(c == 0 for c in summary["exit_codes"].values())
+    # `swarm run` writes the figures of its run, and says so in the summary.
+    assert sorted(Path(f).name for f in summary["figures"]) == ["paths.png"]
+    assert (ros / "figures" / "paths.png").stat().st_size > 20_000
 
 
 def test_bag_counts_match_metadata_and_mcap(ellipse_runs):
@@ -58,7 +72,7 @@ def test_bag_counts_match_metadata_and_mcap(ellipse_runs):
         assert {k: v for k, v in declared.items() if v} == counted
         assert meta["message_count"] == sum(counted.values())
         for topic in ("/clock", "/uav0/odom", "/uav0/setpoint", "/uav0/cmd"):
-            assert counted[topic] == 7001
+            assert counted[topic] == 3001
 
 
 def test_bag_decodes_with_independent_readers(ellipse_runs):
@@ -81,12 +95,12 @@ def test_bag_decodes_with_independent_readers(ellipse_runs):
             reader.deserialize(raw, c.msgtype).wrench.force.z
             for c, _t, raw in reader.messages(connections=conns)
         ]
-    assert len(thrust) == 7001
+    assert len(thrust) == 3001
     assert np.mean(thrust[-1000:]) == pytest.approx(1.4 * 9.81, rel=0.05)
 
 
 def test_two_runs_at_once_equal_each_alone(tmp_path):
-    args = ["figure8", "--duration", "6", "--no-progress"]
+    args = ["figure8", "--duration", "6", "--no-progress", "--no-figures"]
     procs = [
         subprocess.Popen(
             [*SWARM, "run", *args, "--out", str(tmp_path / f"run{i}")],
@@ -99,7 +113,7 @@ def test_two_runs_at_once_equal_each_alone(tmp_path):
     for p in procs:
         out, err = p.communicate(timeout=300)
         assert p.returncode == 0, err
-    swarm("sim", *args, "--out", str(tmp_path / "alone"))
+    swarm("sim", *args, "--out", str(tmp_path / "alone"), "--no-figures")
     domains = {
         json.loads((tmp_path / f"run{i}" / "summary.json").read_text())["domain_id"]
         for i in range(2)
@@ -138,15 +152,33 @@ def test_sigint_stops_every_process_and_finalises_the_bag(tmp_path):
 
 
 def test_single_process_equals_in_process(tmp_path):
-    swarm("run", "hover", "--duration", "5", "--single-process", "--out", str(tmp_path / "one"))
-    swarm("sim", "hover", "--duration", "5", "--out", str(tmp_path / "sim"))
+    swarm(
+        "run",
+        "hover",
+        "--duration",
+        "5",
+        "--single-process",
+        "--out",
+        str(tmp_path / "one"),
+        "--no-figures",
+    )
+    swarm("sim", "hover", "--duration", "5", "--out", str(tmp_path / "sim"), "--no-figures")
     assert max_position_difference(tmp_path / "one" / "bag", tmp_path / "sim" / "bag") < 1e-9
     summary = json.loads((tmp_path / "one" / "summary.json").read_text())
     assert summary["processes"] == 1
 
 
 def test_realtime_hover_takes_off_and_holds(tmp_path):
-    swarm("run", "hover", "--duration", "8", "--realtime", "--out", str(tmp_path / "rt"))
+    swarm(
+        "run",
+        "hover",
+        "--duration",
+        "8",
+        "--realtime",
+        "--out",
+        str(tmp_path / "rt"),
+        "--no-figures",
+    )
     track = load_run(tmp_path / "rt" / "bag").uavs["uav0"]
     span = (track.odom_ns[-1] - track.odom_ns[0]) / 1e9
     assert span == pytest.approx(8.0, abs=0.5)

@@ -56,11 +56,11 @@ def _write_summary(out: Path, mission: Mission, info: dict, figures: bool = True
     }
     if data.warning:
         summary["warning"] = data.warning
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if figures:
         from swarm_analysis.figures import write_figures
 
         summary["figures"] = [str(p) for p in write_figures(data, out / "figures")]
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
 
