@@ -25,7 +25,11 @@ mission's ignition) and the team's sensors (:class:`DetectionModel`); its own pr
 front advanced by the planning look-ahead with the model's rates (perfect knowledge of the
 rates; the front it starts from is what its sensors map, here the simulated truth).
 
-``tick(t, positions)`` runs once per planner tick and returns what the ground station publishes.
+``tick(t, positions, leader, active, speed_factor)`` runs once per planner tick and returns
+what the ground station publishes. After a fault (section 4.4) the FTCC supervisor tells it who
+leads (paths start from that UAV), who is still in the team (a UAV that has left senses nothing)
+and how fast the team can fly: paths are planned at ``speed_factor`` of the mission's speeds,
+and a change of speed re-times the path being flown from the leader's position on.
 Pure numpy; imports neither rclpy nor messages.
 """
 
@@ -137,6 +141,8 @@ class FireGroundStation:
         """Direction of the perimeter orbit (chosen at detection)."""
         self.pass_end_s: float | None = None
         """When the leader reaches the end of the head pass [s]."""
+        self.speed_factor = 1.0
+        """Fraction of the mission's speeds the team flies at (set by the FTCC supervisor)."""
 
     # -- helpers --------------------------------------------------------------------------------
     @staticmethod
@@ -200,7 +206,7 @@ class FireGroundStation:
             front,
             self.cfg.perimeter_offset_m,
             self.cfg.perimeter_altitude_m,
-            self.cfg.perimeter_speed_m_s,
+            self.cfg.perimeter_speed_m_s * self.speed_factor,
             start_xy,
             t,
             laps=laps,
@@ -234,7 +240,7 @@ class FireGroundStation:
         fighting = self.cfg.formations[FIGHTING]
         slots = fighting.slots
         reach = float(np.max(np.linalg.norm(slots[:, :2] - slots[fighting.leader, :2], axis=1)))
-        return reach / self.cfg.perimeter_speed_m_s + 1.0
+        return reach / (self.cfg.perimeter_speed_m_s * self.speed_factor) + 1.0
 
     def _orbit_drift(self) -> float:
         """How far [m] the predicted orbit has moved from the one being flown (support
@@ -280,7 +286,7 @@ class FireGroundStation:
     def _lap_s(self) -> float:
         ring = self._ring
         length = float(np.sum(np.linalg.norm(np.roll(ring, -1, axis=0) - ring, axis=1)))
-        return length / self.cfg.perimeter_speed_m_s
+        return length / (self.cfg.perimeter_speed_m_s * self.speed_factor)
 
     def _pass_due(self, t: float, leader_xy: np.ndarray) -> bool:
         at_head = self._time_at_head(t, leader_xy)
@@ -293,7 +299,7 @@ class FireGroundStation:
             self.fighting_front(),
             self.cfg.perimeter_offset_m,
             self.cfg.perimeter_altitude_m,
-            self.cfg.perimeter_speed_m_s,
+            self.cfg.perimeter_speed_m_s * self.speed_factor,
             leader_xy,
             t,
             laps=2.0,
@@ -311,9 +317,43 @@ class FireGroundStation:
             self.pass_end_s = float(times[k])
         self._last_replan = t
 
+    def _retime(self, t: float, leader: np.ndarray) -> None:
+        """Fly the rest of the current path at the phase's speed x :attr:`speed_factor`, from
+        the leader's position on."""
+        ahead = self.path_times > t
+        if np.count_nonzero(ahead) < 2:
+            return
+        base = self.cfg.search_speed_m_s if self.phase == SEARCH else self.cfg.perimeter_speed_m_s
+        start = np.array([[leader[0], leader[1], self.path_points[ahead][0, 2]]])
+        points = np.vstack([start, self.path_points[ahead]])
+        self._set_path(*self._timed(points, t, base * self.speed_factor, from_rest=False))
+
     # -- one tick -------------------------------------------------------------------------------
-    def tick(self, t: float, positions: np.ndarray) -> GroundStationOutput:
+    def tick(
+        self,
+        t: float,
+        positions: np.ndarray,
+        leader: int = 0,
+        active: np.ndarray | None = None,
+        speed_factor: float = 1.0,
+    ) -> GroundStationOutput:
         cfg, events = self.cfg, []
+        positions = np.asarray(positions, dtype=float)
+        if active is not None and not np.all(active):
+            positions = positions.copy()
+            positions[~np.asarray(active, dtype=bool), 2] = 0.0  # its sensor is out
+        if speed_factor != self.speed_factor:
+            self.speed_factor = speed_factor
+            if self.phase != FIGHTING and t >= self.TAKE_OFF_S:
+                self._retime(t, positions[leader])
+                events.append(
+                    {
+                        "kind": "plan.speed",
+                        "t_s": t,
+                        "message": f"team slowed to {speed_factor:.0%} of its speed",
+                        "speed_factor": speed_factor,
+                    }
+                )
         if self.front is None and t >= cfg.ignition_time_s:
             self.front = self._lit_front(t)
             events.append(
@@ -362,7 +402,7 @@ class FireGroundStation:
                     "y": c.position[1],
                 }
             )
-        leader_xy = np.asarray(positions[0][:2], dtype=float)
+        leader_xy = np.asarray(positions[leader][:2], dtype=float)
 
         if self.phase == SEARCH and self.detection.first_alarm is not None:
             alarm = self.detection.first_alarm
@@ -394,7 +434,7 @@ class FireGroundStation:
                     *self._timed(
                         np.vstack([[[*leader_xy, cfg.search_altitude_m]], remaining]),
                         t,
-                        cfg.search_speed_m_s,
+                        cfg.search_speed_m_s * self.speed_factor,
                         from_rest=False,
                     )
                 )

@@ -31,6 +31,10 @@ commanded position at least ``min_separation_m`` away from every other UAV's cur
 and removes velocity and acceleration toward it: whatever the formation asks, no two UAVs are
 commanded closer.
 
+A UAV that is the formation's leader (a follower promoted after a fault) or has left the team
+gets no formation setpoint from here: its row holds its current position and the caller
+replaces it (the leader's reference, the UAV's own landing).
+
 Pure numpy; imports neither rclpy nor messages.
 """
 
@@ -97,6 +101,8 @@ class _Blend:
     duration_s: float
     climb_m: float = 0.0
     """Height of the vertical detour flown mid-blend (0: straight path)."""
+    old_velocity: np.ndarray | None = None
+    """With ``old_point``: the old target coasts from it at this velocity from ``start_s``."""
 
 
 class FormationController:
@@ -139,8 +145,22 @@ class FormationController:
         kin = self._kinematics(odom)
         old = self.formation
         plans = []
-        for m in self.followers:
-            start = self._target(old, m, kin, t)[0] if old is not None else self._hold_point(m)
+        flown = self.flown_by_formation(formation)
+        for m in list(self.blends):
+            if m not in flown:
+                del self.blends[m]
+        gone = ~formation.active_mask
+        coasting = {}
+        for m in flown:
+            if old is not None and self._depends_on(old, m, gone):
+                # Its old target hangs on a UAV that has left (falling, landing): start from
+                # where m is, coasting at its velocity, not from the lost UAV's motion.
+                coasting[m] = (kin["p"][m].copy(), kin["v"][m].copy())
+                start = coasting[m][0]
+            elif old is not None:
+                start = self._target(old, m, kin, t)[0]
+            else:
+                start = self._hold_point(m)
             end = self._target(formation, m, kin, t)[0]
             dist = float(np.linalg.norm(end - start))
             duration = max(
@@ -151,9 +171,35 @@ class FormationController:
         climbs = self._detours(plans, kin["p"])
         self._stagger(plans)
         for m, _start, _end, start_s, duration in plans:
+            if m in coasting:
+                point, velocity = coasting[m]
+                point = point + velocity * (start_s - t)
+                self.blends[m] = _Blend(None, point, start_s, duration, climbs[m], velocity)
+                continue
             hold = None if old is not None else self._hold_point(m)
             self.blends[m] = _Blend(old, hold, start_s, duration, climbs[m])
         self.formation = formation
+
+    @staticmethod
+    def _depends_on(formation: Formation, m: int, gone: np.ndarray) -> bool:
+        """Whether m's target in ``formation`` derives from a UAV in ``gone`` (through its
+        chain of parents)."""
+        frontier, seen = list(formation.parents(m)), set()
+        while frontier:
+            p = frontier.pop()
+            if gone[p]:
+                return True
+            if p not in seen:
+                seen.add(p)
+                frontier += formation.parents(p)
+        return False
+
+    def flown_by_formation(self, formation: Formation | None = None) -> list[int]:
+        """The UAVs of :attr:`followers` that are followers of ``formation`` (default: the one
+        in force)."""
+        formation = formation if formation is not None else self.formation
+        roles = formation.roles()
+        return [m for m in self.followers if roles[m] in (L_PSI, L_L)]
 
     def _hold_point(self, m: int) -> np.ndarray:
         return self.initial_positions[m].copy()
@@ -270,6 +316,9 @@ class FormationController:
             return new
         if blend.old is not None:
             old = self._target(blend.old, m, kin, t)
+        elif blend.old_velocity is not None:
+            v = blend.old_velocity
+            old = (blend.old_point + v * (t - blend.start_s), v, np.zeros(3), new[3], 0.0)
         else:
             old = (blend.old_point, np.zeros(3), np.zeros(3), new[3], 0.0)
         s, ds, dds = min_jerk(u)
@@ -295,9 +344,11 @@ class FormationController:
             raise RuntimeError("no formation set")
         kin = self._kinematics(odom)
         g = self.gains.smc
-        n = len(self.followers)
-        out = Setpoint.hold(t, np.zeros((n, 3)))
+        out = Setpoint.hold(t, kin["p"][self.followers], kin["yaw"][self.followers])
+        flown = self.flown_by_formation()
         for row, m in enumerate(self.followers):
+            if m not in flown:
+                continue
             pos, vel, acc, yaw, yaw_rate = self._blended_target(m, kin, t)
             self.last_targets[row] = pos
             err = pos - kin["p"][m]
@@ -315,7 +366,10 @@ class FormationController:
         """Safety layer: no commanded position closer than the minimum separation to another
         UAV's current position; no commanded velocity or acceleration toward it there."""
         sep = self.gains.command_separation_m
+        flown = self.flown_by_formation()
         for row, m in enumerate(self.followers):
+            if m not in flown:
+                continue
             for _ in range(2):
                 for j in range(positions.shape[0]):
                     if j == m:

@@ -12,6 +12,9 @@ UAV m is controlled relative to UAV n (an edge n -> m). The column sums give the
 A transition from graph G to graph H is ``T = H - G``: ``-1`` an edge to break, ``+1`` an edge
 to establish, 0 unchanged.
 
+A UAV that has left the team (lost to a fault, section 4.4) stays in the matrices (so their size
+is always the mission's N) but is *inactive*: no edge touches it and it has no role.
+
 Pure numpy; no rclpy.
 """
 
@@ -23,7 +26,7 @@ import numpy as np
 
 from formation_controller.geometry import circle_intersection, side_of
 
-LEADER, L_PSI, L_L = "leader", "l-psi", "l-l"
+LEADER, L_PSI, L_L, INACTIVE = "leader", "l-psi", "l-l", "inactive"
 ROLE_OF_SUM = {0: LEADER, 1: L_PSI, 2: L_L}
 
 
@@ -35,11 +38,14 @@ def _name(names, i) -> str:
     return names[i] if names is not None else f"UAV {i}"
 
 
-def validate_graph(graph: np.ndarray, names: list[str] | None = None) -> None:
+def validate_graph(
+    graph: np.ndarray, names: list[str] | None = None, active: np.ndarray | None = None
+) -> None:
     """Raise :class:`GraphError` naming the first defect of an adjacency matrix.
 
-    Checks: square with one row per UAV, entries 0/1, no self-edges, column sums <= 2, exactly
-    one leader (column sum 0), no cycles, every follower reaches the leader through its parents.
+    Checks: square with one row per UAV, entries 0/1, no self-edges, column sums <= 2, no edge
+    touching an inactive UAV, exactly one active leader (column sum 0), no cycles, every
+    follower reaches the leader through its parents.
     """
     g = np.asarray(graph)
     n = len(names) if names is not None else (g.shape[0] if g.ndim == 2 else 0)
@@ -49,6 +55,12 @@ def validate_graph(graph: np.ndarray, names: list[str] | None = None) -> None:
         raise GraphError(f"size mismatch: graph is {g.shape[0]}x{g.shape[1]} for {n} UAVs")
     if not np.all((g == 0) | (g == 1)):
         raise GraphError("entries must be 0 or 1")
+    active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+    if active.shape != (n,):
+        raise GraphError(f"size mismatch: {active.shape[0]} active flags for {n} UAVs")
+    for i in np.flatnonzero(~active):
+        if g[i].any() or g[:, i].any():
+            raise GraphError(f"{_name(names, i)} has left the team but an edge touches it")
     for i in range(n):
         if g[i, i]:
             raise GraphError(f"{_name(names, i)} is controlled relative to itself")
@@ -58,7 +70,7 @@ def validate_graph(graph: np.ndarray, names: list[str] | None = None) -> None:
             raise GraphError(
                 f"column sum {int(sums[m])} for {_name(names, m)}: a UAV follows at most 2 others"
             )
-    leaders = [m for m in range(n) if sums[m] == 0]
+    leaders = [m for m in range(n) if sums[m] == 0 and active[m]]
     if len(leaders) != 1:
         who = ", ".join(_name(names, m) for m in leaders) or "none"
         raise GraphError(f"exactly one leader needed (column sum 0), got {len(leaders)}: {who}")
@@ -82,12 +94,12 @@ def validate_graph(graph: np.ndarray, names: list[str] | None = None) -> None:
         state[m] = 2
 
     for m in range(n):
-        if state[m] == 0:
+        if state[m] == 0 and active[m]:
             visit(m, [m])
     # Reachability: with no cycles and one root, every ancestor chain ends at the leader, unless
     # it ends at another node without parents, which the leader count already excluded.
     (leader,) = leaders
-    for m in range(n):
+    for m in np.flatnonzero(active):
         seen, frontier = set(), [m]
         while frontier:
             i = frontier.pop()
@@ -97,9 +109,12 @@ def validate_graph(graph: np.ndarray, names: list[str] | None = None) -> None:
             raise GraphError(f"{_name(names, m)} cannot reach the leader {_name(names, leader)}")
 
 
-def roles(graph: np.ndarray) -> list[str]:
-    """Role of every UAV from its column sum (0 leader, 1 l-ψ, 2 l-l)."""
-    return [ROLE_OF_SUM[int(s)] for s in np.asarray(graph).sum(axis=0)]
+def roles(graph: np.ndarray, active: np.ndarray | None = None) -> list[str]:
+    """Role of every UAV from its column sum (0 leader, 1 l-ψ, 2 l-l); inactive UAVs have
+    none."""
+    sums = np.asarray(graph).sum(axis=0)
+    active = np.ones(len(sums), dtype=bool) if active is None else active
+    return [ROLE_OF_SUM[int(s)] if a else INACTIVE for s, a in zip(sums, active, strict=True)]
 
 
 def parents(graph: np.ndarray, m: int) -> list[int]:
@@ -121,14 +136,15 @@ def transition_steps(T: np.ndarray, names: list[str] | None = None) -> list[tupl
     return out
 
 
-def topological_order(graph: np.ndarray) -> list[int]:
-    """UAV indices with every parent before its children (the leader first)."""
+def topological_order(graph: np.ndarray, active: np.ndarray | None = None) -> list[int]:
+    """Active UAV indices with every parent before its children (the leader first)."""
     g = np.asarray(graph)
     n = g.shape[0]
+    members = range(n) if active is None else np.flatnonzero(active)
     order, placed = [], set()
-    while len(order) < n:
+    while len(order) < len(members):
         progressed = False
-        for m in range(n):
+        for m in members:
             if m not in placed and all(p in placed for p in parents(g, m)):
                 order.append(m)
                 placed.add(m)
@@ -156,22 +172,33 @@ class FollowerSpec:
 @dataclass(frozen=True)
 class Formation:
     """A formation (r, H): control graph ``graph`` (N x N) and ``slots`` (N, 3) in the
-    formation frame; ``version`` increases with every reconfiguration."""
+    formation frame; ``version`` increases with every reconfiguration.
+
+    ``active`` (N,) marks the UAVs still in the team (None: all); ``speed_factor`` is the
+    fraction of its planned speed the leader flies at (the team slows for a degraded UAV)."""
 
     graph: np.ndarray
     slots: np.ndarray
     version: int = 0
+    active: np.ndarray | None = None
+    speed_factor: float = 1.0
 
     @property
     def count(self) -> int:
         return self.slots.shape[0]
 
     @property
+    def active_mask(self) -> np.ndarray:
+        if self.active is None:
+            return np.ones(self.count, dtype=bool)
+        return np.asarray(self.active, dtype=bool)
+
+    @property
     def leader(self) -> int:
-        return roles(self.graph).index(LEADER)
+        return self.roles().index(LEADER)
 
     def roles(self) -> list[str]:
-        return roles(self.graph)
+        return roles(self.graph, self.active_mask)
 
     def parents(self, m: int) -> list[int]:
         return parents(self.graph, m)
@@ -191,12 +218,15 @@ class Formation:
         return d_a, d_b, side, float(sm[2] - 0.5 * (sa[2] + sb[2]))
 
     def validate(self, names: list[str] | None = None, min_separation: float = 0.5) -> None:
-        validate_graph(self.graph, names)
+        validate_graph(self.graph, names, self.active_mask)
         slots = np.asarray(self.slots)
         if slots.shape != (self.graph.shape[0], 3) or not np.all(np.isfinite(slots)):
             raise GraphError(f"slots must be a finite ({self.graph.shape[0]}, 3) array")
-        for i in range(self.count):
-            for j in range(i + 1, self.count):
+        if not (np.isfinite(self.speed_factor) and 0.0 < self.speed_factor <= 1.0):
+            raise GraphError(f"speed factor must be in (0, 1] (got {self.speed_factor!r})")
+        members = np.flatnonzero(self.active_mask)
+        for a, i in enumerate(members):
+            for j in members[a + 1 :]:
                 gap = float(np.linalg.norm(slots[i] - slots[j]))
                 if gap < min_separation:
                     raise GraphError(

@@ -5,25 +5,34 @@ separation safety layer) and ``/swarm/formation`` (the plan in force, stamped wi
 tick and versioned); publishes the follower's ``/uavN/setpoint``.
 
 Lockstep: the setpoint of step k is computed once the odometry of every UAV stamped k is in and,
-at the first step after a planner tick j (k = j + 1), the plan stamped j; step 0 uses the
-mission's initial formation. Realtime: computed on every own odometry sample with the latest
-odometry of the others and the latest plan.
+at the first step after a planner tick j (k = j + 1), the plan stamped j (and, in fire missions,
+the leader path it names); step 0 uses the mission's initial formation. Realtime: computed on
+every own odometry sample with the latest odometry of the others and the latest plan.
+
+Every follower keeps the leader's reference too (:class:`~quad_controller.leader.PlannedLeader`,
+following the same plans and paths as the ReferenceNode): when a plan names this follower the
+team's leader (its predecessor was lost, section 4.4) it takes the reference over from where it
+is and publishes the leader's setpoint from then on.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from nav_msgs.msg import Odometry as OdometryMsg
+from nav_msgs.msg import Path
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from formation_controller.formation import FormationController, FormationGains
-from formation_controller.graph import Formation, GraphError, validate_graph
+from formation_controller.graph import Formation, GraphError
+from quad_controller.leader import PlannedLeader
+from quad_controller.references import Reference
 from swarm_interfaces import topics
 from swarm_interfaces.conversions import (
     MalformedMessageError,
     msg_to_formation,
     msg_to_odometry,
+    msg_to_path,
     ns_to_s,
     setpoint_to_msg,
     time_ns,
@@ -54,8 +63,12 @@ class FormationNode(SwarmNode):
         plan_period_steps: int,
         *,
         lockstep: bool = True,
+        reference: Reference | None = None,
+        planned_paths: bool = False,
     ):
         super().__init__(f"{uavs[follower]}_formation", lockstep=lockstep)
+        self.planned = PlannedLeader(reference, retime=not planned_paths) if reference else None
+        self.leading = False
         self.uavs = list(uavs)
         self.follower = follower
         self.uav = uavs[follower]
@@ -65,8 +78,9 @@ class FormationNode(SwarmNode):
         self.core = FormationController([follower], initial_positions, gains, self.period_ns / 1e9)
         self.odom: dict[int, dict[int, Odometry]] = {}
         self.latest: dict[int, Odometry] = {}
-        self.plans: dict[int, Formation] = {}
-        self.latest_plan: Formation | None = None
+        self.plans: dict[int, tuple[Formation, int]] = {}
+        """Planner tick stamp -> (formation, stamp of the leader path it names)."""
+        self.latest_plan: tuple[Formation, int] | None = None
         self.next_step = 0
         step = qos(topics.STEP_QOS)
         self.pub = self.create_publisher(MultiDOFJointTrajectory, topics.setpoint(self.uav), step)
@@ -77,6 +91,8 @@ class FormationNode(SwarmNode):
         self.create_subscription(
             Float64MultiArray, topics.FORMATION, self.on_plan, qos(topics.PLAN_QOS)
         )
+        if planned_paths and self.planned is not None:
+            self.create_subscription(Path, topics.LEADER_PATH, self.on_path, qos(topics.PLAN_QOS))
         self.announce_ready()
 
     def on_odom(self, index: int, msg: OdometryMsg) -> None:
@@ -95,28 +111,48 @@ class FormationNode(SwarmNode):
         else:
             self.latest[index] = odom
             if index == self.follower and len(self.latest) == len(self.uavs):
-                self._publish(
-                    stamp,
-                    [self.latest[i] for i in range(len(self.uavs))],
-                    self.latest_plan or self.initial_formation,
-                )
-                self.latest_plan = None
+                plan = self.latest_plan
+                if plan is not None and self.planned and not self.planned.has_path(plan[1]):
+                    plan = None  # its path has not arrived yet
+                if plan is not None:
+                    self.latest_plan = None
+                elif self.core.formation is None:
+                    plan = (self.initial_formation, -1)
+                self._publish(stamp, [self.latest[i] for i in range(len(self.uavs))], plan)
 
     def on_plan(self, msg: Float64MultiArray) -> None:
         try:
             got = msg_to_formation(msg)
             if got.uavs != self.uavs:
                 raise MalformedMessageError(f"formation for UAVs {got.uavs}, not {self.uavs}")
-            validate_graph(got.graph.astype(int), self.uavs)
+            formation = Formation(
+                graph=got.graph.astype(int),
+                slots=got.slots,
+                version=got.version,
+                active=got.active,
+                speed_factor=got.speed_factor,
+            )
+            formation.validate(self.uavs, min_separation=0.0)
         except (MalformedMessageError, GraphError) as exc:
             self.reject(topics.FORMATION, str(exc))
             return
-        plan = Formation(graph=got.graph.astype(int), slots=got.slots, version=got.version)
+        plan = (formation, got.leader_path_stamp_ns)
         if self.lockstep:
             self.plans[got.stamp_ns] = plan
             self._advance()
         else:
             self.latest_plan = plan
+
+    def on_path(self, msg: Path) -> None:
+        offset = 0 if self.lockstep else (self.start_wall_ns or 0)
+        try:
+            stamp, times, points = msg_to_path(msg, offset)
+        except MalformedMessageError as exc:
+            self.reject(topics.LEADER_PATH, str(exc))
+            return
+        self.planned.add_path(stamp, times, points)
+        if self.lockstep:
+            self._advance()
 
     def _advance(self) -> None:
         while True:
@@ -127,20 +163,32 @@ class FormationNode(SwarmNode):
                 return
             plan = None
             if k == 0:
-                plan = self.initial_formation
+                plan = (self.initial_formation, -1)
             elif (k - 1) % self.plan_period == 0:
                 tick = (k - 1) * self.period_ns
                 if tick not in self.plans:
+                    return
+                if self.planned is not None and not self.planned.has_path(self.plans[tick][1]):
                     return
                 plan = self.plans.pop(tick)
             del self.odom[stamp]
             self._publish(stamp, [samples[i] for i in range(len(self.uavs))], plan)
             self.next_step += 1
 
-    def _publish(self, stamp_ns: int, samples: list[Odometry], plan: Formation | None) -> None:
+    def _publish(self, stamp_ns: int, samples: list[Odometry], plan: tuple | None) -> None:
         t = ns_to_s(stamp_ns)
         odom = stack_odometry(samples, t)
         if plan is not None:
-            self.core.set_formation(plan, t, odom)
+            formation, path_stamp = plan
+            if self.planned is not None and (stamp_ns > 0 or not self.lockstep):
+                take_over = None
+                if formation.leader == self.follower and not self.leading:
+                    self.leading = True
+                    m = self.follower
+                    take_over = (odom.position[m], odom.world_velocity()[m])
+                self.planned.apply(path_stamp, formation.speed_factor, t, take_over)
+            self.core.set_formation(formation, t, odom)
         sp = self.core.compute(t, odom)
+        if self.leading:
+            sp = self.planned.setpoint(t)
         self.pub.publish(setpoint_to_msg(sp, 0, self.uav, stamp_ns))

@@ -1,6 +1,10 @@
-"""ControllerNode: the LQR + SMC cascade (or a comparison variant) of one UAV.
+"""ControllerNode: the LQR + SMC cascade (or a comparison variant) of one UAV, with its on-board
+fault detection, compensation and landing (:mod:`ftcc_supervisor.onboard`).
 
-Subscribes ``/uavN/odom`` and ``/uavN/setpoint``, publishes ``/uavN/cmd``. Lockstep: computes the
+Subscribes ``/uavN/odom`` and ``/uavN/setpoint``, publishes ``/uavN/cmd``; with
+``plan_period_steps`` (team missions) also ``/uavN/fault`` (γ_j of eq 21 and the per-rotor
+estimates) and ``/uavN/health`` (the on-board mode) at every planner tick, and its detections and
+mode changes as events. Lockstep: computes the
 command of step k once both the odometry and the setpoint stamped k are in, and stamps it k.
 Realtime: computes on every odometry sample with the latest setpoint (holding the first position
 seen until a setpoint arrives) and stamps the command with the odometry's stamp, so the bag shows
@@ -9,14 +13,17 @@ the odometry-to-command latency.
 
 from __future__ import annotations
 
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry as OdometryMsg
+from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from quad_controller.controller import LqrSmcController
 from swarm_interfaces import topics
 from swarm_interfaces.conversions import (
     MalformedMessageError,
+    fault_msg,
+    health_msg,
     msg_to_odometry,
     msg_to_setpoint,
     time_ns,
@@ -30,10 +37,11 @@ class ControllerNode(SwarmNode):
     def __init__(
         self,
         uav: str,
-        controller: LqrSmcController,
+        controller,
         control_period_ns: int,
         *,
         lockstep: bool = True,
+        plan_period_steps: int | None = None,
     ):
         super().__init__(f"{uav}_controller", lockstep=lockstep)
         self.uav = uav
@@ -45,6 +53,13 @@ class ControllerNode(SwarmNode):
         self.last_cmd_ns = -1
         step = qos(topics.STEP_QOS)
         self.cmd_pub = self.create_publisher(WrenchStamped, topics.cmd(uav), step)
+        self.plan_period = plan_period_steps
+        if plan_period_steps is not None:
+            self.fault_pub = self.create_publisher(Float64MultiArray, topics.fault(uav), step)
+            self.health_pub = self.create_publisher(
+                DiagnosticArray, topics.health(uav), qos(topics.EVENT_QOS)
+            )
+        self.reported_tick = -1
         self.create_subscription(OdometryMsg, topics.odom(uav), self.on_odom, step)
         self.create_subscription(
             MultiDOFJointTrajectory, topics.setpoint(uav), self.on_setpoint, step
@@ -104,3 +119,20 @@ class ControllerNode(SwarmNode):
         inputs = self.controller.compute(odom, sp)
         self.cmd_pub.publish(wrench_to_msg(inputs, 0, self.uav, stamp))
         self.last_cmd_ns = stamp
+        ftc = self.controller
+        for t, _i, kind, message, values in ftc.take_events():
+            self.publish_event(int(round(t * 1e9)), kind, message, uav=self.uav, **values)
+        if self.plan_period is None:
+            return
+        # Lockstep: at every planner tick. Realtime: the first sample of every tick period.
+        if self.lockstep:
+            due = (stamp // self.period_ns) % self.plan_period == 0
+        else:
+            tick = (stamp - (self.start_wall_ns or 0)) // (self.period_ns * self.plan_period)
+            due, self.reported_tick = tick != self.reported_tick, tick
+        if due:
+            gamma, est = float(ftc.fault_factor[0]), ftc.fdd.gamma[0]
+            self.fault_pub.publish(fault_msg(stamp, gamma, est))
+            self.health_pub.publish(
+                health_msg(stamp, self.uav, ftc.mode[0], gamma, est, ftc.fdd.faulty[0])
+            )

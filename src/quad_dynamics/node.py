@@ -1,5 +1,9 @@
 """DynamicsNode: one simulated quadrotor. Subscribes ``/uavN/cmd``, publishes ``/uavN/odom``.
 
+Rotor faults (eq 19-20) come from the mission's fault schedule and, at run time, from
+``/uavN/fault_injection`` (four γ in [0, 1], applied from the next step on, replacing the
+schedule for this UAV); every change of a rotor's γ is a ``fault.injected`` event.
+
 Lockstep: on clock step k it integrates the command stamped k-1 over one control period (in
 ``physics_rate_hz`` sub-steps, never publishing faster than the control rate) and publishes the
 odometry stamped k. Realtime: a wall-clock timer at the control rate integrates the latest
@@ -12,8 +16,10 @@ import numpy as np
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry as OdometryMsg
 from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64MultiArray
 
 from quad_dynamics.disturbance import DisturbanceSchedule
+from quad_dynamics.faults import FaultSchedule
 from quad_dynamics.model import QuadrotorDynamics
 from swarm_interfaces import topics
 from swarm_interfaces.airframe import Airframe
@@ -31,11 +37,15 @@ class DynamicsNode(SwarmNode):
         control_period_ns: int,
         *,
         disturbances: DisturbanceSchedule | None = None,
+        faults: FaultSchedule | None = None,
         index: int = 0,
         lockstep: bool = True,
     ):
         super().__init__(f"{uav}_dynamics", lockstep=lockstep)
         self.disturbances = disturbances or DisturbanceSchedule()
+        self.faults = faults or FaultSchedule()
+        self.injected: np.ndarray | None = None
+        """γ injected at run time (replaces the schedule), or None."""
         self.index = index
         self.uav = uav
         self.model = QuadrotorDynamics([airframe], initial_state.reshape(1, -1), physics_rate_hz)
@@ -48,6 +58,9 @@ class DynamicsNode(SwarmNode):
         step = qos(topics.STEP_QOS)
         self.odom_pub = self.create_publisher(OdometryMsg, topics.odom(uav), step)
         self.create_subscription(WrenchStamped, topics.cmd(uav), self.on_cmd, step)
+        self.create_subscription(
+            Float64MultiArray, topics.fault_injection(uav), self.on_injection, step
+        )
         if lockstep:
             self.create_subscription(Clock, topics.CLOCK, self.on_clock, step)
         self.announce_ready()
@@ -69,6 +82,16 @@ class DynamicsNode(SwarmNode):
             self._advance()
         else:
             self.latest_cmd = cmd.inputs
+
+    def on_injection(self, msg: Float64MultiArray) -> None:
+        gamma = np.asarray(msg.data, dtype=float)
+        if gamma.shape != (4,) or not np.all(np.isfinite(gamma)):
+            self.reject(topics.fault_injection(self.uav), "needs four finite values")
+            return
+        if not np.all((gamma >= 0.0) & (gamma <= 1.0)):
+            self.reject(topics.fault_injection(self.uav), "gamma outside [0, 1]")
+            return
+        self.injected = gamma
 
     def on_clock(self, msg: Clock) -> None:
         self.next_tick_ns.append(time_ns(msg.clock))
@@ -93,6 +116,17 @@ class DynamicsNode(SwarmNode):
         force, torque = self.disturbances.at(t, [self.index])
         self.model.disturbance_force[:] = force
         self.model.disturbance_torque[:] = torque
+        gamma = self.faults.at(t, [self.index])[0] if self.injected is None else self.injected
+        for rotor in np.flatnonzero(gamma != self.model.rotor_effectiveness_loss[0]):
+            self.publish_event(
+                int(round(t * 1e9)) if self.lockstep else self.now_ns(),
+                "fault.injected",
+                f"rotor {rotor + 1} at gamma {gamma[rotor]:.2f}",
+                uav=self.uav,
+                rotor=int(rotor + 1),
+                gamma=float(gamma[rotor]),
+            )
+        self.model.rotor_effectiveness_loss[0] = gamma
 
     def publish_odometry(self, stamp_ns: int) -> None:
         odom = self.model.odometry(stamp_ns / 1e9)

@@ -17,6 +17,7 @@ from swarm_interfaces.bag import BagReader
 from swarm_interfaces.conversions import (
     MalformedMessageError,
     event_fields,
+    msg_to_fault,
     msg_to_formation,
     msg_to_path,
     msg_to_polygon,
@@ -24,6 +25,7 @@ from swarm_interfaces.conversions import (
 )
 
 _UAV_TOPIC = re.compile(r"^/([a-z][a-z0-9_]*)/(odom|setpoint|cmd)$")
+_FAULT_TOPIC = re.compile(r"^/([a-z][a-z0-9_]*)/fault$")
 
 
 @dataclass
@@ -49,6 +51,24 @@ class Plan:
     graph: np.ndarray
     slots: np.ndarray
     leader_path_stamp_ns: int = -1
+    active: np.ndarray | None = None
+    speed_factor: float = 1.0
+
+    @property
+    def leader(self) -> int:
+        """The active UAV nobody is controlled relative to."""
+        sums = self.graph.sum(axis=0)
+        active = np.ones(len(sums), bool) if self.active is None else self.active
+        return int(np.flatnonzero((sums == 0) & active)[0])
+
+
+@dataclass(frozen=True)
+class FaultReports:
+    """``/uavN/fault`` of one UAV: stamps [ns], γ_j (eq 21) and each rotor's estimate."""
+
+    stamp_ns: np.ndarray
+    gamma: np.ndarray
+    rotor_gamma: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -74,6 +94,8 @@ class RunData:
     """``(stamp_ns, vertices (M, 2))`` of every ``/fire/front`` message."""
     detections: list[dict] = field(default_factory=list)
     """Every ``/fire/detections`` status: stamp_ns, source (the UAV), values x, y, genuine."""
+    faults: dict[str, FaultReports] = field(default_factory=dict)
+    """What each UAV reported on ``/uavN/fault``."""
     metadata: dict | None = None
     truncated: bool = False
     warning: str | None = None
@@ -98,7 +120,15 @@ def load_run(bag_dir: Path | str) -> RunData:
     reader = BagReader(bag_dir)
     raw: dict[str, dict[str, list]] = {}
     events, diagnostics, plans, paths, fronts, detections = [], [], [], [], [], []
+    fault_rows: dict[str, list] = {}
     for bm, msg in reader.decoded():
+        fm = _FAULT_TOPIC.match(bm.topic)
+        if fm:
+            try:
+                fault_rows.setdefault(fm.group(1), []).append(msg_to_fault(msg))
+            except MalformedMessageError:
+                pass
+            continue
         m = _UAV_TOPIC.match(bm.topic)
         if m:
             uav, kind = m.groups()
@@ -138,7 +168,15 @@ def load_run(bag_dir: Path | str) -> RunData:
             except MalformedMessageError:
                 continue
             plans.append(
-                Plan(p.stamp_ns, p.version, p.graph.astype(int), p.slots, p.leader_path_stamp_ns)
+                Plan(
+                    p.stamp_ns,
+                    p.version,
+                    p.graph.astype(int),
+                    p.slots,
+                    p.leader_path_stamp_ns,
+                    p.active,
+                    p.speed_factor,
+                )
             )
         elif bm.topic == topics.LEADER_PATH:
             try:
@@ -179,8 +217,17 @@ def load_run(bag_dir: Path | str) -> RunData:
             cmd.reshape(-1, 4),
             cmd_log.astype(np.int64),
         )
+    faults = {}
+    for uav, rows in fault_rows.items():
+        rows.sort(key=lambda r: r[0])
+        faults[uav] = FaultReports(
+            np.array([r[0] for r in rows], dtype=np.int64),
+            np.array([r[1] for r in rows]),
+            np.array([r[2] for r in rows]).reshape(-1, 4),
+        )
     return RunData(
         bag_dir=Path(bag_dir),
+        faults=faults,
         topics=reader.topics,
         counts=reader.message_counts(),
         uavs=uavs,

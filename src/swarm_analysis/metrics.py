@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from swarm_analysis.bagdata import RunData, UavTrack
-from swarm_analysis.formation import formation_errors, min_separation
+from swarm_analysis.faults import injected_faults, team_changes
+from swarm_analysis.formation import formation_errors, min_separation, plan_index
 
 
 def tracking_error(track: UavTrack) -> tuple[np.ndarray, np.ndarray]:
@@ -14,7 +15,9 @@ def tracking_error(track: UavTrack) -> tuple[np.ndarray, np.ndarray]:
     return common, track.position[i_odom] - track.setpoint_position[i_sp]
 
 
-def uav_metrics(track: UavTrack, transient_s: float) -> dict:
+def uav_metrics(track: UavTrack, transient_s: float, scored=None) -> dict:
+    """Tracking figures of one UAV after ``transient_s``; ``scored(stamps) -> bool mask``
+    limits them to the samples that count (e.g. while the UAV leads)."""
     stamps, error = tracking_error(track)
     out = {"samples": int(len(stamps))}
     if len(stamps) == 0:
@@ -22,6 +25,8 @@ def uav_metrics(track: UavTrack, transient_s: float) -> dict:
     err = np.linalg.norm(error, axis=1)
     alt_err = np.abs(error[:, 2])
     settled = (stamps - stamps[0]) / 1e9 >= transient_s
+    if scored is not None:
+        settled &= scored(stamps)
     out.update(
         tracking_rms_m=float(np.sqrt(np.mean(err[settled] ** 2))) if settled.any() else None,
         tracking_max_m=float(np.max(err[settled])) if settled.any() else None,
@@ -57,15 +62,25 @@ def _check(name: str, value: float, limit: float, at_least: bool = False) -> dic
 RECOVERY_S = 10.0
 
 
-def formation_metrics(data: RunData, tolerances: dict, gusts: list[tuple[float, float]]) -> tuple:
-    """Per-follower formation error figures and their checks; ``gusts`` are (start, end) [s]."""
+def formation_metrics(
+    data: RunData, tolerances: dict, gusts: list[tuple[float, float]], faults: dict | None = None
+) -> tuple:
+    """Per-follower formation error figures and their checks; ``gusts`` are (start, end) [s];
+    ``faults`` ({"lost": [(uav, injected_s, lost_s)]}) are left out: from the onset of a fault
+    that costs the team a UAV until ``reform_s`` after the loss (checked separately), and
+    the lost UAV from its fault on."""
     stamps, errors = formation_errors(data)
     if not errors:
         return {}, []
     t = (stamps - stamps[0]) / 1e9
     settle = float(tolerances.get("formation_settle_s", 15.0))
     tol = float(tolerances.get("formation_error_m", 0.05))
+    reform = float(tolerances.get("reform_s", 15.0))
     quiet = t >= settle
+    gone_from = {}
+    for uav, onset, lost in (faults or {}).get("lost", []):
+        quiet &= ~((t >= onset) & (t < lost + reform))
+        gone_from[uav] = min(onset, gone_from.get(uav, np.inf))
     for start, end in gusts:
         quiet &= ~((t >= start) & (t < end + RECOVERY_S))
     # Each reconfiguration (a new plan version) gets RECOVERY_S to settle, like a gust.
@@ -76,13 +91,14 @@ def formation_metrics(data: RunData, tolerances: dict, gusts: list[tuple[float, 
             quiet &= ~((t >= start) & (t < start + RECOVERY_S))
     out, checks = {}, []
     for name, err in errors.items():
+        flying = np.isfinite(err) & (t < gone_from.get(name, np.inf))
+        here = quiet & flying
+        after = (t >= settle) & flying
         m = {
-            "rms_after_settle_m": float(np.sqrt(np.mean(err[t >= settle] ** 2)))
-            if np.any(t >= settle)
-            else None
+            "rms_after_settle_m": float(np.sqrt(np.mean(err[after] ** 2))) if after.any() else None
         }
-        if np.any(quiet):
-            m["max_outside_gusts_m"] = float(np.max(err[quiet]))
+        if np.any(here):
+            m["max_outside_gusts_m"] = float(np.max(err[here]))
             checks.append(
                 _check(
                     f"{name} formation error from {settle:g} s on, outside changes [m]",
@@ -122,22 +138,31 @@ def mission_metrics(
     """Metrics and pass/fail checks; ``hover`` adds the altitude-hold check of a hover mission,
     ``gusts`` the (start, end) [s] of disturbances (excluded from, and checked for recovery)."""
     transient = float(tolerances.get("transient_s", 10.0))
-    per_uav = {uav: uav_metrics(data.uavs[uav], transient) for uav in data.uav_names}
+    faults = injected_faults(data)
+    changes = team_changes(data, float(tolerances.get("reform_error_m", 0.1)))
+    lost = []
+    for change in changes:
+        onsets = [f["injected_s"] for f in faults if f["uav"] == change["uav"]]
+        lost.append((change["uav"], min(onsets, default=change["lost_s"]), change["lost_s"]))
+    names = data.uav_names
+    scorers = {uav: _leading(data, names.index(uav), transient, lost) for uav in names}
+    per_uav = {uav: uav_metrics(data.uavs[uav], transient, scorers[uav]) for uav in names}
     checks = []
     rms_tol = tolerances.get("tracking_rms_m")
     alt_tol = tolerances.get("hover_altitude_error_m")
-    leader = data.uav_names[0] if data.uav_names else None
+    leaders = {names[p.leader] for p in data.plans} if data.plans else set(names[:1])
     for uav, m in per_uav.items():
-        # Tracking is scored for the leader (it follows the mission's reference); followers are
-        # scored by their formation error.
-        if uav == leader and rms_tol is not None and m.get("tracking_rms_m") is not None:
+        # Tracking is scored for the leader (it follows the mission's reference) while it leads;
+        # followers are scored by their formation error.
+        if uav in leaders and rms_tol is not None and m.get("tracking_rms_m") is not None:
             name = f"{uav} tracking RMS after {transient:g} s [m]"
             checks.append(_check(name, m["tracking_rms_m"], rms_tol))
         if hover and alt_tol is not None and m.get("altitude_error_max_m") is not None:
             name = f"{uav} hover altitude error after {transient:g} s [m]"
             checks.append(_check(name, m["altitude_error_max_m"], alt_tol))
-    formation, formation_checks = formation_metrics(data, tolerances, list(gusts))
+    formation, formation_checks = formation_metrics(data, tolerances, list(gusts), {"lost": lost})
     checks += formation_checks
+    checks += fault_checks(data, tolerances, faults, changes)
     separation = min_separation(data) if len(data.uavs) > 1 else None
     if separation is not None and "min_separation_m" in tolerances:
         checks.append(
@@ -156,6 +181,8 @@ def mission_metrics(
         "uavs": per_uav,
         "formation": formation,
         "min_separation": separation,
+        "faults": faults,
+        "team_changes": changes,
         "rejected_inputs": rejected_inputs(data),
         "events": [
             {
@@ -170,3 +197,95 @@ def mission_metrics(
         "passed": all(c["passed"] for c in checks),
         "truncated": data.truncated,
     }
+
+
+def _leading(data: RunData, index: int, transient_s: float, lost: list):
+    """Mask function: the stamps at which UAV ``index`` leads (per the plan in force), from
+    ``transient_s`` after it began leading, and before any fault that cost it its place."""
+    name = data.uav_names[index]
+    ends = [onset for uav, onset, _ in lost if uav == name]
+    end_ns = None
+
+    def scored(stamps: np.ndarray) -> np.ndarray:
+        nonlocal end_ns
+        first = stamps[0]
+        mask = np.ones(len(stamps), dtype=bool)
+        if ends:
+            mask &= (stamps - first) / 1e9 < min(ends)
+        if not data.plans:
+            return mask if index == 0 else np.zeros(len(stamps), dtype=bool)
+        leads = np.array([p.leader == index for p in data.plans])
+        which = plan_index(data.plans, stamps)
+        mask &= leads[which]
+        if leads.any() and not leads[0]:
+            since = data.plans[int(np.flatnonzero(leads)[0])].stamp_ns
+            mask &= (stamps - since) / 1e9 >= transient_s
+        return mask
+
+    return scored
+
+
+def fault_checks(data: RunData, tolerances: dict, faults: list, changes: list) -> list[dict]:
+    """Checks of the fault handling (section 4.4): detection latency, re-formation time and
+    error, leader hand-over, formation error of a degraded UAV."""
+    checks = []
+    reform_s = float(tolerances.get("reform_s", 15.0))
+    reform_tol = float(tolerances.get("reform_error_m", 0.1))
+    degraded_tol = float(tolerances.get("degraded_error_m", 0.2))
+    for f in faults:
+        latency = f["latency_s"] if f["latency_s"] is not None else float("inf")
+        checks.append(
+            _check(
+                f"{f['uav']} rotor {f['rotor']} fault (gamma {f['gamma']:g}) detected after [s]",
+                latency,
+                1.0,
+            )
+        )
+    for c in changes:
+        for name, r in c["followers"].items():
+            checks.append(
+                _check(
+                    f"{name} re-formed after losing {c['uav']} at {c['lost_s']:.1f} s"
+                    f" (error < {reform_tol:g} m) [s]",
+                    r["reform_s"],
+                    reform_s,
+                )
+            )
+        if "promoted" in c:
+            checks.append(
+                _check(
+                    f"{c['promoted']} leads within [s] of {c['uav']}'s fault detection",
+                    c["promoted_after_detection_s"]
+                    if c["promoted_after_detection_s"] is not None
+                    else float("inf"),
+                    2.0,
+                )
+            )
+            if c.get("reference_jump_m") is not None and c.get("spacing_m") is not None:
+                # The promoted UAV starts the reference from where it is: its slot's distance
+                # from the old leader's, give or take the formation error it flew with.
+                form_tol = float(tolerances.get("formation_error_m", 0.05))
+                checks.append(
+                    _check(
+                        f"reference jump at {c['promoted']}'s take-over, spacing"
+                        f" {c['spacing_m']:g} m + {form_tol:g} m [m]",
+                        c["reference_jump_m"],
+                        c["spacing_m"] + form_tol,
+                    )
+                )
+    stamps, errors = formation_errors(data)
+    t = (stamps - stamps[0]) / 1e9 if len(stamps) else stamps
+    lost = {c["uav"] for c in changes}
+    for f in faults:
+        if f["uav"] in lost or f["uav"] not in errors or f["detected_s"] is None:
+            continue
+        w = (t >= f["injected_s"]) & np.isfinite(errors[f["uav"]])
+        if w.any():
+            checks.append(
+                _check(
+                    f"{f['uav']} formation error with its rotor {f['rotor']} degraded [m]",
+                    float(np.max(errors[f["uav"]][w])),
+                    degraded_tol,
+                )
+            )
+    return checks

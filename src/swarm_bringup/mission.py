@@ -268,6 +268,33 @@ GUST = Obj(
     }
 )
 
+
+def _check_fault(fault: dict, path: str) -> None:
+    if fault["profile"] == "ramp" and fault.get("ramp_s", 0.0) <= 0.0:
+        raise MissionError(f"{path}.ramp_s: a ramp fault needs ramp_s > 0")
+    if fault["profile"] == "step" and "ramp_s" in fault:
+        raise MissionError(f"{path}.ramp_s: only a ramp fault has a ramp time")
+
+
+FAULT = Obj(
+    fields={
+        "uav": Str(required=True, pattern=r"[a-z][a-z0-9_]*"),
+        "rotor": Num(ge=1, le=4, integer=True, required=True),
+        "gamma": Num(ge=0, le=1, required=True),
+        "start_s": Num(ge=0, required=True),
+        "profile": Str(choices=("step", "ramp"), default="step"),
+        "ramp_s": Num(gt=0),
+    },
+    checks=[_check_fault],
+)
+
+FTCC = Obj(
+    fields={
+        "min_speed_factor": Num(gt=0, le=1, default=0.5),
+        "descent_speed_m_s": Num(gt=0, default=1.0),
+    }
+)
+
 UAV = Obj(
     fields={
         "name": Str(required=True, pattern=r"[a-z][a-z0-9_]*"),
@@ -329,6 +356,8 @@ MISSION = Obj(
         "formation": FORMATION,
         "fire": FIRE,
         "disturbances": List(item=GUST, default=[]),
+        "faults": List(item=FAULT, default=[]),
+        "ftcc": FTCC,
         "tolerances": Obj(
             fields={
                 "transient_s": Num(ge=0, default=10.0),
@@ -337,6 +366,9 @@ MISSION = Obj(
                 "formation_settle_s": Num(ge=0, default=15.0),
                 "formation_error_m": Num(gt=0, default=0.05),
                 "min_separation_m": Num(gt=0, default=0.5),
+                "reform_s": Num(gt=0, default=15.0),
+                "reform_error_m": Num(gt=0, default=0.1),
+                "degraded_error_m": Num(gt=0, default=0.2),
             }
         ),
     },
@@ -432,6 +464,14 @@ def _check_team(mission: dict) -> None:
         for j, name in enumerate(gust["uavs"]):
             if name not in names:
                 raise MissionError(f"disturbances[{i}].uavs[{j}]: unknown UAV {name!r}")
+    for i, fault in enumerate(mission.get("faults", [])):
+        if fault["uav"] not in names:
+            raise MissionError(f"faults[{i}].uav: unknown UAV {fault['uav']!r}")
+        if fault["start_s"] > mission["duration_s"]:
+            raise MissionError(
+                f"faults[{i}].start_s: after the end of the mission"
+                f" ({fault['start_s']!r} > duration_s {mission['duration_s']!r})"
+            )
 
 
 @dataclass(frozen=True)
@@ -628,6 +668,46 @@ class Mission:
             )
         )
 
+    def faults(self):
+        """The mission's :class:`~quad_dynamics.faults.FaultSchedule` (rotors 0-based)."""
+        from quad_dynamics.faults import FaultSchedule, RotorFault
+
+        index = {n: i for i, n in enumerate(self.uav_names)}
+        return FaultSchedule(
+            tuple(
+                RotorFault(
+                    index[f["uav"]],
+                    f["rotor"] - 1,
+                    f["gamma"],
+                    f["start_s"],
+                    f.get("ramp_s", 0.0) if f["profile"] == "ramp" else 0.0,
+                )
+                for f in self.data["faults"]
+            )
+        )
+
+    def make_fault_tolerant_controller(self, indices: list[int]):
+        """The mission's controller for the UAVs ``indices`` with on-board fault detection,
+        compensation and landing (:mod:`ftcc_supervisor.onboard`)."""
+        from ftcc_supervisor.onboard import FaultTolerantController, OnboardSettings
+
+        return FaultTolerantController(
+            self.make_controller(indices),
+            [self.airframe(i) for i in indices],
+            self.control_period_ns / 1e9,
+            OnboardSettings(descent_speed_m_s=self.data["ftcc"]["descent_speed_m_s"]),
+        )
+
+    def supervisor(self):
+        """The team's :class:`~ftcc_supervisor.supervisor.FtccSupervisor`."""
+        from ftcc_supervisor.supervisor import FtccSupervisor, SupervisorSettings
+
+        return FtccSupervisor(
+            self.uav_names,
+            self.airframes(),
+            SupervisorSettings(min_speed_factor=self.data["ftcc"]["min_speed_factor"]),
+        )
+
     def with_duration(self, duration_s: float | None) -> Mission:
         if duration_s is None:
             return self
@@ -678,10 +758,34 @@ def resolve_mission_path(name_or_path: str) -> Path:
     return builtins[name_or_path]
 
 
+def merge_missions(base: dict, override: dict) -> dict:
+    """``override`` on top of ``base``: mappings merge key by key, anything else replaces."""
+    out = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge_missions(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
 def load_mission(name_or_path: str) -> Mission:
-    """Load and validate a mission by built-in name or path; raises :class:`MissionError`."""
+    """Load and validate a mission by built-in name or path; raises :class:`MissionError`.
+
+    ``extends: NAME`` (a built-in name, or a path relative to the file) starts from that
+    mission and merges this file's keys over it (mappings key by key, lists replaced)."""
+    return parse_mission(*_load_raw(name_or_path, ()))
+
+
+def _load_raw(name_or_path: str, seen: tuple, relative_to: Path | None = None):
+    if relative_to is not None and not Path(name_or_path).is_absolute():
+        candidate = relative_to.parent / name_or_path
+        if candidate.suffix in (".yaml", ".yml") and candidate.exists():
+            name_or_path = str(candidate)
     path = resolve_mission_path(name_or_path)
     label = path.name
+    if path.resolve() in seen:
+        raise MissionError(f"{label}: extends itself (through {', '.join(p.name for p in seen)})")
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
@@ -693,7 +797,15 @@ def load_mission(name_or_path: str) -> Mission:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         problem = getattr(exc, "problem", None) or "invalid YAML"
         raise MissionError(f"{label}: unreadable YAML{where}: {problem}") from None
-    return parse_mission(raw, label)
+    if isinstance(raw, dict) and "extends" in raw:
+        parent = raw["extends"]
+        if not isinstance(parent, str):
+            raise MissionError(f"{label}: extends: must be a mission name or file (got {parent!r})")
+        base, base_label = _load_raw(parent, seen + (path.resolve(),), path)
+        if not isinstance(base, dict):
+            raise MissionError(f"{base_label}: a mission must be a YAML mapping")
+        raw = merge_missions(base, {k: v for k, v in raw.items() if k != "extends"})
+    return raw, label
 
 
 def parse_mission(raw, label: str = "<mission>") -> Mission:

@@ -80,6 +80,7 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool):
         return GroundStationNode(
             mission.uav_names,
             FireGroundStation(mission.fire_config(), mission.initial_positions()),
+            mission.supervisor(),
             period,
             mission.planner_period_steps,
             lockstep=lockstep,
@@ -88,6 +89,7 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool):
         return FormationPlannerNode(
             mission.uav_names,
             mission.formation_schedule(),
+            mission.supervisor(),
             period,
             mission.planner_period_steps,
             lockstep=lockstep,
@@ -105,18 +107,26 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool):
             mission.physics_rate_hz,
             period,
             disturbances=mission.disturbances(),
+            faults=mission.faults(),
             index=index,
             lockstep=lockstep,
         )
     if kind == "controller":
-        return ControllerNode(uav, mission.make_controller([index]), period, lockstep=lockstep)
+        return ControllerNode(
+            uav,
+            mission.make_fault_tolerant_controller([index]),
+            period,
+            lockstep=lockstep,
+            plan_period_steps=mission.planner_period_steps if mission.has_formation else None,
+        )
     if kind == "reference":
         return ReferenceNode(
             uav,
             mission.reference(),
             period,
             lockstep=lockstep,
-            plan_period_steps=mission.planner_period_steps if mission.has_fire else None,
+            plan_period_steps=mission.planner_period_steps if mission.has_formation else None,
+            planned_paths=mission.has_fire,
         )
     if kind == "formation":
         return FormationNode(
@@ -128,6 +138,8 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool):
             period,
             mission.planner_period_steps,
             lockstep=lockstep,
+            reference=mission.reference(),
+            planned_paths=mission.has_fire,
         )
     raise ValueError(f"unknown role {role!r}")
 

@@ -1,14 +1,15 @@
-"""ReferenceNode: publishes the leader's setpoint by sampling its reference trajectory.
+"""ReferenceNode: publishes the first leader's setpoint by sampling its reference trajectory.
 
 Lockstep: one setpoint per clock step, stamped with the step. Realtime: a wall-clock timer at the
 control rate, sampled at the time since the run's start.
 
-With ``plan_period_steps`` (fire missions) the leader also follows the ground station's paths:
-``/swarm/formation`` of tick j names the ``/swarm/leader_path`` in force (by its stamp); when it
-changes, the reference continues onto the new path from step j + 1 without a jump
-(:func:`~quad_controller.references.continue_path`), the same rule the formation nodes apply to
-formations. In lockstep step j + 1 waits for the plan of tick j and, when it names a new path,
-for that path.
+With ``plan_period_steps`` (team missions) the leader follows the plans on ``/swarm/formation``
+(:class:`~quad_controller.leader.PlannedLeader`): the plan of tick j names the
+``/swarm/leader_path`` in force (fire missions) and the team's speed, applied from step j + 1,
+the same rule the formation nodes apply to formations; a new path continues the old one without
+a jump. In lockstep step j + 1 waits for the plan of tick j and, when it names a new path, for
+that path. A leader lost to a fault keeps publishing its reference: its own controller has
+taken over (it lands), and the promoted follower's FormationNode leads.
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from quad_controller.references import Reference, continue_path
+from quad_controller.leader import PlannedLeader
+from quad_controller.references import Reference
 from swarm_interfaces import topics
 from swarm_interfaces.conversions import (
     MalformedMessageError,
@@ -40,17 +42,15 @@ class ReferenceNode(SwarmNode):
         *,
         lockstep: bool = True,
         plan_period_steps: int | None = None,
+        planned_paths: bool = False,
     ):
         super().__init__(f"{uav}_reference", lockstep=lockstep)
         self.uav = uav
-        self.reference = reference
+        self.planned = PlannedLeader(reference, retime=not planned_paths)
         self.period_ns = int(control_period_ns)
         self.plan_period = plan_period_steps
-        self.path_stamp_ns = 0
-        """Stamp of the leader path flown (0: the initial one, published at tick 0)."""
-        self.plans: dict[int, int] = {}
-        """Planner tick stamp -> stamp of the leader path it names."""
-        self.paths: dict[int, tuple] = {}
+        self.plans: dict[int, tuple[int, float]] = {}
+        """Planner tick stamp -> (stamp of the leader path it names, speed factor)."""
         self.clock_steps: set[int] = set()
         self.next_step = 0
         self.pub = self.create_publisher(
@@ -61,11 +61,12 @@ class ReferenceNode(SwarmNode):
         if plan_period_steps is not None:
             plan_qos = qos(topics.PLAN_QOS)
             self.create_subscription(Float64MultiArray, topics.FORMATION, self.on_plan, plan_qos)
-            self.create_subscription(Path, topics.LEADER_PATH, self.on_path, plan_qos)
+            if planned_paths:
+                self.create_subscription(Path, topics.LEADER_PATH, self.on_path, plan_qos)
         self.announce_ready()
 
     def publish_at(self, stamp_ns: int, mission_time_ns: int) -> None:
-        sp = self.reference.setpoint(ns_to_s(mission_time_ns))
+        sp = self.planned.setpoint(ns_to_s(mission_time_ns))
         self.pub.publish(setpoint_to_msg(sp, 0, self.uav, stamp_ns))
 
     # -- plans ----------------------------------------------------------------------------------
@@ -75,7 +76,7 @@ class ReferenceNode(SwarmNode):
         except MalformedMessageError as exc:
             self.reject(topics.FORMATION, str(exc))
             return
-        self.plans[plan.stamp_ns] = plan.leader_path_stamp_ns
+        self.plans[plan.stamp_ns] = (plan.leader_path_stamp_ns, plan.speed_factor)
         self._advance() if self.lockstep else self._apply_latest()
 
     def on_path(self, msg: Path) -> None:
@@ -85,16 +86,8 @@ class ReferenceNode(SwarmNode):
         except MalformedMessageError as exc:
             self.reject(topics.LEADER_PATH, str(exc))
             return
-        self.paths[stamp] = (times, points)
+        self.planned.add_path(stamp, times, points)
         self._advance() if self.lockstep else self._apply_latest()
-
-    def _switch(self, path_stamp_ns: int, t: float) -> None:
-        if path_stamp_ns != self.path_stamp_ns and path_stamp_ns >= 0:
-            times, points = self.paths.pop(path_stamp_ns)
-            self.reference = continue_path(self.reference, times, points, t)
-            self.path_stamp_ns = path_stamp_ns
-        for old in [s for s in self.paths if s < self.path_stamp_ns]:
-            del self.paths[old]
 
     # -- lockstep -------------------------------------------------------------------------------
     def on_clock(self, msg: Clock) -> None:
@@ -107,13 +100,10 @@ class ReferenceNode(SwarmNode):
             stamp = k * self.period_ns
             if self.plan_period is not None and k > 0 and (k - 1) % self.plan_period == 0:
                 tick = (k - 1) * self.period_ns
-                if tick not in self.plans:
+                if tick not in self.plans or not self.planned.has_path(self.plans[tick][0]):
                     return
-                wanted = self.plans[tick]
-                if wanted != self.path_stamp_ns and wanted >= 0 and wanted not in self.paths:
-                    return
-                del self.plans[tick]
-                self._switch(wanted, ns_to_s(stamp))
+                path_stamp, speed = self.plans.pop(tick)
+                self.planned.apply(path_stamp, speed, ns_to_s(stamp))
             self.clock_steps.discard(k)
             self.publish_at(stamp, stamp)
             self.next_step += 1
@@ -122,12 +112,11 @@ class ReferenceNode(SwarmNode):
     def _apply_latest(self) -> None:
         if not self.plans:
             return
-        latest = self.plans[max(self.plans)]
-        if latest == self.path_stamp_ns or latest in self.paths or latest < 0:
+        path_stamp, speed = self.plans[max(self.plans)]
+        if self.planned.has_path(path_stamp):
             self.plans.clear()
-            if latest in self.paths:
-                now = self.now_ns()
-                self._switch(latest, (now - (self.start_wall_ns or now)) / 1e9)
+            now = self.now_ns()
+            self.planned.apply(path_stamp, speed, (now - (self.start_wall_ns or now)) / 1e9)
 
     def on_start(self) -> None:
         if not self.lockstep:

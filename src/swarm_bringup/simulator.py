@@ -10,6 +10,7 @@ types as a ROS run records.
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -19,7 +20,7 @@ import numpy as np
 
 from formation_controller.formation import FormationController
 from formation_controller.graph import Formation
-from quad_controller.references import continue_path
+from quad_controller.leader import LeaderReference
 from quad_dynamics.model import QuadrotorDynamics, initial_state
 from swarm_bringup.mission import Mission
 from swarm_interfaces.conversions import ns_to_s, path_through_wire
@@ -43,6 +44,15 @@ class SimulationResult:
     setpoint_yaw: np.ndarray
     setpoint_yaw_rate: np.ndarray
     cmd: np.ndarray
+    fault_factor: np.ndarray | None = None
+    """γ_j each UAV reports (eq 21) ``[step, vehicle]``."""
+    gamma_estimate: np.ndarray | None = None
+    """Each rotor's γ̂ ``[step, vehicle, rotor]`` and whether it is flagged (``flagged``)."""
+    flagged: np.ndarray | None = None
+    injected_gamma: np.ndarray | None = None
+    """γ of each rotor the dynamics applies ``[step, vehicle, rotor]``."""
+    modes: list = field(default_factory=list)
+    """``(step, on-board mode per vehicle)`` whenever a mode changed."""
     wall_time_s: float = 0.0
     events: list[dict] = field(default_factory=list)
     formations: list = field(default_factory=list)
@@ -57,6 +67,15 @@ class SimulationResult:
     @property
     def real_time_factor(self) -> float:
         return float(self.time_s[-1] / self.wall_time_s) if self.wall_time_s > 0 else float("inf")
+
+    def mode_at(self, step: int) -> list[str]:
+        """On-board mode of every vehicle at ``step``."""
+        current = self.modes[0][1]
+        for k, modes in self.modes:
+            if k > step:
+                break
+            current = modes
+        return current
 
     def odometry(self, step: int) -> Odometry:
         return Odometry(
@@ -92,36 +111,54 @@ class Plan:
     phase: str | None = None
 
 
+SUPERVISOR = "ftcc_supervisor"
+
+
+def _sourced(events: list[dict], source: str) -> list[dict]:
+    return [dict(e, source=source) for e in events]
+
+
 class SchedulePlanner:
-    """Formation missions: the mission's formation schedule; the leader's reference is static."""
+    """Formation missions: the mission's formation schedule, adapted to faults by the FTCC
+    supervisor; the leader's reference is the mission's."""
 
     def __init__(self, mission: Mission):
         self.schedule = mission.formation_schedule()
+        self.supervisor = mission.supervisor()
         self.initial_formation = self.schedule.initial
         self.initial_reference = mission.reference()
 
-    def tick(self, t: float, odom: Odometry) -> Plan:
-        return Plan(self.schedule.at(t))
+    def tick(self, t: float, odom: Odometry, fault_factor: np.ndarray) -> Plan:
+        intended = self.schedule.at(t)
+        events = self.supervisor.update_team(t, fault_factor, intended)
+        formation, reform = self.supervisor.adapt(t, intended, odom.position, odom.euler()[:, 2])
+        return Plan(formation, events=_sourced(events + reform, SUPERVISOR))
 
 
 class FirePlanner:
-    """The fire mission: the ground station decides formations and the leader's path."""
+    """The fire mission: the ground station decides formations and the leader's path; the FTCC
+    supervisor adapts them to faults."""
 
     def __init__(self, mission: Mission):
         from fire_gcs.ground_station import FireGroundStation
 
         self.station = FireGroundStation(mission.fire_config(), mission.initial_positions())
+        self.supervisor = mission.supervisor()
         self.initial_formation = self.station.formation
         self.initial_reference = mission.reference()
         self._path_version: int | None = None  # tick 0 publishes the initial path too
 
-    def tick(self, t: float, odom: Odometry) -> Plan:
-        out = self.station.tick(t, odom.position)
+    def tick(self, t: float, odom: Odometry, fault_factor: np.ndarray) -> Plan:
+        sup = self.supervisor
+        events = _sourced(sup.update_team(t, fault_factor, self.station.formation), SUPERVISOR)
+        out = self.station.tick(t, odom.position, sup.leader, sup.active, sup.speed_factor)
+        formation, reform = sup.adapt(t, out.formation, odom.position, odom.euler()[:, 2])
         path = None
         if out.path_version != self._path_version:
             self._path_version = out.path_version
             path = (out.path_version, path_through_wire(out.path_times), out.path_points)
-        return Plan(out.formation, path, out.events, out.front, out.detections, self.station.phase)
+        events += _sourced(out.events, "ground_station") + _sourced(reform, SUPERVISOR)
+        return Plan(formation, path, events, out.front, out.detections, self.station.phase)
 
 
 class Simulation:
@@ -141,17 +178,22 @@ class Simulation:
             initial_state(mission.initial_positions(), mission.initial_yaws()),
             physics_rate_hz=mission.physics_rate_hz,
         )
-        self.controller = mission.make_controller(list(range(len(airframes))))
+        self.controller = mission.make_fault_tolerant_controller(list(range(len(airframes))))
         self.disturbances = mission.disturbances()
+        self.faults = mission.faults()
         self.vehicles = list(range(len(airframes)))
         self.planner = None
         if mission.has_fire:
             self.planner = FirePlanner(mission)
         elif mission.has_formation:
             self.planner = SchedulePlanner(mission)
-        self.reference = (
+        reference = (
             self.planner.initial_reference if self.planner is not None else mission.reference()
         )
+        self.references = {0: LeaderReference(reference, retime=not mission.has_fire)}
+        """Each UAV that has led: its reference as its own node keeps it (the first leader's
+        ReferenceNode, a promoted follower's FormationNode)."""
+        self.leader = 0
         self.formation = None
         if mission.has_formation:
             self.formation = FormationController(
@@ -166,23 +208,38 @@ class Simulation:
         self.formation_log: list[tuple[int, Formation]] = []
         self.plan_log: list[tuple[int, Plan]] = []
 
+    def _lead(self, step: int, stamp: float, odometry: Odometry, plan: Plan | None) -> None:
+        """Apply the plan in force to the leaders' references: a new path, the team's speed, a
+        promoted leader taking over."""
+        if plan is None or plan.formation is None:
+            if plan is not None and plan.path is not None:
+                self._new_path(plan, stamp)
+            return
+        if plan.path is not None:
+            self._new_path(plan, stamp)
+        leader = plan.formation.leader
+        if leader != self.leader:
+            ref = copy.deepcopy(self.references[self.leader])
+            ref.take_over(stamp, odometry.position[leader], odometry.world_velocity()[leader])
+            self.references[leader] = ref
+            self.leader = leader
+        for ref in self.references.values():
+            ref.set_speed(plan.formation.speed_factor, stamp)
+
+    def _new_path(self, plan: Plan, stamp: float) -> None:
+        if plan.path[0] != self.path_version:
+            self.path_version, times, points = plan.path
+            for ref in self.references.values():
+                ref.follow_path(times, points, stamp)
+
     def setpoints(self, step: int, stamp: float, odometry: Odometry) -> Setpoint:
         """Setpoints of every vehicle at ``stamp``: the leader samples its reference (the
         mission's, or the ground station's latest path), followers come from the formation
-        layer."""
+        layer; a UAV that led before keeps sampling its own reference (its node does)."""
         n = odometry.count
         plan = self.plan_in_force(step)
-        if plan is not None and plan.path is not None and plan.path[0] != self.path_version:
-            self.path_version, times, points = plan.path
-            self.reference = continue_path(self.reference, times, points, stamp)
-        lead = self.reference.sample(stamp)
+        self._lead(step, stamp, odometry, plan)
         sp = Setpoint.hold(stamp, np.zeros((n, 3)))
-        sp.position[0], sp.velocity[0], sp.acceleration[0] = (
-            lead.position,
-            lead.velocity,
-            lead.acceleration,
-        )
-        sp.yaw[0], sp.yaw_rate[0] = lead.yaw, lead.yaw_rate
         if self.formation is not None:
             if step == 0:
                 self.formation.set_formation(self.planner.initial_formation, stamp, odometry)
@@ -193,6 +250,14 @@ class Simulation:
             sp.position[rows], sp.velocity[rows] = followers.position, followers.velocity
             sp.acceleration[rows] = followers.acceleration
             sp.yaw[rows], sp.yaw_rate[rows] = followers.yaw, followers.yaw_rate
+        for i, ref in self.references.items():
+            lead = ref.sample(stamp)
+            sp.position[i], sp.velocity[i], sp.acceleration[i] = (
+                lead.position,
+                lead.velocity,
+                lead.acceleration,
+            )
+            sp.yaw[i], sp.yaw_rate[i] = lead.yaw, lead.yaw_rate
         return sp.through_wire()
 
     def plan_in_force(self, step: int) -> Plan | None:
@@ -203,7 +268,7 @@ class Simulation:
 
     def planner_tick(self, step: int, stamp: float, odom: Odometry) -> None:
         if self.planner is not None and step % self.mission.planner_period_steps == 0:
-            self.pending_plan = self.planner.tick(stamp, odom)
+            self.pending_plan = self.planner.tick(stamp, odom, self.controller.fault_factor)
             self.plan_log.append((step, self.pending_plan))
             if self.pending_plan.formation is not None:
                 self.formation_log.append((step, self.pending_plan.formation))
@@ -229,7 +294,16 @@ class Simulation:
             setpoint_yaw=np.empty(shape),
             setpoint_yaw_rate=np.empty(shape),
             cmd=np.empty(shape + (4,)),
+            fault_factor=np.zeros(shape),
+            gamma_estimate=np.zeros(shape + (4,)),
+            flagged=np.zeros(shape + (4,), dtype=bool),
+            injected_gamma=np.zeros(shape + (4,)),
         )
+        uavs = mission.uav_names
+        onboard_events: list[dict] = []
+        injected = np.zeros((n, 4))
+        modes = list(self.controller.mode)
+        res.modes.append((0, modes))
         started = time.perf_counter()
         report_every = max(1, steps // 100)
         for k in range(steps + 1):
@@ -238,6 +312,16 @@ class Simulation:
             odom = self.dynamics.odometry(stamp)
             sp = self.setpoints(k, stamp, odom)
             inputs = self.controller.compute(odom, sp)
+            for t_ev, i, kind, message, values in self.controller.take_events():
+                onboard_events.append(
+                    _record(t_ev, f"{uavs[i]}_controller", kind, message, uav=uavs[i], **values)
+                )
+            if self.controller.mode != modes:
+                modes = list(self.controller.mode)
+                res.modes.append((k, modes))
+            res.fault_factor[k] = self.controller.fault_factor
+            res.gamma_estimate[k] = self.controller.fdd.gamma
+            res.flagged[k] = self.controller.fdd.faulty
             self.planner_tick(k, stamp, odom)
             res.odom_position[k] = odom.position
             res.odom_orientation[k] = odom.orientation
@@ -253,6 +337,22 @@ class Simulation:
                 force, torque = self.disturbances.at(stamp, self.vehicles)
                 self.dynamics.disturbance_force[:] = force
                 self.dynamics.disturbance_torque[:] = torque
+                gamma = self.faults.at(stamp, self.vehicles)
+                for i, rotor in zip(*np.nonzero(gamma != injected), strict=True):
+                    onboard_events.append(
+                        _record(
+                            stamp,
+                            f"{uavs[i]}_dynamics",
+                            "fault.injected",
+                            f"rotor {rotor + 1} at gamma {gamma[i, rotor]:.2f}",
+                            uav=uavs[i],
+                            rotor=int(rotor + 1),
+                            gamma=float(gamma[i, rotor]),
+                        )
+                    )
+                injected = gamma
+                self.dynamics.rotor_effectiveness_loss[:] = gamma
+                res.injected_gamma[k] = gamma
                 self.dynamics.step(inputs, dt)
             if progress is not None and k % report_every == 0:
                 progress(stamp)
@@ -260,16 +360,17 @@ class Simulation:
         res.formations = list(self.formation_log)
         res.plans = list(self.plan_log)
         gcs_events = [
-            {
-                "stamp_ns": int(round(e["t_s"] * 1e9)),
-                "kind": e["kind"],
-                "source": "ground_station",
-                "message": e.get("message", ""),
-                "values": {k: v for k, v in e.items() if k not in ("kind", "t_s", "message")},
-            }
+            _record(
+                e["t_s"],
+                e["source"],
+                e["kind"],
+                e.get("message", ""),
+                **{k: v for k, v in e.items() if k not in ("kind", "t_s", "message", "source")},
+            )
             for _step, plan in self.plan_log
             for e in plan.events
         ]
+        gcs_events = sorted(onboard_events + gcs_events, key=lambda e: e["stamp_ns"])
         res.events = [
             {"stamp_ns": 0, "kind": "run.start", "source": "simulator", "message": "started"},
             {
@@ -281,6 +382,16 @@ class Simulation:
         ]
         res.events[1:1] = gcs_events
         return res
+
+
+def _record(t_s: float, source: str, kind: str, message: str, **values) -> dict:
+    return {
+        "stamp_ns": int(round(t_s * 1e9)),
+        "kind": kind,
+        "source": source,
+        "message": message,
+        "values": values,
+    }
 
 
 def simulate(mission: Mission, progress=None) -> SimulationResult:
@@ -319,6 +430,13 @@ def write_run_bag(result: SimulationResult, bag_dir: Path) -> Path:
                 bag.write_message(
                     topics.cmd(uav), cv.wrench_to_msg(result.cmd[k], i, uav, t_ns), t_ns
                 )
+            if mission.has_formation and k % mission.planner_period_steps == 0:
+                modes = result.mode_at(k)
+                for i, uav in enumerate(uavs):
+                    gamma, est = result.fault_factor[k, i], result.gamma_estimate[k, i]
+                    bag.write_message(topics.fault(uav), cv.fault_msg(t_ns, gamma, est), t_ns)
+                    health = cv.health_msg(t_ns, uav, modes[i], gamma, est, result.flagged[k, i])
+                    bag.write_message(topics.health(uav), health, t_ns)
             if k in fire_ticks:
                 plan = fire_ticks[k]
                 if plan.path is not None:
@@ -340,7 +458,7 @@ def write_run_bag(result: SimulationResult, bag_dir: Path) -> Path:
                     bag.write_message(topic, msg, t_ns)
             elif k in plans:
                 f = plans[k]
-                msg = cv.formation_to_msg(f.graph, f.slots, f.version, t_ns, uavs)
+                msg = cv.plan_to_msg(f, t_ns, uavs)
                 bag.write_message(topics.FORMATION, msg, t_ns)
         for event in result.events[1:]:
             bag.write_message(topics.EVENTS, _event(event), event["stamp_ns"])

@@ -167,11 +167,18 @@ def msg_to_wrench(msg: WrenchStamped) -> Wrench:
 LEVELS = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN, "error": DiagnosticStatus.ERROR}
 
 
+WARNING_EVENTS = ("fault.", "ftcc.")
+"""Events of these kinds are warnings (level WARN) unless told otherwise."""
+
+
 def event_msg(
-    stamp_ns: int, source: str, kind: str, message: str = "", level: str = "ok", **values
+    stamp_ns: int, source: str, kind: str, message: str = "", level: str | None = None, **values
 ) -> DiagnosticArray:
     """An event on ``/swarm/events``: one status with ``name = kind``, ``hardware_id = source``,
-    ``message`` human text and ``values`` key/value strings (floats written with ``repr``)."""
+    ``message`` human text and ``values`` key/value strings (floats written with ``repr``);
+    ``level`` defaults to ``warn`` for faults and reconfigurations after them, else ``ok``."""
+    if level is None:
+        level = "warn" if kind.startswith(WARNING_EVENTS) else "ok"
     msg = DiagnosticArray()
     msg.header.stamp = time_msg(stamp_ns)
     msg.header.frame_id = WORLD_FRAME
@@ -211,8 +218,49 @@ def diagnostics_msg(
     return event_msg(stamp_ns, node, f"{node}: health", message, level, **counters)
 
 
+# -- faults -----------------------------------------------------------------------------------
+FAULT_HEADER = ("stamp_ns", "gamma", "gamma_rotor1", "gamma_rotor2", "gamma_rotor3", "gamma_rotor4")
+
+
+def fault_msg(stamp_ns: int, fault_factor: float, rotor_estimates) -> object:
+    """``/uavN/fault`` as ``std_msgs/Float64MultiArray``: ``[stamp_ns, γ_j, γ̂_1..γ̂_4]``:
+    eq (21)'s γ_j (the largest estimate among the rotors the UAV has flagged, 0 while none is)
+    and each rotor's estimate."""
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+    msg = Float64MultiArray()
+    msg.layout.dim = [
+        MultiArrayDimension(label=",".join(FAULT_HEADER), size=len(FAULT_HEADER), stride=1)
+    ]
+    msg.data = [float(stamp_ns), float(fault_factor), *(float(g) for g in rotor_estimates)]
+    return msg
+
+
+def msg_to_fault(msg) -> tuple[int, float, np.ndarray]:
+    """``(stamp_ns, γ_j, γ̂ (4,))``; raises :class:`MalformedMessageError`."""
+    data = np.asarray(msg.data, dtype=float)
+    if data.shape != (len(FAULT_HEADER),) or not np.all(np.isfinite(data)):
+        raise MalformedMessageError(f"fault: expected {len(FAULT_HEADER)} finite values")
+    if not np.all((data[1:] >= 0.0) & (data[1:] <= 1.0)):
+        raise MalformedMessageError("fault: fault factors must lie in [0, 1]")
+    return int(data[0]), float(data[1]), data[2:].copy()
+
+
+def health_msg(stamp_ns: int, uav: str, mode: str, fault_factor: float, estimates, flagged):
+    """``/uavN/health``: one status, ``name = "<uav>: health"``, level OK (nominal), WARN
+    (degraded) or ERROR (landing, landed, terminated), message the mode, values γ_j and each
+    rotor's estimate and flag."""
+    level = "ok" if mode == "nominal" else "warn" if mode == "degraded" else "error"
+    values = {"mode": mode, "gamma": float(fault_factor)}
+    for i, (g, f) in enumerate(zip(estimates, flagged, strict=True)):
+        values[f"rotor{i + 1}_gamma"] = float(g)
+        values[f"rotor{i + 1}_faulty"] = bool(f)
+    return event_msg(stamp_ns, uav, f"{uav}: health", mode, level, **values)
+
+
 # -- formation plans -------------------------------------------------------------------------
-FORMATION_HEADER = ("stamp_ns", "version", "uav_count", "leader_path_stamp_ns")
+FORMATION_HEADER = ("stamp_ns", "version", "uav_count", "leader_path_stamp_ns", "speed_factor")
+FORMATION_COLUMNS = "graph_column,slot_x,slot_y,slot_z,active"
 NO_LEADER_PATH = -1
 """``leader_path_stamp_ns`` of a plan whose leader flies the mission's own reference."""
 
@@ -224,30 +272,57 @@ def formation_to_msg(
     stamp_ns: int,
     uavs: list[str],
     leader_path_stamp_ns: int = NO_LEADER_PATH,
+    active: np.ndarray | None = None,
+    speed_factor: float = 1.0,
 ):
     """The plan of one planner tick as ``std_msgs/Float64MultiArray`` on ``/swarm/formation``:
-    the formation (r, H) in force and which leader path goes with it.
+    the formation (r, H) in force, which UAVs are still in the team, how fast the leader flies
+    and which leader path goes with it.
 
-    ``data_offset = 4``: ``data[0:4] = [stamp_ns, version, N, leader_path_stamp_ns]`` (the
-    header stamp of the ``/swarm/leader_path`` message the leader flies, -1 for the mission's
-    own reference); then one row per UAV m of ``N + 3`` values: column m of the adjacency
-    matrix H (``H[n, m] = 1`` when m is controlled relative to n), then m's slot ``(x, y, z)``
-    in the formation frame [m]. ``layout.dim[0].label`` lists the UAV names
-    (``uav:uav0,uav1,...``).
+    ``data_offset = 5``: ``data[0:5] = [stamp_ns, version, N, leader_path_stamp_ns,
+    speed_factor]`` (the header stamp of the ``/swarm/leader_path`` message the leader flies, -1
+    for the mission's own reference; the fraction of its planned speed the leader flies at);
+    then one row per UAV m of ``N + 4`` values: column m of the adjacency matrix H (``H[n, m] =
+    1`` when m is controlled relative to n), m's slot ``(x, y, z)`` in the formation frame [m],
+    and 1 while m is in the team (0 once it has left it). ``layout.dim[0].label`` lists the UAV
+    names (``uav:uav0,uav1,...``).
     """
     from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
     n = len(uavs)
-    rows = np.concatenate([np.asarray(graph, dtype=float).T, np.asarray(slots, dtype=float)], 1)
+    flags = np.ones((n, 1)) if active is None else np.asarray(active, dtype=float).reshape(n, 1)
+    rows = np.concatenate(
+        [np.asarray(graph, dtype=float).T, np.asarray(slots, dtype=float), flags], 1
+    )
     msg = Float64MultiArray()
     msg.layout.data_offset = len(FORMATION_HEADER)
     msg.layout.dim = [
-        MultiArrayDimension(label="uav:" + ",".join(uavs), size=n, stride=n * (n + 3)),
-        MultiArrayDimension(label="graph_column,slot_x,slot_y,slot_z", size=n + 3, stride=n + 3),
+        MultiArrayDimension(label="uav:" + ",".join(uavs), size=n, stride=n * (n + 4)),
+        MultiArrayDimension(label=FORMATION_COLUMNS, size=n + 4, stride=n + 4),
     ]
-    header = [float(stamp_ns), float(version), float(n), float(leader_path_stamp_ns)]
+    header = [
+        float(stamp_ns),
+        float(version),
+        float(n),
+        float(leader_path_stamp_ns),
+        float(speed_factor),
+    ]
     msg.data = header + [float(v) for v in rows.ravel()]
     return msg
+
+
+def plan_to_msg(formation, stamp_ns: int, uavs: list[str], leader_path_stamp_ns=NO_LEADER_PATH):
+    """:func:`formation_to_msg` of a :class:`~formation_controller.graph.Formation`."""
+    return formation_to_msg(
+        formation.graph,
+        formation.slots,
+        formation.version,
+        stamp_ns,
+        uavs,
+        leader_path_stamp_ns,
+        formation.active,
+        formation.speed_factor,
+    )
 
 
 @dataclass(frozen=True)
@@ -260,6 +335,8 @@ class PlanMessage:
     slots: np.ndarray
     uavs: list[str]
     leader_path_stamp_ns: int = NO_LEADER_PATH
+    active: np.ndarray | None = None
+    speed_factor: float = 1.0
 
 
 def msg_to_formation(msg) -> PlanMessage:
@@ -269,13 +346,26 @@ def msg_to_formation(msg) -> PlanMessage:
     if msg.layout.data_offset != head or len(msg.layout.dim) != 2 or len(data) < head:
         raise MalformedMessageError("formation: unexpected layout")
     n = int(data[2]) if np.isfinite(data[2]) else 0
-    if n < 1 or len(data) != head + n * (n + 3) or not np.all(np.isfinite(data)):
+    if n < 1 or len(data) != head + n * (n + 4) or not np.all(np.isfinite(data)):
         raise MalformedMessageError(f"formation: {len(data)} values do not fit {n} UAVs")
+    speed = float(data[4])
+    if not 0.0 < speed <= 1.0:
+        raise MalformedMessageError(f"formation: speed factor {speed!r} outside (0, 1]")
     label = msg.layout.dim[0].label
     names = label[4:].split(",") if label.startswith("uav:") else []
-    rows = data[head:].reshape(n, n + 3)
+    rows = data[head:].reshape(n, n + 4)
+    flags = rows[:, n + 3]
+    if not np.all((flags == 0) | (flags == 1)):
+        raise MalformedMessageError("formation: active flags must be 0 or 1")
     return PlanMessage(
-        int(data[0]), int(data[1]), rows[:, :n].T.copy(), rows[:, n:].copy(), names, int(data[3])
+        int(data[0]),
+        int(data[1]),
+        rows[:, :n].T.copy(),
+        rows[:, n : n + 3].copy(),
+        names,
+        int(data[3]),
+        flags.astype(bool),
+        speed,
     )
 
 

@@ -117,10 +117,18 @@ class SwarmNode(Node):
         self._diag_pub.publish(diagnostics_msg(stamp_ns, self.get_name(), counters))
 
     def publish_event(
-        self, stamp_ns: int, kind: str, message: str = "", level: str = "ok", **values
+        self,
+        stamp_ns: int,
+        kind: str,
+        message: str = "",
+        level: str | None = None,
+        source: str | None = None,
+        **values,
     ) -> None:
+        """One event on ``/swarm/events``; ``source`` names the part of the node it comes from
+        (default: the node's name)."""
         self._events_pub.publish(
-            event_msg(stamp_ns, self.get_name(), kind, message, level, **values)
+            event_msg(stamp_ns, source or self.get_name(), kind, message, level, **values)
         )
 
     def now_ns(self) -> int:

@@ -155,8 +155,13 @@ class Odometry:
         return self.position.shape[0]
 
     def euler(self) -> np.ndarray:
-        """Z-Y-X Euler angles ``(N, 3)`` [rad]."""
-        return quaternion_to_euler(self.orientation)
+        """Z-Y-X Euler angles ``(N, 3)`` [rad] (computed once per orientation array; the
+        orientation is not modified in place anywhere)."""
+        cached = self.__dict__.get("_euler")
+        if cached is None or cached[0] is not self.orientation:
+            cached = (self.orientation, quaternion_to_euler(self.orientation))
+            self.__dict__["_euler"] = cached
+        return cached[1].copy()
 
     def world_velocity(self) -> np.ndarray:
         """Velocity in the world frame ``(N, 3)`` [m/s]."""

@@ -40,7 +40,9 @@ CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 ODOM_TYPE = "nav_msgs/msg/Odometry"
 SETPOINT_TYPE = "trajectory_msgs/msg/MultiDOFJointTrajectory"
 CMD_TYPE = "geometry_msgs/msg/WrenchStamped"
-FAULT_TYPE = "std_msgs/msg/Float64"
+FAULT_TYPE = "std_msgs/msg/Float64MultiArray"
+HEALTH_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
+FAULT_INJECTION_TYPE = "std_msgs/msg/Float64MultiArray"
 STRING_TYPE = "std_msgs/msg/String"
 EVENT_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 ACK_TYPE = "std_msgs/msg/Header"
@@ -107,8 +109,20 @@ def cmd(uav: str) -> str:
 
 
 def fault(uav: str) -> str:
-    """``std_msgs/Float64``: the UAV's fault factor γ_j of eq (21)."""
+    """``std_msgs/Float64MultiArray``: the UAV's fault factor γ_j of eq (21) as its own fault
+    detection estimates it, with the per-rotor estimates (planner rate)."""
     return f"/{uav}/fault"
+
+
+def health(uav: str) -> str:
+    """``diagnostic_msgs/DiagnosticArray``: the UAV's on-board fault mode and estimates."""
+    return f"/{uav}/health"
+
+
+def fault_injection(uav: str) -> str:
+    """``std_msgs/Float64MultiArray``: γ of the four rotors to apply from now on (testing: the
+    dynamics node of a simulated UAV injects it)."""
+    return f"/{uav}/fault_injection"
 
 
 def base_link(uav: str) -> str:
@@ -147,4 +161,9 @@ def mission_topics(uavs: list[str], formation: bool = False, fire: bool = False)
             TopicSpec(setpoint(uav), SETPOINT_TYPE, STEP_QOS, True),
             TopicSpec(cmd(uav), CMD_TYPE, STEP_QOS, True),
         ]
+        if formation:
+            specs += [
+                TopicSpec(fault(uav), FAULT_TYPE, STEP_QOS, False),
+                TopicSpec(health(uav), HEALTH_TYPE, EVENT_QOS, False),
+            ]
     return specs

@@ -1,0 +1,261 @@
+"""The team's fault-tolerant cooperative control (FTCC, section 4.4): the supervisor.
+
+Once per planner tick it reads every UAV's fault factor γ_j (eq 21, as the UAV reports it on
+``/uavN/fault``) and turns the formation the mission intends into the one the team can fly:
+
+* **γ_j = 0** — nothing changes.
+* **0 < γ_j < γ_land** (degraded) — the UAV stays in formation and compensates on board
+  (:mod:`ftcc_supervisor.onboard`); the team slows down so it can keep up: the leader flies at
+  ``max(min_speed_factor, 1 - γ_max)`` of its planned speed, with the worst active γ_j rounded
+  up to the next 0.1 (so the estimate's last digits do not change the speed every tick): a
+  rotor left with 70 % of its thrust gets a team at 70 % of the speed, never below
+  ``min_speed_factor``.
+* **γ_j >= γ_land** (the rotor cannot carry its share of the weight,
+  :func:`~ftcc_supervisor.onboard.landing_fault_factor`; γ = 1 is the extreme) — the UAV is
+  lost: it lands (or terminates) on its own, and leaves the team. The remaining N - 1 fly a
+  new formation F^d computed from the intended one:
+
+  - **graph H**: the lost UAV's edges are removed and its followers re-parented to its own
+    parent (an l-l follower that loses a parent flies l-ψ on the other);
+  - **leader lost**: the active follower whose intended slot is nearest the leader's (ties:
+    the lowest index) is promoted, takes the leader's slot and the mission's reference path
+    from where it is; the old leader's other followers are re-parented to it;
+  - **shape r**: the mission's own shape with the vacancies closed, keeping its spacing and
+    pattern: the intended slots are grouped by side of the leader (left, in line, right) and
+    ordered by distance; each group keeps as many of its nearest slots as it has UAVs left (an
+    in-line file closes up and stays in line at its spacing; a wedge keeps its angle and
+    spacing and loses its outermost slot on the side that lost a UAV);
+  - **assignment**: the kept slots go to the remaining followers by the Hungarian algorithm
+    (``scipy.optimize.linear_sum_assignment``) with cost = distance from where each follower is
+    now (in the new leader's frame) to the slot (the source's reference [18]).
+
+  The transition ``T = H - G`` from the formation flown before is reported with the new plan.
+
+Every change is an event ``(t, kind, message, values)``. Pure numpy + scipy; no ROS.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from formation_controller.geometry import rotate
+from formation_controller.graph import Formation, parents, transition, transition_steps
+from ftcc_supervisor.onboard import landing_fault_factor
+from swarm_interfaces.airframe import Airframe
+
+VERSIONS_PER_TEAM = 1000
+"""Adapted plan versions: intended version + this x the number of team changes."""
+
+
+@dataclass(frozen=True)
+class SupervisorSettings:
+    """``min_speed_factor``: the slowest the team is made to fly for a degraded UAV [-]."""
+
+    min_speed_factor: float = 0.5
+
+
+def slot_groups(slots: np.ndarray, leader: int, members: list[int]) -> dict[int, list[int]]:
+    """``members`` by side of the leader's slot (+1 left, 0 in line, -1 right), each ordered by
+    distance from it (then index)."""
+    rel = slots - slots[leader]
+    groups: dict[int, list[int]] = {}
+    for m in members:
+        side = 0 if abs(rel[m, 1]) < 1e-6 else int(np.sign(rel[m, 1]))
+        groups.setdefault(side, []).append(m)
+    for side in groups:
+        groups[side].sort(key=lambda m: (float(np.linalg.norm(rel[m])), m))
+    return groups
+
+
+def reparent(graph: np.ndarray, lost: list[int], new_leader: int) -> np.ndarray:
+    """The graph without the ``lost`` UAVs: their followers re-parented to their parents (to
+    ``new_leader`` when a lost UAV had none), ``new_leader`` made the root. A follower whose
+    parents changed flies l-ψ on the first of its new parents."""
+    g = np.asarray(graph, dtype=int).copy()
+    for gone in lost:
+        heirs = [p for p in parents(g, gone)] or [new_leader]
+        for child in np.flatnonzero(g[gone]):
+            g[gone, child] = 0
+            kept = [p for p in parents(g, child) if p != child]
+            options = [p for p in kept + heirs if p != child and p not in lost]
+            g[:, child] = 0
+            if options and child != new_leader:
+                g[options[0], child] = 1
+        g[:, gone] = 0
+        g[gone, :] = 0
+    g[:, new_leader] = 0
+    return g
+
+
+class FtccSupervisor:
+    """Team state (who is in, who leads, how fast) and the adapted formation, per tick.
+
+    ``tick(t, fault_factors, intended, positions, yaws)`` returns ``(formation, events)``.
+    """
+
+    def __init__(
+        self,
+        names: list[str],
+        airframes: list[Airframe],
+        settings: SupervisorSettings | None = None,
+        leader: int = 0,
+    ):
+        self.names = list(names)
+        self.settings = settings or SupervisorSettings()
+        self.landing_gamma = np.array([landing_fault_factor(a) for a in airframes])
+        n = len(names)
+        self.active = np.ones(n, dtype=bool)
+        self.leader = leader
+        self.fault_factor = np.zeros(n)
+        self.speed_factor = 1.0
+        self.team_changes = 0
+        self._degraded_reported: set[int] = set()
+        self._key = None
+        self._adapted: Formation | None = None
+        self._flown_graph: np.ndarray | None = None
+        self._flown_version: int | None = None
+
+    @property
+    def lost(self) -> list[int]:
+        return [int(i) for i in np.flatnonzero(~self.active)]
+
+    # -- team -----------------------------------------------------------------------------------
+    def update_team(self, t: float, fault_factors: np.ndarray, intended: Formation) -> list[dict]:
+        """Read the fault factors: mark lost UAVs, promote a leader, set the speed."""
+        events = []
+        gamma = np.nan_to_num(np.clip(np.asarray(fault_factors, dtype=float), 0.0, 1.0))
+        self.fault_factor = gamma
+        lost_now = [
+            i for i in range(len(gamma)) if self.active[i] and gamma[i] >= self.landing_gamma[i]
+        ]
+        for i in lost_now:
+            self.active[i] = False
+            self.team_changes += 1
+            events.append(
+                {
+                    "kind": "ftcc.lost",
+                    "t_s": t,
+                    "message": f"{self.names[i]} lost (gamma {gamma[i]:.2f}): leaves the team",
+                    "uav": self.names[i],
+                    "gamma": float(gamma[i]),
+                }
+            )
+        if not self.active.any():
+            return events
+        if not self.active[self.leader]:
+            old, self.leader = self.leader, self.promote(intended)
+            events.append(
+                {
+                    "kind": "ftcc.leader",
+                    "t_s": t,
+                    "message": f"{self.names[self.leader]} takes over from {self.names[old]}",
+                    "uav": self.names[self.leader],
+                    "previous": self.names[old],
+                }
+            )
+        degraded = [i for i in np.flatnonzero(self.active) if gamma[i] > 0.0]
+        worst = max((gamma[i] for i in degraded), default=0.0)
+        speed = max(self.settings.min_speed_factor, 1.0 - np.ceil(worst * 10.0 - 1e-9) / 10.0)
+        for i in degraded:
+            if i not in self._degraded_reported:
+                self._degraded_reported.add(int(i))
+                events.append(
+                    {
+                        "kind": "ftcc.degraded",
+                        "t_s": t,
+                        "message": f"{self.names[i]} degraded (gamma {gamma[i]:.2f}): team at"
+                        f" {speed:.0%} speed",
+                        "uav": self.names[i],
+                        "gamma": float(gamma[i]),
+                        "speed_factor": speed,
+                    }
+                )
+        self.speed_factor = speed
+        return events
+
+    def promote(self, intended: Formation) -> int:
+        """The active UAV whose intended slot is nearest the intended leader's (lowest index on
+        ties)."""
+        slots = np.asarray(intended.slots)
+        ref = slots[intended.leader]
+        candidates = [int(i) for i in np.flatnonzero(self.active)]
+        return min(candidates, key=lambda i: (float(np.linalg.norm(slots[i] - ref)), i))
+
+    # -- formation ------------------------------------------------------------------------------
+    def adapt(
+        self, t: float, intended: Formation, positions: np.ndarray, yaws: np.ndarray
+    ) -> tuple[Formation, list[dict]]:
+        """The formation the team flies for the ``intended`` one, with this team."""
+        if not self.lost:
+            out = Formation(
+                intended.graph, intended.slots, intended.version, None, self.speed_factor
+            )
+            self._remember(out)
+            return out, []
+        key = (intended.version, tuple(self.active), self.leader)
+        events = []
+        if key != self._key:
+            self._key = key
+            self._adapted = self._reform(intended, positions, yaws)
+            events.append(self._reform_event(t, self._adapted))
+        out = Formation(
+            self._adapted.graph,
+            self._adapted.slots,
+            self._adapted.version,
+            self._adapted.active,
+            self.speed_factor,
+        )
+        self._remember(out)
+        return out, events
+
+    def _remember(self, formation: Formation) -> None:
+        if formation.version != self._flown_version:
+            self._flown_graph, self._flown_version = formation.graph, formation.version
+
+    def _reform(self, intended: Formation, positions: np.ndarray, yaws: np.ndarray) -> Formation:
+        n = len(self.names)
+        old_leader = intended.leader
+        leader = self.leader
+        graph = reparent(intended.graph, self.lost, leader)
+        followers = [i for i in range(n) if self.active[i] and i != leader]
+        vacated = set(self.lost) | ({leader} if leader != old_leader else set())
+        groups = slot_groups(
+            np.asarray(intended.slots), old_leader, [i for i in range(n) if i != old_leader]
+        )
+        kept = []
+        for members in groups.values():
+            left = len(members) - sum(1 for m in members if m in vacated)
+            kept += members[:left]
+        slots_intended = np.asarray(intended.slots, dtype=float) - intended.slots[old_leader]
+        targets = slots_intended[kept]
+        rel = rotate((positions[followers] - positions[leader])[:, :2], -yaws[leader])
+        here = np.column_stack([rel, (positions[followers] - positions[leader])[:, 2]])
+        cost = np.linalg.norm(here[:, None, :] - targets[None, :, :], axis=2)
+        rows, cols = linear_sum_assignment(cost)
+        slots = np.zeros((n, 3))
+        for r, c in zip(rows, cols, strict=True):
+            slots[followers[r]] = targets[c]
+        self._assignment = {
+            self.names[followers[r]]: self.names[kept[c]] for r, c in zip(rows, cols, strict=True)
+        }
+        version = intended.version + VERSIONS_PER_TEAM * self.team_changes
+        return Formation(graph, slots, version, self.active.copy(), self.speed_factor)
+
+    def _reform_event(self, t: float, formation: Formation) -> dict:
+        before = self._flown_graph if self._flown_graph is not None else formation.graph
+        steps = transition_steps(transition(before, formation.graph), self.names)
+        moves = ", ".join(f"{uav} to {slot}'s slot" for uav, slot in self._assignment.items())
+        edges = "; ".join(f"{kind} {a}->{b}" for kind, a, b in steps) or "no edge changes"
+        count = int(np.count_nonzero(self.active))
+        return {
+            "kind": "ftcc.reform",
+            "t_s": t,
+            "message": f"{count}-UAV formation led by {self.names[self.leader]}: {moves};"
+            f" T = H - G: {edges}",
+            "leader": self.names[self.leader],
+            "uavs": count,
+            "version": formation.version,
+        }
