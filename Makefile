@@ -15,10 +15,10 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/swarm run fire
+	$(VENV)/bin/swarm run fire-fault
 
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n auto --dist loadscope
 
 bench: $(STAMP)
 	$(PY) scripts/bench.py

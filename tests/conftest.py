@@ -2,3 +2,23 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
+
+# The longest modules first: `make test` runs the suite on all cores (pytest-xdist, one module
+# per worker at a time), and a long module started last would leave the other cores idle.
+LONGEST_FIRST = (
+    "test_ros_fire",
+    "test_ros_formation",
+    "test_ftcc",
+    "test_fire_mission",
+    "test_ros_stack",
+    "test_formation",
+    "test_node_boundary",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    def rank(item):
+        name = Path(str(item.fspath)).stem
+        return LONGEST_FIRST.index(name) if name in LONGEST_FIRST else len(LONGEST_FIRST)
+
+    items.sort(key=rank)

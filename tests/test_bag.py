@@ -14,6 +14,7 @@ import textwrap
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from builtin_interfaces.msg import Duration as DurationMsg
@@ -683,3 +684,66 @@ def test_sigkilled_writer_recovers_flushed_messages(tmp_path: Path):
     assert [m.log_time_ns for m in msgs] == [10**18 + i * 1000 for i in range(len(msgs))]
     assert reader.message_counts() == {"/x": len(msgs)}
     assert reader.topics == {"/x": "std_msgs/msg/Float64"}
+
+
+def test_fast_cdr_codec_equals_rclpy_on_the_per_step_messages():
+    """The in-process bag writer and ``load_run`` handle odometry, setpoints, commands and the
+    clock as raw CDR (``swarm_interfaces.cdr``): the bytes deserialize with rclpy into exactly
+    the messages the conversions build, have the same length as rclpy's (padding bytes aside,
+    which rclpy leaves uninitialised), and read back to the same numbers."""
+    from geometry_msgs.msg import WrenchStamped
+    from nav_msgs.msg import Odometry as OdometryMsg
+    from rclpy.serialization import deserialize_message, serialize_message
+    from rosgraph_msgs.msg import Clock
+    from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+    from swarm_interfaces import cdr
+    from swarm_interfaces import conversions as cv
+    from swarm_interfaces.state import Odometry, Setpoint, yaw_to_quaternion
+
+    rng = np.random.default_rng(3)
+    for uav in ("uav0", "uav12", "a_long_vehicle_name"):
+        for _ in range(40):
+            stamp = int(rng.integers(0, 10**12))
+            odom = Odometry(stamp / 1e9, *(rng.normal(size=(1, n)) for n in (3, 4, 3, 3)))
+            msg = cv.odometry_to_msg(odom, 0, uav, stamp)
+            raw = cdr.odometry_bytes(
+                stamp,
+                "world",
+                f"{uav}/base_link",
+                odom.position[0],
+                odom.orientation[0],
+                odom.linear_velocity[0],
+                odom.angular_velocity[0],
+            )
+            assert deserialize_message(raw, OdometryMsg) == msg
+            assert len(raw) == len(serialize_message(msg))
+            got = cdr.odometry_pose(serialize_message(msg))
+            assert got == (stamp, tuple(odom.position[0]), tuple(odom.orientation[0]))
+            sp = Setpoint(
+                stamp / 1e9,
+                *(rng.normal(size=(1, 3)) for _ in range(3)),
+                rng.normal(size=1),
+                rng.normal(size=1),
+            )
+            msg = cv.setpoint_to_msg(sp, 0, uav, stamp)
+            raw = cdr.setpoint_bytes(
+                stamp,
+                "world",
+                uav,
+                sp.position[0],
+                yaw_to_quaternion(sp.yaw[0]),
+                sp.velocity[0],
+                float(sp.yaw_rate[0]),
+                sp.acceleration[0],
+            )
+            assert deserialize_message(raw, MultiDOFJointTrajectory) == msg
+            assert cdr.setpoint_position(serialize_message(msg)) == (stamp, tuple(sp.position[0]))
+            inputs = rng.normal(size=(1, 4))
+            msg = cv.wrench_to_msg(inputs, 0, uav, stamp)
+            raw = cdr.wrench_bytes(stamp, f"{uav}/base_link", inputs[0])
+            assert deserialize_message(raw, WrenchStamped) == msg
+            assert cdr.wrench(serialize_message(msg)) == (stamp, tuple(inputs[0]))
+            assert deserialize_message(cdr.clock_bytes(stamp), Clock) == cv.clock_msg(stamp)
+    empty = serialize_message(MultiDOFJointTrajectory())
+    assert cdr.setpoint_position(empty) == (0, None)

@@ -125,7 +125,7 @@ def _with_context(context):
 def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path):
     out = tmp_path / "ros"
     proc = subprocess.Popen(
-        [*SWARM, "run", "hover", "--duration", "20", "--out", str(out), "--no-progress"],
+        [*SWARM, "run", "hover", "--duration", "10", "--out", str(out), "--no-progress"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -154,7 +154,7 @@ def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path):
             60,
             "fuzzer matched",
         )
-        # Inject mid-run: once the mission clock has passed 1 s of its 20 s.
+        # Inject mid-run: once the mission clock has passed 1 s of its 10 s.
         sim_ns = [0]
         node.create_subscription(
             Clock, topics.CLOCK, lambda m: sim_ns.__setitem__(0, time_ns(m.clock)), step
@@ -162,7 +162,7 @@ def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path):
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         wait_for(lambda: executor.spin_once(timeout_sec=0.01) or sim_ns[0] > 1e9, 120, "t > 1 s")
-        assert sim_ns[0] < 15e9
+        assert sim_ns[0] < 8e9
         bad = _odom_msg(0)
         bad.pose.pose.position.z = math.nan
         odom_pub.publish(bad)
@@ -178,10 +178,66 @@ def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path):
         rclpy.try_shutdown(context=context)
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
-    swarm("sim", "hover", "--duration", "20", "--out", str(tmp_path / "sim"), "--no-figures")
+    swarm("sim", "hover", "--duration", "10", "--out", str(tmp_path / "sim"), "--no-figures")
     assert max_position_difference(out / "bag", tmp_path / "sim" / "bag") < 1e-9
     rejected = rejected_inputs(load_run(out / "bag"))
     assert rejected["uav0_controller"] >= 2  # NaN odometry, empty setpoint
     assert rejected["uav0_dynamics"] >= 1  # NaN command
     summary = json.loads((out / "summary.json").read_text())
     assert summary["metrics"]["rejected_inputs"] == rejected
+
+
+def test_fault_injection_at_run_time_applies_from_the_next_step(ros_context, monkeypatch):
+    """``/uavN/fault_injection`` replaces the mission's schedule from the next step; a bad
+    injection (wrong size, gamma outside [0, 1], NaN) is rejected and counted."""
+    from std_msgs.msg import Float64MultiArray
+
+    monkeypatch.setattr(rclpy.node.Node, "__init__", _with_context(ros_context))
+    node = DynamicsNode(
+        "uav0", DEFAULT_AIRFRAME, initial_state(np.array([[0, 0, 5.0]]))[0], 1000.0, PERIOD
+    )
+    node.odom_pub.publish = lambda msg: None
+    events = []
+    node.publish_event = lambda stamp, kind, message, **values: events.append((stamp, kind))
+    node.publish_odometry(0)
+    for data in ([0.5, 0.0, 0.0], [0.0, 1.5, 0.0, 0.0], [math.nan, 0.0, 0.0, 0.0]):
+        node.on_injection(Float64MultiArray(data=data))
+    assert node.counters["rejected"] == 3 and node.injected is None
+    node.on_injection(Float64MultiArray(data=[0.0, 0.0, 0.4, 0.0]))
+    hover = DEFAULT_AIRFRAME.hover_thrust_n
+    node.pending_cmd[0] = np.array([[hover, 0.0, 0.0, 0.0]])
+    node.on_clock(Clock(clock=time_msg(PERIOD)))
+    np.testing.assert_array_equal(node.model.rotor_effectiveness_loss[0], [0.0, 0.0, 0.4, 0.0])
+    # Rotor 3 lost 40 % of its quarter of the hover thrust: 0.1 of the weight is missing.
+    produced = node.model.applied_inputs[0, 0]
+    assert produced == pytest.approx(hover * (1 - 0.4 / 4), rel=1e-12)
+    assert events == [(0, "fault.injected")]
+    node.destroy_node()
+
+
+def test_swarm_fault_fails_a_rotor_of_a_running_mission(tmp_path):
+    """``swarm fault RUN UAV --rotor K --gamma G`` reaches the running dynamics node; the UAV
+    detects the fault itself and its estimate settles on the injected value."""
+    out = tmp_path / "ros"
+    proc = subprocess.Popen(
+        [*SWARM, "run", "hover", "--duration", "16", "--out", str(out), "--no-progress"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    wait_for(lambda: (out / "processes.json").exists(), 60, "processes.json")
+    bad = swarm("fault", str(out), "uav9", "--rotor", "2", "--gamma", "0.3", check=False)
+    assert bad.returncode == 2 and "unknown UAV 'uav9'" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
+    sent = swarm("fault", str(out), "uav0", "--rotor", "2", "--gamma", "0.3")
+    assert "sent" in sent.stdout
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    data = load_run(out / "bag")
+    injected = [e for e in data.events if e["kind"] == "fault.injected"]
+    detected = [e for e in data.events if e["kind"] == "fault.detected"]
+    assert [(e["values"]["rotor"], float(e["values"]["gamma"])) for e in injected] == [("2", 0.3)]
+    assert len(detected) == 1 and detected[0]["values"]["rotor"] == "2"
+    latency = (detected[0]["stamp_ns"] - injected[0]["stamp_ns"]) / 1e9
+    assert 0.0 < latency < 1.0
+    assert any(e["kind"] == "fault.degraded" for e in data.events)

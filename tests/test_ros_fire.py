@@ -1,5 +1,8 @@
 """The fire mission through the ROS 2 stack (one process per node, the ground station among
-them) equals the in-process run: same odometry to the bit, same messages on every topic."""
+them) equals the in-process run: same odometry, same messages on every topic. The run loses its
+leader early in the observation phase, so the on-board fault handling, the supervisor's leader
+promotion and a follower's FormationNode taking over the ground station's path are all
+exercised through ROS."""
 
 import json
 
@@ -8,32 +11,57 @@ import numpy as np
 from helpers import max_position_difference, swarm
 from swarm_analysis.bagdata import load_run
 
-DURATION_S = "38"  # search, detection (32.8 s), in-line reconfiguration, confirmation (34.4 s)
+# Search, detection (32.8 s), in-line reconfiguration, confirmation (34.4 s), the leader's rotor
+# failing at 42 s (the in-line formation has settled), uav1 taking over at 42.3 s and the
+# re-formation.
+DURATION_S = "50"
+MISSION = """extends: fire-leader-fault
+name: fire-leader-fault-early
+faults:
+  - {uav: uav0, rotor: 1, gamma: 1.0, start_s: 42.0}
+"""
 
 
 def test_lockstep_fire_reproduces_in_process_run(tmp_path):
+    mission = tmp_path / "fire-leader-fault-early.yaml"
+    mission.write_text(MISSION)
     common = ("--duration", DURATION_S, "--no-progress", "--no-figures")
-    swarm("run", "fire", "--out", str(tmp_path / "ros"), *common)
-    swarm("sim", "fire", "--out", str(tmp_path / "sim"), *common)
+    swarm("run", str(mission), "--out", str(tmp_path / "ros"), *common)
+    swarm("sim", str(mission), "--out", str(tmp_path / "sim"), *common)
     ros_bag, sim_bag = tmp_path / "ros" / "bag", tmp_path / "sim" / "bag"
     assert max_position_difference(ros_bag, sim_bag) < 1e-9
     ros, sim = load_run(ros_bag), load_run(sim_bag)
     # Every topic carries the same number of messages (diagnostics exist only in ROS runs).
     counts = {k: v for k, v in ros.counts.items() if k != "/diagnostics"}
     assert counts == {k: v for k, v in sim.counts.items() if k != "/diagnostics"}
-    assert counts["/swarm/formation"] == 381 and counts["/fire/front"] == 39
+    assert counts["/swarm/formation"] == 501 and counts["/fire/front"] == 51
+    assert counts["/uav1/fault"] == counts["/uav1/health"] == 501
 
-    def gcs_events(data):
-        return [
-            (e["stamp_ns"], e["kind"], e["values"])
+    def stack_events(data):
+        return sorted(
+            (e["stamp_ns"], e["kind"], e["source"], tuple(sorted(e["values"].items())))
             for e in data.events
-            if e["source"] == "ground_station"
-        ]
+            if not e["kind"].startswith("run.")
+        )
 
-    assert gcs_events(ros) == gcs_events(sim)
-    kinds = [k for _, k, _ in gcs_events(ros)]
-    for kind in ("phase.detection", "phase.confirmation", "fire.confirmed", "phase.observation"):
+    assert stack_events(ros) == stack_events(sim)
+    kinds = [k for _, k, _, _ in stack_events(ros)]
+    for kind in (
+        "phase.detection",
+        "phase.confirmation",
+        "fire.confirmed",
+        "phase.observation",
+        "fault.injected",
+        "fault.detected",
+        "ftcc.lost",
+        "ftcc.leader",
+        "ftcc.reform",
+    ):
         assert kind in kinds
+    # The plans after the take-over name uav1 the leader and uav0 out of the team.
+    late = [p for p in ros.plans if p.stamp_ns > 42_300_000_000]
+    assert late and all(p.leader == 1 and not p.active[0] for p in late)
+    np.testing.assert_array_equal(ros.faults["uav0"].gamma, sim.faults["uav0"].gamma)
     # The leader's paths and the fire fronts are the same messages.
     assert len(ros.leader_paths) == len(sim.leader_paths) >= 2
     for a, b in zip(ros.leader_paths, sim.leader_paths, strict=True):

@@ -177,6 +177,8 @@ class FormationNode(SwarmNode):
 
     def _publish(self, stamp_ns: int, samples: list[Odometry], plan: tuple | None) -> None:
         t = ns_to_s(stamp_ns)
+        # The leader's reference runs on mission time (realtime: since the run's start).
+        t_ref = t if self.lockstep else (stamp_ns - (self.start_wall_ns or stamp_ns)) / 1e9
         odom = stack_odometry(samples, t)
         if plan is not None:
             formation, path_stamp = plan
@@ -186,9 +188,9 @@ class FormationNode(SwarmNode):
                     self.leading = True
                     m = self.follower
                     take_over = (odom.position[m], odom.world_velocity()[m])
-                self.planned.apply(path_stamp, formation.speed_factor, t, take_over)
+                self.planned.apply(path_stamp, formation.speed_factor, t_ref, take_over)
             self.core.set_formation(formation, t, odom)
         sp = self.core.compute(t, odom)
         if self.leading:
-            sp = self.planned.setpoint(t)
+            sp = self.planned.setpoint(t_ref)
         self.pub.publish(setpoint_to_msg(sp, 0, self.uav, stamp_ns))

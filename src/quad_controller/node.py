@@ -43,6 +43,9 @@ class ControllerNode(SwarmNode):
         lockstep: bool = True,
         plan_period_steps: int | None = None,
     ):
+        """``controller``: the UAV's controller, or (the stack's default) a
+        :class:`~ftcc_supervisor.onboard.FaultTolerantController` wrapping it, whose faults this
+        node reports."""
         super().__init__(f"{uav}_controller", lockstep=lockstep)
         self.uav = uav
         self.period_ns = int(control_period_ns)
@@ -120,6 +123,8 @@ class ControllerNode(SwarmNode):
         self.cmd_pub.publish(wrench_to_msg(inputs, 0, self.uav, stamp))
         self.last_cmd_ns = stamp
         ftc = self.controller
+        if not hasattr(ftc, "take_events"):
+            return  # a bare controller: no fault handling on board
         for t, _i, kind, message, values in ftc.take_events():
             self.publish_event(int(round(t * 1e9)), kind, message, uav=self.uav, **values)
         if self.plan_period is None:

@@ -7,13 +7,14 @@ short by a crash (``RunData.warning`` then says so).
 from __future__ import annotations
 
 import re
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from swarm_interfaces import topics
-from swarm_interfaces.bag import BagReader
+from swarm_interfaces import cdr, topics
+from swarm_interfaces.bag import BagReader, message_class
 from swarm_interfaces.conversions import (
     MalformedMessageError,
     event_fields,
@@ -21,11 +22,19 @@ from swarm_interfaces.conversions import (
     msg_to_formation,
     msg_to_path,
     msg_to_polygon,
-    time_ns,
 )
 
 _UAV_TOPIC = re.compile(r"^/([a-z][a-z0-9_]*)/(odom|setpoint|cmd)$")
 _FAULT_TOPIC = re.compile(r"^/([a-z][a-z0-9_]*)/fault$")
+_DECODED = {
+    topics.FORMATION,
+    topics.LEADER_PATH,
+    topics.FIRE_FRONT,
+    topics.FIRE_DETECTIONS,
+    topics.EVENTS,
+    topics.DIAGNOSTICS,
+}
+_TRACK_KEYS = ("odom_ns", "pos", "quat", "sp_ns", "sp_pos", "cmd_ns", "cmd", "cmd_log")
 
 
 @dataclass
@@ -101,6 +110,10 @@ class RunData:
     warning: str | None = None
     non_finite_odometry: int = 0
     """Odometry samples on the wire with NaN/inf values (left out of ``uavs``)."""
+    unreadable_messages: int = 0
+    """Per-step messages whose bytes could not be read (left out)."""
+    cache: dict = field(default_factory=dict, repr=False, compare=False)
+    """Derived series computed once per run (see ``swarm_analysis.formation``)."""
 
     @property
     def uav_names(self) -> list[str]:
@@ -116,53 +129,54 @@ def _sorted(stamps: list[int], *arrays: list) -> tuple:
     return tuple(out)
 
 
+def _read_track_sample(rec: dict, kind: str, bm) -> None:
+    if kind == "odom":
+        stamp, p, q = cdr.odometry_pose(bm.data)
+        rec["odom_ns"].append(stamp)
+        rec["pos"].append(p)
+        rec["quat"].append(q)
+    elif kind == "setpoint":
+        stamp, p = cdr.setpoint_position(bm.data)
+        if p is not None:
+            rec["sp_ns"].append(stamp)
+            rec["sp_pos"].append(p)
+    elif kind == "cmd":
+        stamp, values = cdr.wrench(bm.data)
+        rec["cmd_ns"].append(stamp)
+        rec["cmd"].append(values)
+        rec["cmd_log"].append(bm.log_time_ns)
+
+
 def load_run(bag_dir: Path | str) -> RunData:
+    from rclpy.serialization import deserialize_message
+
     reader = BagReader(bag_dir)
     raw: dict[str, dict[str, list]] = {}
     events, diagnostics, plans, paths, fronts, detections = [], [], [], [], [], []
     fault_rows: dict[str, list] = {}
-    for bm, msg in reader.decoded():
+    unreadable = 0
+    for bm in reader.messages(log_time_order=False):  # everything is sorted by stamp below
+        m = _UAV_TOPIC.match(bm.topic)
+        if m:
+            uav, kind = m.groups()
+            rec = raw.setdefault(uav, {k: [] for k in _TRACK_KEYS})
+            # The per-step topics are read straight from their CDR bytes (cdr.py).
+            try:
+                _read_track_sample(rec, kind, bm)
+            except (struct.error, ValueError):
+                unreadable += 1
+            continue
         fm = _FAULT_TOPIC.match(bm.topic)
+        if not fm and bm.topic not in _DECODED:
+            continue  # /clock, markers, health: not needed here
+        msg = deserialize_message(bm.data, message_class(bm.msg_type))
         if fm:
             try:
                 fault_rows.setdefault(fm.group(1), []).append(msg_to_fault(msg))
             except MalformedMessageError:
                 pass
             continue
-        m = _UAV_TOPIC.match(bm.topic)
-        if m:
-            uav, kind = m.groups()
-            rec = raw.setdefault(
-                uav,
-                {
-                    k: []
-                    for k in (
-                        "odom_ns",
-                        "pos",
-                        "quat",
-                        "sp_ns",
-                        "sp_pos",
-                        "cmd_ns",
-                        "cmd",
-                        "cmd_log",
-                    )
-                },
-            )
-            if kind == "odom":
-                p, q = msg.pose.pose.position, msg.pose.pose.orientation
-                rec["odom_ns"].append(time_ns(msg.header.stamp))
-                rec["pos"].append((p.x, p.y, p.z))
-                rec["quat"].append((q.x, q.y, q.z, q.w))
-            elif kind == "setpoint" and msg.points and msg.points[0].transforms:
-                t = msg.points[0].transforms[0].translation
-                rec["sp_ns"].append(time_ns(msg.header.stamp))
-                rec["sp_pos"].append((t.x, t.y, t.z))
-            elif kind == "cmd":
-                w = msg.wrench
-                rec["cmd_ns"].append(time_ns(msg.header.stamp))
-                rec["cmd"].append((w.force.z, w.torque.x, w.torque.y, w.torque.z))
-                rec["cmd_log"].append(bm.log_time_ns)
-        elif bm.topic == topics.FORMATION:
+        if bm.topic == topics.FORMATION:
             try:
                 p = msg_to_formation(msg)
             except MalformedMessageError:
@@ -236,9 +250,10 @@ def load_run(bag_dir: Path | str) -> RunData:
         leader_paths=sorted(paths, key=lambda p: p.stamp_ns),
         fronts=sorted(fronts, key=lambda f: f[0]),
         detections=sorted(detections, key=lambda d: d["stamp_ns"]),
-        diagnostics=diagnostics,
+        diagnostics=sorted(diagnostics, key=lambda d: d["stamp_ns"]),
         metadata=reader.metadata,
         truncated=reader.truncated,
         warning=reader.warning,
         non_finite_odometry=dropped,
+        unreadable_messages=unreadable,
     )

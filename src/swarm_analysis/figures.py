@@ -3,7 +3,10 @@
 * :func:`paths_figure` — the source's Figure 8: every UAV's path in 2-D (top view) and 3-D, with
   the fire front at several times and where each mission phase began;
 * :func:`distance_angle_figure` — the source's Figure 9: each follower's distance ``d`` and
-  angle ``α`` to its parent (eq 14) against the desired values, phase changes marked.
+  angle ``α`` to its parent (eq 14) against the desired values, phase changes marked;
+* :func:`fault_figure` — runs with a fault: each faulty UAV's rotor estimates γ̂ (from its own
+  ``/uavN/fault`` reports) against the injected γ, detection and mode changes marked, and the
+  formation error of every follower with the team changes marked.
 
 Each function returns the figure (tests read the plotted data back) and writes it when given a
 path. :func:`write_figures` writes every figure that applies to the run into a folder.
@@ -140,6 +143,117 @@ def distance_angle_figure(data: RunData, path: Path | None = None):
     return fig
 
 
+def _marks(ax, marks: list[tuple[float, str]], color, merge_s: float = 2.0) -> None:
+    """Vertical lines at ``marks``; labels of marks closer than ``merge_s`` share one line."""
+    merged: list[list] = []
+    for when, label in sorted(marks):
+        if merged and when - merged[-1][0] < merge_s:
+            if label not in merged[-1][1]:
+                merged[-1][1].append(label)
+        else:
+            merged.append([when, [label]])
+    for when, labels in merged:
+        ax.axvline(when, color=color, lw=0.8, ls=":")
+        ax.annotate(
+            ", ".join(labels),
+            (when, 0.98),
+            xycoords=("data", "axes fraction"),
+            fontsize=8,
+            rotation=90,
+            va="top",
+            ha="right",
+        )
+
+
+def fault_figure(data: RunData, path: Path | None = None):
+    """γ̂ of every rotor of each UAV with a fault against the injected γ (dashed steps from the
+    ``fault.injected`` events); below, each follower's formation error with losses marked."""
+    from swarm_analysis.formation import formation_errors
+
+    plt = _pyplot()
+    faulty = sorted(
+        {e["values"].get("uav") for e in data.events if e["kind"] == "fault.injected"} - {None},
+        key=lambda n: (len(n), n),
+    )
+    fig, axes = plt.subplots(len(faulty) + 1, 1, figsize=(11, 3.2 * (len(faulty) + 1)))
+    axes = np.atleast_1d(axes)
+    first = min((int(t.odom_ns[0]) for t in data.uavs.values() if len(t.odom_ns)), default=0)
+    end = max((int(t.odom_ns[-1]) for t in data.uavs.values() if len(t.odom_ns)), default=0)
+    rotor_colors = plt.cm.tab10(np.arange(4))
+    for ax, uav in zip(axes, faulty, strict=False):
+        reports = data.faults.get(uav)
+        if reports is not None:
+            t = (reports.stamp_ns - first) / 1e9
+            for r in range(4):
+                ax.plot(
+                    t,
+                    reports.rotor_gamma[:, r],
+                    color=rotor_colors[r],
+                    lw=1.3,
+                    label=f"rotor {r + 1} γ̂",
+                )
+        for r in range(4):
+            steps = [
+                ((e["stamp_ns"] - first) / 1e9, float(e["values"]["gamma"]))
+                for e in data.events
+                if e["kind"] == "fault.injected"
+                and e["values"].get("uav") == uav
+                and int(e["values"].get("rotor", 0)) == r + 1
+            ]
+            if steps:
+                xs = [0.0] + [x for x, _ in steps] + [(end - first) / 1e9]
+                ys = [0.0] + [y for _, y in steps] + [steps[-1][1]]
+                ax.step(
+                    xs,
+                    ys,
+                    where="post",
+                    color=rotor_colors[r],
+                    ls="--",
+                    lw=1.0,
+                    label=f"rotor {r + 1} γ injected",
+                )
+        _marks(
+            ax,
+            [
+                ((e["stamp_ns"] - first) / 1e9, e["kind"][len("fault.") :])
+                for e in data.events
+                if e["kind"].startswith("fault.")
+                and e["kind"] != "fault.injected"
+                and e["values"].get("uav") == uav
+            ],
+            "0.4",
+        )
+        ax.set_ylim(-0.05, 1.05)
+        ax.set_ylabel(f"{uav}: fault factor γ [-]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="center left", fontsize=8, ncol=2)
+    ax = axes[-1]
+    stamps, errors = formation_errors(data)
+    for name, err in errors.items():
+        ax.plot((stamps - first) / 1e9, err, lw=1.2, label=name)
+    short = {"ftcc.lost": "lost", "ftcc.leader": "leads", "ftcc.degraded": "degraded"}
+    _marks(
+        ax,
+        [
+            ((e["stamp_ns"] - first) / 1e9, f"{e['values'].get('uav')} {short[e['kind']]}")
+            for e in data.events
+            if e["kind"] in short
+        ],
+        "tab:red",
+    )
+    ax.set_yscale("log")
+    ax.set_ylim(1e-4, None)
+    ax.set_ylabel("formation error |d^d - d| [m]")
+    ax.set_xlabel("time [s]")
+    ax.grid(True, alpha=0.3, which="both")
+    ax.legend(loc="lower right", fontsize=8)
+    axes[0].set_title("Faults: each UAV's own estimates vs what was injected; the team's response")
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
+    return fig
+
+
 def write_figures(data: RunData, folder: Path) -> list[Path]:
     """Every figure that applies to the run, as PNG files in ``folder``; returns their paths."""
     plt = _pyplot()
@@ -152,4 +266,8 @@ def write_figures(data: RunData, folder: Path) -> list[Path]:
         fig = distance_angle_figure(data, folder / "formation_distance_angle.png")
         plt.close(fig)
         written.append(folder / "formation_distance_angle.png")
+    if any(e["kind"] == "fault.injected" for e in data.events):
+        fig = fault_figure(data, folder / "faults.png")
+        plt.close(fig)
+        written.append(folder / "faults.png")
     return written

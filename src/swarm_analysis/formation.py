@@ -22,6 +22,15 @@ def _yaw(q: np.ndarray) -> np.ndarray:
 
 
 def aligned_positions(data: RunData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(stamps (K,), positions (K, N, 3), yaws (K, N))`` at common stamps (computed once per
+    run; see :func:`_aligned_positions`)."""
+    if "aligned" not in data.cache:
+        data.cache["aligned"] = _aligned_positions(data)
+    stamps, pos, yaw = data.cache["aligned"]
+    return stamps.copy(), pos.copy(), yaw.copy()
+
+
+def _aligned_positions(data: RunData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(stamps (K,), positions (K, N, 3), yaws (K, N))`` at common stamps.
 
     Lockstep bags: the stamps every UAV has (samples exact). Realtime bags, where each
@@ -63,7 +72,15 @@ def plan_index(plans: list[Plan], stamps: np.ndarray) -> np.ndarray:
 
 
 def formation_errors(data: RunData) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """``(stamps, {follower: error [m] per stamp})`` (NaN where the UAV leads)."""
+    """``(stamps, {follower: error [m] per stamp})`` (NaN where the UAV leads or has left the
+    team); computed once per run."""
+    if "formation_errors" not in data.cache:
+        data.cache["formation_errors"] = _formation_errors(data)
+    stamps, errors = data.cache["formation_errors"]
+    return stamps.copy(), {n: e.copy() for n, e in errors.items()}
+
+
+def _formation_errors(data: RunData) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     if not data.plans:
         return np.array([], dtype=np.int64), {}
     stamps, pos, yaw = aligned_positions(data)

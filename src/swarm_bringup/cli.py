@@ -3,6 +3,7 @@
     swarm run MISSION [--out DIR] [--realtime] [--duration S] [--single-process]
     swarm sim MISSION [--out DIR] [--duration S]
     swarm plot BAG [--out DIR]
+    swarm fault RUN_DIR UAV --rotor K --gamma G
     swarm missions
     swarm validate MISSION
 
@@ -169,6 +170,57 @@ def cmd_plot(args) -> int:
     return EXIT_OK
 
 
+def cmd_fault(args) -> int:
+    """Inject a rotor fault into a running mission (``/uavN/fault_injection``)."""
+    run = Path(args.run_dir)
+    info_file, mission_file = run / "processes.json", run / "mission.yaml"
+    if not info_file.is_file() or not mission_file.is_file():
+        raise MissionError(f"{run}: not a running mission's folder (no processes.json)")
+    mission = load_mission(str(mission_file))
+    if args.uav not in mission.uav_names:
+        raise MissionError(f"uav: unknown UAV {args.uav!r} (the mission has {mission.uav_names})")
+    if args.rotor not in (1, 2, 3, 4):
+        raise MissionError(f"--rotor: must be 1, 2, 3 or 4 (got {args.rotor})")
+    if not 0.0 <= args.gamma <= 1.0:
+        raise MissionError(f"--gamma: must be in [0, 1] (got {args.gamma!r})")
+    domain = int(json.loads(info_file.read_text())["domain_id"])
+    import os
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import Float64MultiArray
+
+    from swarm_interfaces import topics
+    from swarm_interfaces.ros import qos
+
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    try:
+        node = rclpy.create_node("swarm_fault_injector", context=context)
+        topic = topics.fault_injection(args.uav)
+        pub = node.create_publisher(Float64MultiArray, topic, qos(topics.STEP_QOS))
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        deadline = time.monotonic() + args.timeout
+        while pub.get_subscription_count() < 1:  # discovery, with a deadline
+            if time.monotonic() > deadline:
+                print(f"error: nobody listens on {topic} (domain {domain})", file=sys.stderr)
+                return EXIT_FAILED
+            executor.spin_once(timeout_sec=0.05)
+        gamma = [0.0] * 4
+        gamma[args.rotor - 1] = args.gamma
+        pub.publish(Float64MultiArray(data=gamma))
+        if not pub.wait_for_all_acked(rclpy.duration.Duration(seconds=args.timeout)):
+            print(f"error: {topic}: the injection was not acknowledged", file=sys.stderr)
+            return EXIT_FAILED
+        print(f"{topic}: rotor gammas {gamma} sent")
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    return EXIT_OK
+
+
 def cmd_missions(args) -> int:
     for name, path in sorted(builtin_missions().items()):
         try:
@@ -234,6 +286,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("bag", metavar="BAG", help="a bag folder (runs/<run>/bag)")
     p.add_argument("--out", metavar="DIR", help="output folder (default: next to the bag)")
     p.set_defaults(func=cmd_plot)
+
+    p = sub.add_parser(
+        "fault",
+        help="fail a rotor of a UAV in a running mission (replaces its four rotor gammas)",
+    )
+    p.add_argument("run_dir", metavar="RUN_DIR", help="the running mission's output folder")
+    p.add_argument("uav", metavar="UAV", help="the UAV's name, e.g. uav1")
+    p.add_argument("--rotor", type=int, required=True, help="rotor 1..4")
+    p.add_argument("--gamma", type=float, required=True, help="thrust lost, 0 (none) .. 1 (all)")
+    p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the UAV")
+    p.set_defaults(func=cmd_fault)
 
     p = sub.add_parser("missions", help="list the built-in missions")
     p.set_defaults(func=cmd_missions)

@@ -1022,12 +1022,15 @@ class _McapFile:
             out[channel.topic] = out.get(channel.topic, 0) + int(self._counts.get(cid, 0))
         return out
 
-    def messages(self, topics: set[str] | None) -> Iterator[BagMessage]:
+    def messages(
+        self, topics: set[str] | None, log_time_order: bool = True
+    ) -> Iterator[BagMessage]:
         if self.indexed:
             with open(self.path, "rb") as f:
                 reader = SeekingReader(f)
                 for schema, channel, message in reader.iter_messages(
-                    topics=None if topics is None else sorted(topics), log_time_order=True
+                    topics=None if topics is None else sorted(topics),
+                    log_time_order=log_time_order,
                 ):
                     yield BagMessage(
                         topic=channel.topic,
@@ -1063,7 +1066,8 @@ class _McapFile:
                 )
         if topics is None:
             self.streamed_messages = len(found)
-        found.sort(key=lambda m: m.log_time_ns)
+        if log_time_order:
+            found.sort(key=lambda m: m.log_time_ns)
         yield from found
 
 
@@ -1191,13 +1195,18 @@ class BagReader:
                 out[name] = out.get(name, 0) + count
         return out
 
-    def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
+    def messages(
+        self, topics: Iterable[str] | None = None, log_time_order: bool = True
+    ) -> Iterator[BagMessage]:
         """Iterate over serialized messages in log-time order.
 
         Parameters
         ----------
         topics : iterable of str, optional
             Only these topics (default: all).
+        log_time_order : bool
+            False: in file order instead (much faster on large bags; for readers that sort
+            by stamp themselves).
 
         Yields
         ------
@@ -1206,9 +1215,10 @@ class BagReader:
             before the torn tail) is yielded; no exception is raised for the tail.
         """
         wanted = None if topics is None else {topics} if isinstance(topics, str) else set(topics)
-        iterators = [m.messages(wanted) for m in self._mcaps]
-        if len(iterators) == 1:
-            yield from iterators[0]
+        iterators = [m.messages(wanted, log_time_order) for m in self._mcaps]
+        if len(iterators) == 1 or not log_time_order:
+            for iterator in iterators:
+                yield from iterator
         else:
             yield from heapq.merge(*iterators, key=lambda msg: msg.log_time_ns)
 

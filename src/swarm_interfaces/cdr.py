@@ -1,0 +1,147 @@
+"""Fast reading of the three per-step message types straight from their CDR bytes.
+
+A bag of a 200 s, 3-UAV mission holds 200,000 odometry, setpoint and command messages;
+deserializing each into its rclpy message class costs ~250 µs, reading the few fields the
+analysis needs with ``struct`` ~5 µs. The layout is plain CDR (little endian, XCDR1): primitives
+aligned to their size relative to the start of the payload (after the 4-byte encapsulation
+header), strings and sequences as a uint32 length then the elements. Checked against rclpy's
+deserialization in ``tests/test_bag.py``.
+"""
+
+from __future__ import annotations
+
+import struct
+
+_U32 = struct.Struct("<I")
+_TIME = struct.Struct("<iI")
+_F64X3 = struct.Struct("<3d")
+_F64X7 = struct.Struct("<7d")
+_HEAD = 4  # encapsulation header
+
+
+def _align(offset: int, size: int) -> int:
+    rel = offset - _HEAD
+    return offset + (-rel % size)
+
+
+def _skip_string(data: bytes, offset: int) -> int:
+    offset = _align(offset, 4)
+    (length,) = _U32.unpack_from(data, offset)
+    return offset + 4 + length
+
+
+def _header(data: bytes) -> tuple[int, int]:
+    """``(stamp_ns, offset after the header)``."""
+    if len(data) < 12 or data[1] != 1:  # CDR little endian
+        raise ValueError("not little-endian CDR")
+    sec, nanosec = _TIME.unpack_from(data, _HEAD)
+    return sec * 1_000_000_000 + nanosec, _skip_string(data, _HEAD + 8)
+
+
+def odometry_pose(data: bytes) -> tuple[int, tuple, tuple]:
+    """``nav_msgs/Odometry`` -> ``(stamp_ns, position (3), orientation (x, y, z, w))``."""
+    stamp, offset = _header(data)
+    offset = _align(_skip_string(data, offset), 8)  # child_frame_id, then the pose
+    values = _F64X7.unpack_from(data, offset)
+    return stamp, values[:3], values[3:]
+
+
+def wrench(data: bytes) -> tuple[int, tuple]:
+    """``geometry_msgs/WrenchStamped`` -> ``(stamp_ns, (U1, U2, U3, U4))``: force.z, torque."""
+    stamp, offset = _header(data)
+    offset = _align(offset, 8)
+    fx, fy, fz, tx, ty, tz = struct.unpack_from("<6d", data, offset)
+    return stamp, (fz, tx, ty, tz)
+
+
+def setpoint_position(data: bytes) -> tuple[int, tuple | None]:
+    """``trajectory_msgs/MultiDOFJointTrajectory`` -> ``(stamp_ns, translation of the first
+    transform of the first point)`` (None when there is none)."""
+    stamp, offset = _header(data)
+    offset = _align(offset, 4)
+    (names,) = _U32.unpack_from(data, offset)
+    offset += 4
+    for _ in range(names):
+        offset = _skip_string(data, offset)
+    offset = _align(offset, 4)
+    (points,) = _U32.unpack_from(data, offset)
+    if points == 0:
+        return stamp, None
+    offset = _align(offset + 4, 4)
+    (transforms,) = _U32.unpack_from(data, offset)
+    if transforms == 0:
+        return stamp, None
+    return stamp, _F64X3.unpack_from(data, _align(offset + 4, 8))
+
+
+# -- writing --------------------------------------------------------------------------------
+_ENCAPSULATION = b"\x00\x01\x00\x00"
+_ZERO36 = bytes(8 * 36)
+_D6 = struct.Struct("<6d")
+_D7 = struct.Struct("<7d")
+
+
+def _pad(buf: bytearray, size: int) -> None:
+    buf += b"\x00" * (-(len(buf) - _HEAD) % size)
+
+
+def _string(buf: bytearray, text: str) -> None:
+    raw = text.encode() + b"\x00"
+    _pad(buf, 4)
+    buf += _U32.pack(len(raw))
+    buf += raw
+
+
+def _start(stamp_ns: int, frame_id: str) -> bytearray:
+    buf = bytearray(_ENCAPSULATION)
+    buf += _TIME.pack(stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
+    _string(buf, frame_id)
+    return buf
+
+
+def clock_bytes(stamp_ns: int) -> bytes:
+    """``rosgraph_msgs/Clock``."""
+    return _ENCAPSULATION + _TIME.pack(stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
+
+
+def odometry_bytes(stamp_ns, frame_id, child_frame_id, position, orientation, linear, angular):
+    """``nav_msgs/Odometry`` with zero covariances (what ``odometry_to_msg`` builds)."""
+    buf = _start(stamp_ns, frame_id)
+    _string(buf, child_frame_id)
+    _pad(buf, 8)
+    buf += _D7.pack(*position, *orientation)
+    buf += _ZERO36
+    buf += _D6.pack(*linear, *angular)
+    buf += _ZERO36
+    return bytes(buf)
+
+
+def setpoint_bytes(stamp_ns, frame_id, joint, position, rotation, velocity, yaw_rate, accel):
+    """One-point ``trajectory_msgs/MultiDOFJointTrajectory`` (what ``setpoint_to_msg``
+    builds)."""
+    buf = _start(stamp_ns, frame_id)
+    _pad(buf, 4)
+    buf += _U32.pack(1)
+    _string(buf, joint)
+    _pad(buf, 4)
+    buf += _U32.pack(1)  # points
+    for count, values in (
+        (1, (*position, *rotation)),
+        (1, (*velocity, 0.0, 0.0, yaw_rate)),
+        (1, (*accel, 0.0, 0.0, 0.0)),
+    ):
+        _pad(buf, 4)
+        buf += _U32.pack(count)
+        _pad(buf, 8)
+        buf += struct.pack(f"<{len(values)}d", *values)
+    _pad(buf, 4)
+    buf += _TIME.pack(0, 0)  # time_from_start
+    return bytes(buf)
+
+
+def wrench_bytes(stamp_ns, frame_id, inputs) -> bytes:
+    """``geometry_msgs/WrenchStamped``: force.z = U1, torque = (U2, U3, U4)."""
+    buf = _start(stamp_ns, frame_id)
+    _pad(buf, 8)
+    buf += _D6.pack(0.0, 0.0, inputs[0], inputs[1], inputs[2], inputs[3])
+    return bytes(buf)
