@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench lint venv clean
+.PHONY: demo test bench fault-sweep lint venv clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -22,6 +22,10 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) scripts/bench.py
+
+fault-sweep: $(STAMP)
+	$(PY) scripts/fault_sweep.py --mission diamond --onsets 20 30 --after 20
+	$(PY) scripts/fault_sweep.py --mission fire --onsets 50 100 --after 25
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests scripts

@@ -45,10 +45,13 @@ def diamond() -> Formation:
 
 def test_landing_threshold_is_where_a_rotor_cannot_carry_its_share():
     gamma = landing_fault_factor(DEFAULT_AIRFRAME)
-    # (1 - γ) F_max = m g / 4 exactly at the threshold: 1 - 1.4 * 9.81 / 28.
-    assert gamma == pytest.approx(1 - 1.4 * 9.81 / (4 * 7.0), abs=1e-12)
+    # (1 - γ) F_max = 1.15 m g / 4 exactly at the threshold: 1 - 1.15 * 1.4 * 9.81 / 28.
+    assert gamma == pytest.approx(1 - 1.15 * 1.4 * 9.81 / (4 * 7.0), abs=1e-12)
     remaining = (1 - gamma) * DEFAULT_AIRFRAME.rotor_thrust_max_n
-    assert remaining == pytest.approx(DEFAULT_AIRFRAME.hover_thrust_n / 4, rel=1e-12)
+    assert remaining == pytest.approx(1.15 * DEFAULT_AIRFRAME.hover_thrust_n / 4, rel=1e-12)
+    assert landing_fault_factor(DEFAULT_AIRFRAME, margin=0.0) == pytest.approx(
+        1 - 1.4 * 9.81 / 28.0, abs=1e-12
+    )
 
 
 def test_fault_schedule_step_ramp_and_compounding():
@@ -160,7 +163,16 @@ def test_leader_promotion_is_the_follower_nearest_the_leaders_slot():
     positions = np.array([[0.0, 0, 6], [-1.0, 0, 6], [-4.0, 0, 6]])
     out, _ = sup.adapt(70.0, f, positions, np.zeros(3))
     assert out.leader == 1 and out.graph[1, 2] == 1
-    np.testing.assert_allclose(out.slots[2] - out.slots[1], [-1.0, 0.0, 0.0])
+    # The shape is centred on the new leader: uav2 keeps its place 3 m behind uav1.
+    np.testing.assert_allclose(out.slots[2] - out.slots[1], [-3.0, 0.0, 0.0])
+    # The diamond losing its leader: uav1 leads, nobody moves relative to it.
+    d = diamond()
+    sup = FtccSupervisor(NAMES, [DEFAULT_AIRFRAME] * 4)
+    sup.update_team(30.0, np.array([1.0, 0.0, 0.0, 0.0]), d)
+    out, _ = sup.adapt(30.0, d, np.vstack([[0.0, 0, 2], d.slots[1:] + [0.0, 0, 2]]), np.zeros(4))
+    assert out.leader == 1
+    for m in (2, 3):
+        np.testing.assert_allclose(out.slots[m] - out.slots[1], d.slots[m] - d.slots[1])
     # Ties go to the lowest index: both wings of a symmetric wedge are as near; uav1 leads.
     sym = formation_from_specs(
         3,
@@ -173,7 +185,7 @@ def test_leader_promotion_is_the_follower_nearest_the_leaders_slot():
 
 
 @pytest.mark.parametrize(
-    ("gamma", "speed"), [(0.0, 1.0), (0.05, 0.9), (0.24, 0.7), (0.3, 0.7), (0.45, 0.5)]
+    ("gamma", "speed"), [(0.0, 1.0), (0.05, 0.9), (0.24, 0.7), (0.3, 0.7), (0.42, 0.5)]
 )
 def test_degraded_uav_slows_the_team(gamma, speed):
     sup = FtccSupervisor(NAMES[:3], [DEFAULT_AIRFRAME] * 3)

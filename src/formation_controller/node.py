@@ -32,7 +32,6 @@ from swarm_interfaces.conversions import (
     MalformedMessageError,
     msg_to_formation,
     msg_to_odometry,
-    msg_to_path,
     ns_to_s,
     setpoint_to_msg,
     time_ns,
@@ -144,13 +143,10 @@ class FormationNode(SwarmNode):
             self.latest_plan = plan
 
     def on_path(self, msg: Path) -> None:
-        offset = 0 if self.lockstep else (self.start_wall_ns or 0)
-        try:
-            stamp, times, points = msg_to_path(msg, offset)
-        except MalformedMessageError as exc:
-            self.reject(topics.LEADER_PATH, str(exc))
+        path = self.read_leader_path(msg)
+        if path is None:
             return
-        self.planned.add_path(stamp, times, points)
+        self.planned.add_path(*path)
         if self.lockstep:
             self._advance()
 

@@ -7,11 +7,11 @@ and diagnosis (:class:`~ftcc_supervisor.fdd.RotorFaultEstimator`) and a small mo
 * ``degraded`` — a rotor is flagged with γ̂ below :func:`landing_fault_factor`: the allocation
   knows the rotor's remaining effectiveness ``e = 1 - γ̂`` and asks it for ``F_i / e``
   (clipped to F_max), so the rotors produce what the cascade wants; the UAV stays in formation.
-* ``landing`` — γ̂ of a rotor reaches :func:`landing_fault_factor` (the rotor can no longer
-  carry its quarter of the weight, ``1 - γ < m g / (4 F_max)``): the UAV cannot finish the
-  mission. It ignores its setpoint and descends vertically from where it is at
-  ``descent_speed_m_s`` to the ground (the team flies at altitude, so straight down is away
-  from it), then stops its motors (``landed``).
+* ``landing`` — γ̂ of a rotor reaches :func:`landing_fault_factor`: the rotor can no longer
+  carry its quarter of the weight with a control margin, ``(1 - γ) F_max < (1 + margin) m g /
+  4``, and the UAV cannot finish the mission. It ignores its setpoint and descends vertically
+  from where it is at ``descent_speed_m_s`` to the ground (the team flies at altitude, so
+  straight down is away from it), then stops its motors (``landed``).
 * ``terminated`` — the attitude is lost (roll or pitch beyond ``attitude_lost_rad`` after a
   fault): flight termination, motors off, as PX4 and ArduPilot do. With a rotor dead this is
   what happens: in eq (1) the partner rotor's torque can be removed but not reversed, so the
@@ -44,10 +44,17 @@ MODES = (NOMINAL, DEGRADED, LANDING, LANDED, TERMINATED)
 MOTORS_OFF = (LANDED, TERMINATED)
 
 
-def landing_fault_factor(airframe: Airframe) -> float:
-    """γ from which a rotor can no longer carry its quarter of the weight: ``1 - m g /
-    (4 F_max)`` [-] (0.51 for the default airframe). At or above it the UAV lands."""
-    return 1.0 - airframe.mass_kg * airframe.gravity_m_s2 / (4.0 * airframe.rotor_thrust_max_n)
+CONTROL_MARGIN = 0.15
+"""Thrust a rotor must have above its share of the hover thrust to keep controlling the
+attitude [-] (at γ = 0.5 the default rotor has 2 % left and its UAV wobbles by 0.3 m)."""
+
+
+def landing_fault_factor(airframe: Airframe, margin: float = CONTROL_MARGIN) -> float:
+    """γ from which a rotor can no longer carry its quarter of the weight with ``margin`` to
+    spare: ``1 - (1 + margin) m g / (4 F_max)`` [-] (0.436 for the default airframe). At or
+    above it the UAV lands."""
+    share = airframe.mass_kg * airframe.gravity_m_s2 / 4.0
+    return 1.0 - (1.0 + margin) * share / airframe.rotor_thrust_max_n
 
 
 @dataclass(frozen=True)

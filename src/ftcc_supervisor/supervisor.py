@@ -18,13 +18,15 @@ Once per planner tick it reads every UAV's fault factor γ_j (eq 21, as the UAV 
   - **graph H**: the lost UAV's edges are removed and its followers re-parented to its own
     parent (an l-l follower that loses a parent flies l-ψ on the other);
   - **leader lost**: the active follower whose intended slot is nearest the leader's (ties:
-    the lowest index) is promoted, takes the leader's slot and the mission's reference path
-    from where it is; the old leader's other followers are re-parented to it;
-  - **shape r**: the mission's own shape with the vacancies closed, keeping its spacing and
-    pattern: the intended slots are grouped by side of the leader (left, in line, right) and
-    ordered by distance; each group keeps as many of its nearest slots as it has UAVs left (an
-    in-line file closes up and stays in line at its spacing; a wedge keeps its angle and
-    spacing and loses its outermost slot on the side that lost a UAV);
+    the lowest index) is promoted and takes the mission's reference path over from where it
+    is; the old leader's other followers are re-parented to it; the shape is centred on it
+    (every other UAV keeps its place relative to it, the old leader's place stays empty, so
+    nobody has to cross the formation);
+  - **shape r**: the mission's own shape with the vacancies of lost followers closed, keeping
+    its spacing and pattern: the slots are grouped by side of the leader (left, in line,
+    right) and ordered by distance; each group keeps as many of its nearest slots as it has
+    UAVs left (an in-line file closes up and stays in line at its spacing; a wedge keeps its
+    angle and spacing and loses its outermost slot on the side that lost a UAV);
   - **assignment**: the kept slots go to the remaining followers by the Hungarian algorithm
     (``scipy.optimize.linear_sum_assignment``) with cost = distance from where each follower is
     now (in the new leader's frame) to the slot (the source's reference [18]).
@@ -221,15 +223,15 @@ class FtccSupervisor:
         leader = self.leader
         graph = reparent(intended.graph, self.lost, leader)
         followers = [i for i in range(n) if self.active[i] and i != leader]
-        vacated = set(self.lost) | ({leader} if leader != old_leader else set())
-        groups = slot_groups(
-            np.asarray(intended.slots), old_leader, [i for i in range(n) if i != old_leader]
-        )
+        # The shape is centred on the (new) leader; its followers' slots are grouped around it.
+        # A lost leader's place is simply left empty: nobody has to move for it.
+        slots_intended = np.asarray(intended.slots, dtype=float) - intended.slots[leader]
+        members = [i for i in range(n) if i not in (leader, old_leader)]
+        groups = slot_groups(slots_intended, leader, members)
         kept = []
-        for members in groups.values():
-            left = len(members) - sum(1 for m in members if m in vacated)
-            kept += members[:left]
-        slots_intended = np.asarray(intended.slots, dtype=float) - intended.slots[old_leader]
+        for group in groups.values():
+            left = len(group) - sum(1 for m in group if m in self.lost)
+            kept += group[:left]
         targets = slots_intended[kept]
         rel = rotate((positions[followers] - positions[leader])[:, :2], -yaws[leader])
         here = np.column_stack([rel, (positions[followers] - positions[leader])[:, 2]])

@@ -25,7 +25,6 @@ from swarm_interfaces import topics
 from swarm_interfaces.conversions import (
     MalformedMessageError,
     msg_to_formation,
-    msg_to_path,
     ns_to_s,
     setpoint_to_msg,
     time_ns,
@@ -80,13 +79,10 @@ class ReferenceNode(SwarmNode):
         self._advance() if self.lockstep else self._apply_latest()
 
     def on_path(self, msg: Path) -> None:
-        offset = 0 if self.lockstep else (self.start_wall_ns or 0)
-        try:
-            stamp, times, points = msg_to_path(msg, offset)
-        except MalformedMessageError as exc:
-            self.reject(topics.LEADER_PATH, str(exc))
+        path = self.read_leader_path(msg)
+        if path is None:
             return
-        self.planned.add_path(stamp, times, points)
+        self.planned.add_path(*path)
         self._advance() if self.lockstep else self._apply_latest()
 
     # -- lockstep -------------------------------------------------------------------------------

@@ -110,6 +110,18 @@ class SwarmNode(Node):
         self.counters["rejected"] += 1
         self.get_logger().warning(f"rejected input on {topic}: {reason}", throttle_duration_sec=1.0)
 
+    def read_leader_path(self, msg) -> tuple | None:
+        """``(stamp_ns, times [s], points)`` of a ``/swarm/leader_path`` message, its times on
+        mission time (realtime: since the run's start); None (rejected, counted) if malformed."""
+        from swarm_interfaces.conversions import MalformedMessageError, msg_to_path
+
+        offset = 0 if self.lockstep else (self.start_wall_ns or 0)
+        try:
+            return msg_to_path(msg, offset)
+        except MalformedMessageError as exc:
+            self.reject(topics.LEADER_PATH, str(exc))
+            return None
+
     def publish_diagnostics(self, stamp_ns: int, final: bool = False) -> None:
         counters = dict(self.counters)
         counters.setdefault("rejected", 0)
