@@ -5,6 +5,7 @@ starts its own processes and stops every one of them; waits are on conditions wi
 """
 
 import json
+import re
 import signal
 import subprocess
 import time
@@ -133,8 +134,14 @@ def test_sigint_stops_every_process_and_finalises_the_bag(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
     )
-    # Progress lines on a non-terminal stderr arrive every 10 % of simulated time.
-    wait_for(lambda: "7.00/70.00 s sim" in proc.stderr.readline(), 240, "10 % progress")
+    # Progress lines on a non-terminal stderr arrive every 10 % of simulated time (the first
+    # sample the orchestrator sees past 7 s: 7.00, or later under load).
+
+    def past_10_percent() -> bool:
+        found = re.search(r"(\d+\.\d+)/70\.00 s sim", proc.stderr.readline())
+        return found is not None and float(found.group(1)) >= 7.0
+
+    wait_for(past_10_percent, 240, "10 % progress")
     pids = json.loads((out / "processes.json").read_text())["processes"]
     assert len(pids) == 5
     proc.send_signal(signal.SIGINT)
