@@ -208,15 +208,15 @@ class Simulation:
         self.formation_log: list[tuple[int, Formation]] = []
         self.plan_log: list[tuple[int, Plan]] = []
 
-    def _lead(self, step: int, stamp: float, odometry: Odometry, plan: Plan | None) -> None:
+    def _lead(self, stamp: float, odometry: Odometry, plan: Plan | None) -> None:
         """Apply the plan in force to the leaders' references: a new path, the team's speed, a
         promoted leader taking over."""
-        if plan is None or plan.formation is None:
-            if plan is not None and plan.path is not None:
-                self._new_path(plan, stamp)
+        if plan is None:
             return
         if plan.path is not None:
             self._new_path(plan, stamp)
+        if plan.formation is None:
+            return
         leader = plan.formation.leader
         if leader != self.leader:
             ref = copy.deepcopy(self.references[self.leader])
@@ -238,7 +238,7 @@ class Simulation:
         layer; a UAV that led before keeps sampling its own reference (its node does)."""
         n = odometry.count
         plan = self.plan_in_force(step)
-        self._lead(step, stamp, odometry, plan)
+        self._lead(stamp, odometry, plan)
         sp = Setpoint.hold(stamp, np.zeros((n, 3)))
         if self.formation is not None:
             if step == 0:
