@@ -128,9 +128,10 @@ def main() -> None:
         f"Rotor 1 of one UAV loses γ of its thrust (a step) at {onsets}, and the mission flies"
         f" on for {args.after:g} s; in-process, every row read back from its bag ({len(rows)}"
         f" runs in {wall:.0f} s on {args.jobs} processes). γ >= 0.44 (the rotor can no longer"
-        f" carry its quarter of the weight with a 15 % margin) costs the team the UAV; below, the UAV compensates"
-        f" and the team slows down. 'peak' and 'final' error are the largest formation error"
-        f" among the followers still in the team from the onset on, and at the end."
+        f" carry its quarter of the weight with a 15 % margin) costs the team the UAV; below,"
+        f" the UAV compensates and the team slows down. 'peak' and 'final' error are the"
+        f" largest formation error among the followers still in the team from the onset on,"
+        f" and at the end."
         f" {len(ok)} of {len(rows)} runs keep every UAV at least 0.5 m apart, re-form within"
         f" 15 s and keep a degraded UAV within 0.2 m.\n\n" + table(rows) + f"{end}\n"
     )

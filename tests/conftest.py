@@ -13,6 +13,9 @@ LONGEST_FIRST = (
     "test_ros_stack",
     "test_formation",
     "test_node_boundary",
+    "test_figures",
+    "test_inspect",
+    "test_view",
 )
 
 

@@ -188,7 +188,13 @@ def test_swarm_plot_writes_the_figures_of_a_bag(fire_run, tmp_path):
     _, data = fire_run
     proc = swarm("plot", str(data.bag_dir), "--out", str(tmp_path / "figs"), timeout=120)
     written = sorted(p.name for p in (tmp_path / "figs").glob("*.png"))
-    assert written == ["formation_distance_angle.png", "paths.png"]
+    assert written == [
+        "commands.png",
+        "formation_distance_angle.png",
+        "formation_errors.png",
+        "paths.png",
+        "tracking.png",
+    ]
     assert "paths.png" in proc.stdout
     for name in written:
         image = matplotlib.image.imread(tmp_path / "figs" / name)

@@ -56,9 +56,14 @@ def test_lockstep_ros_run_reproduces_in_process_run(ellipse_runs):
     summary = json.loads((ros / "summary.json").read_text())
     assert summary["metrics"]["uavs"]["uav0"]["tracking_rms_m"] < 0.05
     assert summary["failure"] is None and all(c == 0 for c in summary["exit_codes"].values())
-    # `swarm run` writes the figures of its run, and says so in the summary.
-    assert sorted(Path(f).name for f in summary["figures"]) == ["paths.png"]
+    # `swarm run` writes the figures and the report of its run, and says so in the summary.
+    assert "paths.png" in {Path(f).name for f in summary["figures"]}
     assert (ros / "figures" / "paths.png").stat().st_size > 20_000
+    report = (ros / "report.md").read_text()
+    assert report.startswith("# ellipse: PASS") and "| runner | ros2 (lockstep) |" in report
+    assert summary["report"] == [str(ros / "report.md"), str(ros / "report.html")]
+    # The bag carries the mission it flew: inspect finds the tolerances in the bag alone.
+    assert load_run(ros / "bag").mission_yaml == (ros / "mission.yaml").read_text()
 
 
 def test_bag_counts_match_metadata_and_mcap(ellipse_runs):

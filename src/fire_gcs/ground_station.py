@@ -131,7 +131,7 @@ class FireGroundStation:
         )
         self.path_version = 0
         self.formation = config.formations[SEARCH]
-        self.phase_times: dict[str, float] = {SEARCH: 0.0}
+        self.phase_times: dict[str, float] = {}
         self._last_replan = -np.inf
         self._search_resume_index = 0
         self._formation_version = 0
@@ -338,6 +338,8 @@ class FireGroundStation:
         speed_factor: float = 1.0,
     ) -> GroundStationOutput:
         cfg, events = self.cfg, []
+        if not self.phase_times:  # the first tick: the mission starts with the search
+            self._enter(SEARCH, t, events, "sweeping the coverage area")
         positions = np.asarray(positions, dtype=float)
         if active is not None and not np.all(active):
             positions = positions.copy()

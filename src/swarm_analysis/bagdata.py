@@ -106,6 +106,9 @@ class RunData:
     faults: dict[str, FaultReports] = field(default_factory=dict)
     """What each UAV reported on ``/uavN/fault``."""
     metadata: dict | None = None
+    mission_yaml: str | None = None
+    """The mission the bag recorded, as YAML (``topics.MISSION_RECORD``; None for bags of
+    other recorders)."""
     truncated: bool = False
     warning: str | None = None
     non_finite_odometry: int = 0
@@ -114,6 +117,19 @@ class RunData:
     """Per-step messages whose bytes could not be read (left out)."""
     cache: dict = field(default_factory=dict, repr=False, compare=False)
     """Derived series computed once per run (see ``swarm_analysis.formation``)."""
+
+    @property
+    def start_ns(self) -> int:
+        """The run's time origin: the first odometry stamp of any UAV [ns] (0 without any).
+        Every time in seconds the analysis reports is counted from here."""
+        firsts = [int(t.odom_ns[0]) for t in self.uavs.values() if len(t.odom_ns)]
+        return min(firsts, default=0)
+
+    @property
+    def end_ns(self) -> int:
+        """The last odometry stamp of any UAV [ns] (0 without any)."""
+        lasts = [int(t.odom_ns[-1]) for t in self.uavs.values() if len(t.odom_ns)]
+        return max(lasts, default=0)
 
     @property
     def uav_names(self) -> list[str]:
@@ -252,6 +268,7 @@ def load_run(bag_dir: Path | str) -> RunData:
         detections=sorted(detections, key=lambda d: d["stamp_ns"]),
         diagnostics=sorted(diagnostics, key=lambda d: d["stamp_ns"]),
         metadata=reader.metadata,
+        mission_yaml=(reader.metadata_record(topics.MISSION_RECORD) or {}).get("yaml"),
         truncated=reader.truncated,
         warning=reader.warning,
         non_finite_odometry=dropped,

@@ -15,8 +15,7 @@ from swarm_analysis.formation import formation_errors
 
 
 def _t(data: RunData, stamp_ns: int) -> float:
-    first = min((int(t.odom_ns[0]) for t in data.uavs.values() if len(t.odom_ns)), default=0)
-    return (int(stamp_ns) - first) / 1e9
+    return (int(stamp_ns) - data.start_ns) / 1e9
 
 
 def _events(data: RunData, kind: str) -> list[dict]:

@@ -7,6 +7,11 @@ The formation error of a follower is computed from the plan in force on ``/swarm
   yaw frame (eq 14) and ``d^d`` the slot offset; the z component is the height difference.
 * l-l (parents a, b): the larger of the two distance errors ``| |p_F - p_a| - d_a |``,
   ``| |p_F - p_b| - d_b |`` (horizontal), with ``d_a, d_b`` from the slots.
+
+:func:`formation_error_components` gives the l-ψ error per component (x ahead / y left in the
+parent's yaw frame, z up) and :func:`ll_distance_errors` the two signed distance errors of an
+l-l follower; :func:`formation_errors` is the norm of the former, the larger magnitude of the
+latter.
 """
 
 from __future__ import annotations
@@ -81,37 +86,94 @@ def formation_errors(data: RunData) -> tuple[np.ndarray, dict[str, np.ndarray]]:
 
 
 def _formation_errors(data: RunData) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    stamps, components = formation_error_components(data)
+    _, ll = ll_distance_errors(data)
+    errors = {}
+    for name in data.uav_names:
+        err = np.full(len(stamps), np.nan)
+        if name in components:
+            c = components[name]
+            lpsi = ~np.isnan(c[:, 0])
+            err[lpsi] = np.sqrt((c[lpsi, 0] ** 2 + c[lpsi, 1] ** 2) + c[lpsi, 2] ** 2)
+        if name in ll:
+            both = np.stack(list(ll[name].values()))
+            rows = np.any(~np.isnan(both), axis=0)
+            err[rows] = np.nanmax(np.abs(both[:, rows]), axis=0)
+        if not np.all(np.isnan(err)):
+            errors[name] = err
+    return stamps, errors
+
+
+def formation_error_components(data: RunData) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """``(stamps, {follower: e = d^d - d (K, 3) [m]})`` of eq (15) for l-ψ followers: x ahead
+    and y left in the parent's yaw frame, z the height difference. Rows where the UAV leads,
+    follows two parents (l-l, see :func:`ll_distance_errors`) or has left the team are NaN;
+    UAVs never l-ψ followers are left out. Computed once per run."""
+    if "formation_error_components" not in data.cache:
+        data.cache["formation_error_components"] = _formation_error_components(data)
+    stamps, comps = data.cache["formation_error_components"]
+    return stamps.copy(), {n: c.copy() for n, c in comps.items()}
+
+
+def _formation_error_components(data: RunData) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     if not data.plans:
         return np.array([], dtype=np.int64), {}
     stamps, pos, yaw = aligned_positions(data)
     which = plan_index(data.plans, stamps)
     names = data.uav_names
-    errors = {n: np.full(len(stamps), np.nan) for n in names}
+    comps = {n: np.full((len(stamps), 3), np.nan) for n in names}
     for k_plan, plan in enumerate(data.plans):
         rows = np.flatnonzero(which == k_plan)
         if not len(rows):
             continue
         for m, name in enumerate(names):
             parents = np.flatnonzero(plan.graph[:, m])
-            if len(parents) == 1:
-                p = parents[0]
-                c, s = np.cos(yaw[rows, p]), np.sin(yaw[rows, p])
-                dx = pos[rows, m, 0] - pos[rows, p, 0]
-                dy = pos[rows, m, 1] - pos[rows, p, 1]
-                d = np.stack([c * dx + s * dy, -s * dx + c * dy], 1)  # eq (14)
-                want = plan.slots[m] - plan.slots[p]
-                dz = pos[rows, m, 2] - pos[rows, p, 2] - want[2]
-                errors[name][rows] = np.sqrt(np.sum((d - want[:2]) ** 2, 1) + dz**2)
-            elif len(parents) == 2:
-                worst = np.zeros(len(rows))
-                for p in parents:
-                    want = np.hypot(*(plan.slots[m, :2] - plan.slots[p, :2]))
-                    have = np.hypot(
-                        pos[rows, m, 0] - pos[rows, p, 0], pos[rows, m, 1] - pos[rows, p, 1]
-                    )
-                    worst = np.maximum(worst, np.abs(have - want))
-                errors[name][rows] = worst
-    return stamps, {n: e for n, e in errors.items() if not np.all(np.isnan(e))}
+            if len(parents) != 1:
+                continue
+            p = parents[0]
+            c, s = np.cos(yaw[rows, p]), np.sin(yaw[rows, p])
+            dx = pos[rows, m, 0] - pos[rows, p, 0]
+            dy = pos[rows, m, 1] - pos[rows, p, 1]
+            want = plan.slots[m] - plan.slots[p]
+            comps[name][rows, 0] = want[0] - (c * dx + s * dy)  # eq (14), (15)
+            comps[name][rows, 1] = want[1] - (-s * dx + c * dy)
+            comps[name][rows, 2] = want[2] - (pos[rows, m, 2] - pos[rows, p, 2])
+    return stamps, {n: c for n, c in comps.items() if not np.all(np.isnan(c))}
+
+
+def ll_distance_errors(data: RunData) -> tuple[np.ndarray, dict[str, dict[str, np.ndarray]]]:
+    """``(stamps, {l-l follower: {parent: d^d - |p_F - p_parent| [m]}})``: the signed horizontal
+    distance error to each of the two parents (desired distance from the slots), NaN where the
+    UAV does not follow that parent in an l-l pair. Computed once per run."""
+    if "ll_distance_errors" not in data.cache:
+        data.cache["ll_distance_errors"] = _ll_distance_errors(data)
+    stamps, errs = data.cache["ll_distance_errors"]
+    return stamps.copy(), {n: {p: e.copy() for p, e in d.items()} for n, d in errs.items()}
+
+
+def _ll_distance_errors(data: RunData) -> tuple[np.ndarray, dict[str, dict[str, np.ndarray]]]:
+    if not data.plans:
+        return np.array([], dtype=np.int64), {}
+    stamps, pos, _ = aligned_positions(data)
+    which = plan_index(data.plans, stamps)
+    names = data.uav_names
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for k_plan, plan in enumerate(data.plans):
+        rows = np.flatnonzero(which == k_plan)
+        if not len(rows):
+            continue
+        for m, name in enumerate(names):
+            parents = np.flatnonzero(plan.graph[:, m])
+            if len(parents) != 2:
+                continue
+            for p in parents:
+                want = np.hypot(*(plan.slots[m, :2] - plan.slots[p, :2]))
+                have = np.hypot(
+                    pos[rows, m, 0] - pos[rows, p, 0], pos[rows, m, 1] - pos[rows, p, 1]
+                )
+                series = out.setdefault(name, {}).setdefault(names[p], np.full(len(stamps), np.nan))
+                series[rows] = want - have
+    return stamps, out
 
 
 def min_separation(data: RunData) -> dict:

@@ -173,8 +173,7 @@ def mission_metrics(
                 at_least=True,
             )
         )
-    stamps = [t.odom_ns for t in data.uavs.values() if len(t.odom_ns)]
-    duration = float(max(s[-1] for s in stamps) - min(s[0] for s in stamps)) / 1e9 if stamps else 0
+    duration = (data.end_ns - data.start_ns) / 1e9
     return {
         "duration_s": duration,
         "topics": data.counts,

@@ -2,7 +2,9 @@
 
     swarm run MISSION [--out DIR] [--realtime] [--duration S] [--single-process]
     swarm sim MISSION [--out DIR] [--duration S]
+    swarm inspect BAG [--json]
     swarm plot BAG [--out DIR]
+    swarm view BAG [--out FILE] [--spawn]
     swarm fault RUN_DIR UAV --rotor K --gamma G
     swarm missions
     swarm validate MISSION
@@ -20,7 +22,7 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-from swarm_bringup.mission import Mission, builtin_missions, load_mission
+from swarm_bringup.mission import Mission, builtin_missions, load_mission, parse_mission
 from swarm_bringup.schema import MissionError
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -38,29 +40,46 @@ def _check_out(out: Path) -> None:
         out.rmdir()
 
 
+def _analysis_options(mission: Mission | None) -> dict:
+    """What the metrics need to know of the mission: tolerances, hover, gusts."""
+    if mission is None:
+        return {"tolerances": {}, "mission": None}
+    return {
+        "tolerances": mission.data["tolerances"],
+        "mission": mission.name,
+        "hover": mission.data.get("reference", {}).get("type") == "hover",
+        "gusts": [
+            (g["start_s"], g["start_s"] + g["duration_s"]) for g in mission.data["disturbances"]
+        ],
+    }
+
+
 def _write_summary(out: Path, mission: Mission, info: dict, figures: bool = True) -> dict:
+    """``summary.json``, the figures and ``report.md``/``report.html`` of a finished run."""
     from swarm_analysis.bagdata import load_run
-    from swarm_analysis.metrics import mission_metrics
+    from swarm_analysis.inspection import inspect_run
+    from swarm_analysis.report import write_report
 
     data = load_run(out / "bag")
+    inspection = inspect_run(data, **_analysis_options(mission))
     summary = {
         "mission": mission.name,
         **info,
-        "metrics": mission_metrics(
-            data,
-            mission.data["tolerances"],
-            hover=mission.data.get("reference", {}).get("type") == "hover",
-            gusts=[
-                (g["start_s"], g["start_s"] + g["duration_s"]) for g in mission.data["disturbances"]
-            ],
-        ),
+        "metrics": inspection["metrics"],
+        "phases": inspection["phases"],
+        "reformations": inspection["reformations"],
+        "timeline": inspection["timeline"],
     }
     if data.warning:
         summary["warning"] = data.warning
+    written = []
     if figures:
         from swarm_analysis.figures import write_figures
 
-        summary["figures"] = [str(p) for p in write_figures(data, out / "figures")]
+        written = write_figures(data, out / "figures")
+        summary["figures"] = [str(p) for p in written]
+    md, page = write_report(out, summary, mission.to_yaml(), written)
+    summary["report"] = [str(md), str(page)]
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
@@ -70,6 +89,8 @@ def _print_result(out: Path, summary: dict) -> None:
     print(f"output:   {out}")
     print(f"bag:      {out / 'bag'}")
     print(f"summary:  {out / 'summary.json'}")
+    if summary.get("report"):
+        print(f"report:   {summary['report'][0]} (and {Path(summary['report'][1]).name})")
     if summary.get("figures"):
         print(f"figures:  {out / 'figures'} ({len(summary['figures'])} PNG)")
     rtf = summary.get("real_time_factor")
@@ -138,7 +159,12 @@ def cmd_sim(args) -> int:
     _check_out(out)
     bar = ProgressBar(mission.duration_s, enabled=not args.no_progress)
     started = time.perf_counter()
-    result = simulate(mission, progress=lambda t: bar.update(t, time.perf_counter() - started))
+    result = simulate(
+        mission,
+        progress=lambda t, events, phase: bar.update(
+            t, time.perf_counter() - started, events, phase
+        ),
+    )
     bar.finish()
     out.mkdir(parents=True)
     (out / "mission.yaml").write_text(mission.to_yaml())
@@ -154,19 +180,87 @@ def cmd_sim(args) -> int:
     return EXIT_OK
 
 
-def cmd_plot(args) -> int:
+def _bag_arg(arg: str) -> Path:
+    """A bag folder, a run folder holding ``bag/``, or one ``.mcap`` file."""
+    path = Path(arg)
+    if path.is_dir() and (path / "bag").is_dir():
+        path = path / "bag"
+    if path.is_file() and path.suffix == ".mcap":
+        return path
+    if not path.is_dir() or (
+        not (path / "metadata.yaml").exists() and not list(path.glob("*.mcap"))
+    ):
+        raise MissionError(f"{arg}: not a bag (no metadata.yaml or .mcap file)")
+    return path
+
+
+def _load_bag(arg: str):
+    """The run of a bag, and the mission it recorded (None when the bag has none)."""
+    import yaml
+
     from swarm_analysis.bagdata import load_run
+
+    bag = _bag_arg(arg)
+    try:
+        data = load_run(bag)
+    except (ValueError, OSError) as exc:
+        raise MissionError(f"{bag}: unreadable bag ({exc})") from None
+    if data.warning:
+        print(f"warning: {bag}: {data.warning}", file=sys.stderr)
+    mission = None
+    if data.mission_yaml is not None:
+        try:
+            mission = parse_mission(yaml.safe_load(data.mission_yaml), f"{bag}: recorded mission")
+        except (MissionError, yaml.YAMLError) as exc:
+            print(f"warning: {exc}; default tolerances used", file=sys.stderr)
+    return bag, data, mission
+
+
+def cmd_inspect(args) -> int:
+    from swarm_analysis.inspection import format_inspection, inspect_run
+
+    _, data, mission = _load_bag(args.bag)
+    report = inspect_run(data, **_analysis_options(mission))
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(format_inspection(report))
+    return EXIT_OK
+
+
+def cmd_plot(args) -> int:
     from swarm_analysis.figures import write_figures
 
-    bag = Path(args.bag)
-    if not (bag / "metadata.yaml").exists() and not list(bag.glob("*.mcap")):
-        raise MissionError(f"{bag}: not a bag folder (no metadata.yaml or .mcap file)")
-    data = load_run(bag)
-    if data.warning:
-        print(f"warning: {data.warning}", file=sys.stderr)
-    out = Path(args.out) if args.out else bag.parent / "figures"
+    bag, data, _ = _load_bag(args.bag)
+    run_dir = bag.parent if bag.is_dir() else bag.parent.parent
+    out = Path(args.out) if args.out else run_dir / "figures"
     for path in write_figures(data, out):
         print(path)
+    return EXIT_OK
+
+
+def cmd_view(args) -> int:
+    import os
+    import shutil
+    import subprocess
+
+    from swarm_analysis.rerun_view import write_recording
+
+    bag, data, _ = _load_bag(args.bag)
+    run_dir = bag.parent if bag.is_dir() else bag.parent.parent
+    out = Path(args.out) if args.out else run_dir / "run.rrd"
+    if out.suffix != ".rrd":
+        raise MissionError(f"--out {out}: a rerun recording ends in .rrd")
+    write_recording(data, out)
+    print(out)
+    if args.spawn:
+        viewer = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+        if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            print(f"no display here: open it elsewhere with 'rerun {out}'", file=sys.stderr)
+        elif not Path(viewer).exists():
+            print(f"no rerun viewer on PATH: open it with 'rerun {out}'", file=sys.stderr)
+        else:
+            subprocess.Popen([viewer, str(out)], start_new_session=True)
     return EXIT_OK
 
 
@@ -282,10 +376,27 @@ def build_parser() -> argparse.ArgumentParser:
     mission_args(p)
     p.set_defaults(func=cmd_sim)
 
+    bag_help = "a bag folder (runs/<run>/bag), its run folder, or one .mcap file"
+    p = sub.add_parser(
+        "inspect",
+        help="what a bag holds: topics, timeline, per-phase metrics, checks (any bag)",
+    )
+    p.add_argument("bag", metavar="BAG", help=bag_help)
+    p.add_argument("--json", action="store_true", help="print JSON instead of text")
+    p.set_defaults(func=cmd_inspect)
+
     p = sub.add_parser("plot", help="write the PNG figures of a recorded run (any bag)")
-    p.add_argument("bag", metavar="BAG", help="a bag folder (runs/<run>/bag)")
-    p.add_argument("--out", metavar="DIR", help="output folder (default: next to the bag)")
+    p.add_argument("bag", metavar="BAG", help=bag_help)
+    p.add_argument("--out", metavar="DIR", help="output folder (default: <run>/figures)")
     p.set_defaults(func=cmd_plot)
+
+    p = sub.add_parser("view", help="write a rerun recording (.rrd) of a recorded run")
+    p.add_argument("bag", metavar="BAG", help=bag_help)
+    p.add_argument("--out", metavar="FILE", help="the .rrd file (default: <run>/run.rrd)")
+    p.add_argument(
+        "--spawn", action="store_true", help="also open it in the rerun viewer (needs a display)"
+    )
+    p.set_defaults(func=cmd_view)
 
     p = sub.add_parser(
         "fault",
@@ -315,6 +426,9 @@ def main(argv: list[str] | None = None) -> int:
     except MissionError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except BrokenPipeError:  # e.g. `swarm inspect BAG | head`
+        sys.stderr.close()
+        return EXIT_OK
 
 
 if __name__ == "__main__":

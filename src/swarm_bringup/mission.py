@@ -45,6 +45,7 @@ from swarm_bringup.schema import (
     Variant,
     Vec,
 )
+from swarm_interfaces import topics
 from swarm_interfaces.airframe import DEFAULT_AIRFRAME, Airframe
 from swarm_interfaces.conversions import NS_PER_S
 
@@ -717,6 +718,10 @@ class Mission:
 
     def to_yaml(self) -> str:
         return yaml.safe_dump(self.data, sort_keys=False)
+
+    def bag_records(self) -> dict[str, dict[str, str]]:
+        """The MCAP metadata records of this mission's bags (``topics.MISSION_RECORD``)."""
+        return {topics.MISSION_RECORD: {"name": self.name, "yaml": self.to_yaml()}}
 
 
 def build_reference(ref: dict) -> Reference:

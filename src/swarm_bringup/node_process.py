@@ -72,6 +72,7 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool):
             period,
             lockstep=lockstep,
             custom_data={"mission": mission.name, "mode": "lockstep" if lockstep else "realtime"},
+            metadata_records=mission.bag_records(),
         )
     if role == PLANNER and mission.has_fire:
         from fire_gcs.ground_station import FireGroundStation

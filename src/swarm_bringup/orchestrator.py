@@ -80,6 +80,7 @@ def _monitor_node(lockstep: bool, context):
             self.final_ack = False
             self.sim_ns = 0
             self.events = 0
+            self.phase = ""
             self.create_subscription(String, topics.READY, self._ready, qos(topics.EVENT_QOS))
             self.create_subscription(
                 DiagnosticArray, topics.EVENTS, self._event, qos(topics.EVENT_QOS)
@@ -99,6 +100,8 @@ def _monitor_node(lockstep: bool, context):
         def _event(self, msg):
             for ev in event_fields(msg):
                 self.events += 1
+                if ev["kind"].startswith("phase."):
+                    self.phase = ev["kind"][len("phase.") :]
                 if ev["kind"] == RUN_START and self.started_wall is None:
                     self.started_wall = time.monotonic()
                 elif ev["kind"] == RUN_DONE:
@@ -284,7 +287,7 @@ class Orchestrator:
             if self.realtime:
                 monitor.sim_ns = int((now - monitor.started_wall) * 1e9)
             sim_s = min(monitor.sim_ns / 1e9, duration)
-            bar.update(sim_s, now - monitor.started_wall, monitor.events)
+            bar.update(sim_s, now - monitor.started_wall, monitor.events, monitor.phase)
             if monitor.sim_ns != last_progress_ns:
                 last_progress_ns, last_progress_wall = monitor.sim_ns, now
             elif now - last_progress_wall > STALL_TIMEOUT_S and not monitor.done:

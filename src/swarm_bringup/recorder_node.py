@@ -30,9 +30,12 @@ class RecorderNode(SwarmNode):
         *,
         lockstep: bool = True,
         custom_data: dict[str, str] | None = None,
+        metadata_records: dict[str, dict[str, str]] | None = None,
     ):
         super().__init__(RECORDER_NODE, lockstep=lockstep)
-        self.bag = BagWriter(bag_dir, custom_data=custom_data or {})
+        self.bag = BagWriter(
+            bag_dir, custom_data=custom_data or {}, metadata_records=metadata_records
+        )
         self.period_ns = int(control_period_ns)
         self.latest_ns = 0
         self.per_step_latest: dict[str, int] = {s.name: -1 for s in specs if s.per_step}

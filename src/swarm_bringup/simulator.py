@@ -207,6 +207,9 @@ class Simulation:
         self.pending_plan: Plan | None = None
         self.formation_log: list[tuple[int, Formation]] = []
         self.plan_log: list[tuple[int, Plan]] = []
+        self.planner_events = 0
+        self.phase = ""
+        """The mission phase of the latest ``phase.*`` event (progress display)."""
 
     def _lead(self, stamp: float, odometry: Odometry, plan: Plan | None) -> None:
         """Apply the plan in force to the leaders' references: a new path, the team's speed, a
@@ -270,10 +273,15 @@ class Simulation:
         if self.planner is not None and step % self.mission.planner_period_steps == 0:
             self.pending_plan = self.planner.tick(stamp, odom, self.controller.fault_factor)
             self.plan_log.append((step, self.pending_plan))
+            self.planner_events += len(self.pending_plan.events)
+            for e in self.pending_plan.events:
+                if e["kind"].startswith("phase."):
+                    self.phase = e["kind"][len("phase.") :]
             if self.pending_plan.formation is not None:
                 self.formation_log.append((step, self.pending_plan.formation))
 
-    def run(self, progress: Callable[[float], None] | None = None) -> SimulationResult:
+    def run(self, progress: Callable[[float, int, str], None] | None = None) -> SimulationResult:
+        """Run the mission; ``progress(t [s], events so far, phase)`` is called 100 times."""
         mission = self.mission
         steps = mission.step_count
         period_ns = mission.control_period_ns
@@ -355,7 +363,7 @@ class Simulation:
                 res.injected_gamma[k] = gamma
                 self.dynamics.step(inputs, dt)
             if progress is not None and k % report_every == 0:
-                progress(stamp)
+                progress(stamp, len(onboard_events) + self.planner_events, self.phase)
         res.wall_time_s = time.perf_counter() - started
         res.formations = list(self.formation_log)
         res.plans = list(self.plan_log)
@@ -415,7 +423,9 @@ def write_run_bag(result: SimulationResult, bag_dir: Path) -> Path:
         from fire_gcs.node import tick_messages
     path_stamp, phase = cv.NO_LEADER_PATH, None
     with BagWriter(
-        bag_dir, custom_data={"mission": result.mission.name, "mode": "in-process"}
+        bag_dir,
+        custom_data={"mission": result.mission.name, "mode": "in-process"},
+        metadata_records=result.mission.bag_records(),
     ) as bag:
         for spec in specs:
             bag.add_topic(spec.name, spec.msg_type, [spec.qos])

@@ -43,7 +43,7 @@ from typing import Any
 
 import yaml
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Message, Schema
+from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
@@ -547,6 +547,9 @@ class BagWriter:
         Uncompressed chunk size (bytes) at which a chunk is closed regardless of time.
     custom_data : dict of str to str, optional
         ``custom_data`` mapping for ``metadata.yaml``.
+    metadata_records : dict of str to (dict of str to str), optional
+        Further MCAP metadata records (name -> string map), written at the start of the
+        file so that a file cut short by a crash still has them (rosbag2 ignores them).
     compression : {'zstd', 'lz4', 'none'}
         Chunk compression.
     background_flush : bool
@@ -572,6 +575,7 @@ class BagWriter:
         flush_period_s: float = 0.5,
         chunk_size: int = 1 << 20,
         custom_data: dict[str, str] | None = None,
+        metadata_records: Mapping[str, Mapping[str, str]] | None = None,
         compression: str = "zstd",
         background_flush: bool = True,
     ) -> None:
@@ -608,6 +612,10 @@ class BagWriter:
         self._writer.start(profile="ros2", library=f"{LIBRARY_IDENTIFIER}; swarm_interfaces.bag")
         # Lets rosbag2 parse the v9 QoS strings of a bare (e.g. truncated) .mcap file.
         self._writer.add_metadata("rosbag2", {"serialized_metadata": self._serialized_metadata()})
+        for name, values in (metadata_records or {}).items():
+            if name == "rosbag2":
+                raise ValueError("metadata record 'rosbag2' is the writer's own")
+            self._writer.add_metadata(str(name), {str(k): str(v) for k, v in values.items()})
         self._stream.flush()
         self._last_flush = time.monotonic()
 
@@ -1002,6 +1010,21 @@ class _McapFile:
         self._counts = counts
         self.streamed_messages = sum(counts.values())
 
+    def metadata_record(self, name: str) -> dict[str, str] | None:
+        """The first MCAP metadata record called ``name`` (indexed or streamed)."""
+        with open(self.path, "rb") as f:
+            if self.indexed:
+                for record in SeekingReader(f).iter_metadata():
+                    if record.name == name:
+                        return dict(record.metadata)
+                return None
+        for record in self._stream_records():  # the writer's records precede the messages
+            if isinstance(record, Metadata) and record.name == name:
+                return dict(record.metadata)
+            if isinstance(record, Message):
+                return None
+        return None
+
     def _ensure_meta(self) -> None:
         if self._counts is None:
             self._scan()
@@ -1152,6 +1175,22 @@ class BagReader:
     def metadata(self) -> dict | None:
         """dict or None: the parsed ``metadata.yaml`` document, if the bag has one."""
         return self._metadata
+
+    def metadata_record(self, name: str) -> dict[str, str] | None:
+        """Return the MCAP metadata record ``name`` (see ``BagWriter(metadata_records=)``).
+
+        Read from the summary of an indexed file, by streaming a truncated one.
+
+        Returns
+        -------
+        dict of str to str or None
+            The record's map, from the first file that has it; None when none has.
+        """
+        for m in self._mcaps:
+            found = m.metadata_record(name)
+            if found is not None:
+                return found
+        return None
 
     @property
     def warning(self) -> str | None:

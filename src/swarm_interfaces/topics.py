@@ -27,6 +27,10 @@ FIRE_FRONT = "/fire/front"
 FIRE_DETECTIONS = "/fire/detections"
 FIRE_PHASE = "/fire/phase"
 
+MISSION_RECORD = "firefly_swarm.mission"
+"""MCAP metadata record of every bag: the mission it ran (``name``, ``yaml``), so that a bag
+alone says what was flown and against which tolerances."""
+
 FRONT_PERIOD_TICKS = 10
 """The ground station publishes the fire front every this many planner ticks (1 s at 10 Hz)."""
 
