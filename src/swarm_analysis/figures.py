@@ -652,28 +652,21 @@ def write_figures(data: RunData, folder: Path) -> list[Path]:
     """Every figure that applies to the run, as PNG files in ``folder``; returns their paths."""
     plt = _pyplot()
     folder.mkdir(parents=True, exist_ok=True)
+    figures = [
+        ("paths.png", paths_figure, True),
+        ("formation_distance_angle.png", distance_angle_figure, bool(distance_angle(data))),
+        (
+            "formation_errors.png",
+            formation_error_figure,
+            bool(formation_error_components(data)[1] or ll_distance_errors(data)[1]),
+        ),
+        ("tracking.png", tracking_figure, bool(leading_uavs(data))),
+        ("commands.png", commands_figure, any(len(t.cmd_ns) for t in data.uavs.values())),
+        ("faults.png", fault_figure, any(e["kind"] == "fault.injected" for e in data.events)),
+    ]
     written = []
-    fig = paths_figure(data, folder / "paths.png")
-    plt.close(fig)
-    written.append(folder / "paths.png")
-    if distance_angle(data):
-        fig = distance_angle_figure(data, folder / "formation_distance_angle.png")
-        plt.close(fig)
-        written.append(folder / "formation_distance_angle.png")
-    if formation_error_components(data)[1] or ll_distance_errors(data)[1]:
-        fig = formation_error_figure(data, folder / "formation_errors.png")
-        plt.close(fig)
-        written.append(folder / "formation_errors.png")
-    if leading_uavs(data):
-        fig = tracking_figure(data, folder / "tracking.png")
-        plt.close(fig)
-        written.append(folder / "tracking.png")
-    if any(len(t.cmd_ns) for t in data.uavs.values()):
-        fig = commands_figure(data, folder / "commands.png")
-        plt.close(fig)
-        written.append(folder / "commands.png")
-    if any(e["kind"] == "fault.injected" for e in data.events):
-        fig = fault_figure(data, folder / "faults.png")
-        plt.close(fig)
-        written.append(folder / "faults.png")
+    for name, draw, applies in figures:
+        if applies:
+            plt.close(draw(data, folder / name))
+            written.append(folder / name)
     return written

@@ -76,6 +76,29 @@ def plan_index(plans: list[Plan], stamps: np.ndarray) -> np.ndarray:
     return np.maximum(np.searchsorted(ticks, stamps, side="left") - 1, 0)
 
 
+def _followers_in_force(data: RunData, stamps: np.ndarray, parent_count: int):
+    """``(plan, rows, m, parents)`` for every plan, the rows of ``stamps`` it is in force at
+    and every UAV ``m`` it gives ``parent_count`` parents (1: l-ψ, 2: l-l)."""
+    which = plan_index(data.plans, stamps)
+    for k_plan, plan in enumerate(data.plans):
+        rows = np.flatnonzero(which == k_plan)
+        if not len(rows):
+            continue
+        for m in range(len(plan.graph)):
+            parents = np.flatnonzero(plan.graph[:, m])
+            if len(parents) == parent_count:
+                yield plan, rows, m, parents
+
+
+def _parent_frame(pos: np.ndarray, yaw: np.ndarray, rows: np.ndarray, m: int, p: int):
+    """Eq (14): UAV ``m``'s offset from ``p`` in ``p``'s yaw frame at ``rows``: (ahead, left,
+    up) [m], each (len(rows),)."""
+    c, s = np.cos(yaw[rows, p]), np.sin(yaw[rows, p])
+    dx = pos[rows, m, 0] - pos[rows, p, 0]
+    dy = pos[rows, m, 1] - pos[rows, p, 1]
+    return c * dx + s * dy, -s * dx + c * dy, pos[rows, m, 2] - pos[rows, p, 2]
+
+
 def formation_errors(data: RunData) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """``(stamps, {follower: error [m] per stamp})`` (NaN where the UAV leads or has left the
     team); computed once per run."""
@@ -119,25 +142,12 @@ def _formation_error_components(data: RunData) -> tuple[np.ndarray, dict[str, np
     if not data.plans:
         return np.array([], dtype=np.int64), {}
     stamps, pos, yaw = aligned_positions(data)
-    which = plan_index(data.plans, stamps)
     names = data.uav_names
     comps = {n: np.full((len(stamps), 3), np.nan) for n in names}
-    for k_plan, plan in enumerate(data.plans):
-        rows = np.flatnonzero(which == k_plan)
-        if not len(rows):
-            continue
-        for m, name in enumerate(names):
-            parents = np.flatnonzero(plan.graph[:, m])
-            if len(parents) != 1:
-                continue
-            p = parents[0]
-            c, s = np.cos(yaw[rows, p]), np.sin(yaw[rows, p])
-            dx = pos[rows, m, 0] - pos[rows, p, 0]
-            dy = pos[rows, m, 1] - pos[rows, p, 1]
-            want = plan.slots[m] - plan.slots[p]
-            comps[name][rows, 0] = want[0] - (c * dx + s * dy)  # eq (14), (15)
-            comps[name][rows, 1] = want[1] - (-s * dx + c * dy)
-            comps[name][rows, 2] = want[2] - (pos[rows, m, 2] - pos[rows, p, 2])
+    for plan, rows, m, (p,) in _followers_in_force(data, stamps, 1):
+        want = plan.slots[m] - plan.slots[p]
+        for axis, have in enumerate(_parent_frame(pos, yaw, rows, m, p)):
+            comps[names[m]][rows, axis] = want[axis] - have  # eq (15)
     return stamps, {n: c for n, c in comps.items() if not np.all(np.isnan(c))}
 
 
@@ -155,24 +165,14 @@ def _ll_distance_errors(data: RunData) -> tuple[np.ndarray, dict[str, dict[str, 
     if not data.plans:
         return np.array([], dtype=np.int64), {}
     stamps, pos, _ = aligned_positions(data)
-    which = plan_index(data.plans, stamps)
     names = data.uav_names
     out: dict[str, dict[str, np.ndarray]] = {}
-    for k_plan, plan in enumerate(data.plans):
-        rows = np.flatnonzero(which == k_plan)
-        if not len(rows):
-            continue
-        for m, name in enumerate(names):
-            parents = np.flatnonzero(plan.graph[:, m])
-            if len(parents) != 2:
-                continue
-            for p in parents:
-                want = np.hypot(*(plan.slots[m, :2] - plan.slots[p, :2]))
-                have = np.hypot(
-                    pos[rows, m, 0] - pos[rows, p, 0], pos[rows, m, 1] - pos[rows, p, 1]
-                )
-                series = out.setdefault(name, {}).setdefault(names[p], np.full(len(stamps), np.nan))
-                series[rows] = want - have
+    for plan, rows, m, parents in _followers_in_force(data, stamps, 2):
+        for p in parents:
+            want = np.hypot(*(plan.slots[m, :2] - plan.slots[p, :2]))
+            have = np.hypot(pos[rows, m, 0] - pos[rows, p, 0], pos[rows, m, 1] - pos[rows, p, 1])
+            series = out.setdefault(names[m], {}).setdefault(names[p], np.full(len(stamps), np.nan))
+            series[rows] = want - have
     return stamps, out
 
 
@@ -208,7 +208,6 @@ def distance_angle(data: RunData) -> dict[str, dict[str, np.ndarray]]:
     if not data.plans:
         return {}
     stamps, pos, yaw = aligned_positions(data)
-    which = plan_index(data.plans, stamps)
     names = data.uav_names
     out = {
         n: {
@@ -220,21 +219,12 @@ def distance_angle(data: RunData) -> dict[str, dict[str, np.ndarray]]:
         }
         for n in names
     }
-    for k_plan, plan in enumerate(data.plans):
-        rows = np.flatnonzero(which == k_plan)
-        for m, name in enumerate(names):
-            parents = np.flatnonzero(plan.graph[:, m])
-            if len(rows) == 0 or len(parents) != 1:
-                continue
-            p = parents[0]
-            c, s = np.cos(yaw[rows, p]), np.sin(yaw[rows, p])
-            dx = pos[rows, m, 0] - pos[rows, p, 0]
-            dy = pos[rows, m, 1] - pos[rows, p, 1]
-            fx, fy = c * dx + s * dy, -s * dx + c * dy
-            want = plan.slots[m] - plan.slots[p]
-            rec = out[name]
-            rec["distance_m"][rows] = np.hypot(fx, fy)
-            rec["angle_deg"][rows] = np.degrees(np.arctan2(fy, fx)) % 360.0
-            rec["desired_distance_m"][rows] = np.hypot(want[0], want[1])
-            rec["desired_angle_deg"][rows] = np.degrees(np.arctan2(want[1], want[0])) % 360.0
+    for plan, rows, m, (p,) in _followers_in_force(data, stamps, 1):
+        fx, fy, _ = _parent_frame(pos, yaw, rows, m, p)
+        want = plan.slots[m] - plan.slots[p]
+        rec = out[names[m]]
+        rec["distance_m"][rows] = np.hypot(fx, fy)
+        rec["angle_deg"][rows] = np.degrees(np.arctan2(fy, fx)) % 360.0
+        rec["desired_distance_m"][rows] = np.hypot(want[0], want[1])
+        rec["desired_angle_deg"][rows] = np.degrees(np.arctan2(want[1], want[0])) % 360.0
     return {n: r for n, r in out.items() if not np.all(np.isnan(r["distance_m"]))}
