@@ -194,6 +194,13 @@ def test_fault_detection_and_reformation_from_the_events(inspected, raw):
     lost = next(r for r in inspected["reformations"] if r["t_s"] == pytest.approx(change["lost_s"]))
     assert lost["settled_after_s"] is not None and lost["settled_after_s"] < 15.0
     assert inspected["metrics"]["passed"]
+    # The fire's detection: the first alarm and the confirmation, as the events say.
+    alarm = next(s for s, kind, _ in events if kind == "fire.alarm")
+    confirmed = next(s for s, kind, _ in events if kind == "fire.confirmed")
+    fire = inspected["fire"]
+    assert fire["detected_s"] == pytest.approx(alarm / 1e9) and fire["detected_by"] == "uav0"
+    assert fire["confirmed_s"] == pytest.approx(confirmed / 1e9) and fire["confirmed_by"] == "uav2"
+    assert fire["confirmed_s"] > fire["detected_s"] > 10.0 and fire["false_alarms"] == 0
 
 
 def test_inspect_text_names_phases_faults_and_checks(run):
@@ -203,6 +210,9 @@ def test_inspect_text_names_phases_faults_and_checks(run):
     for phase in ("search (", "detection / confirmation (", "observation ("):
         assert phase in text
     assert re.search(r"fault: +uav1 rotor 1 gamma 1 at 70\.00 s, detected 0\.\d+ s", text)
+    assert re.search(
+        r"fire: +detected at \d+\.\d+ s by uav0, confirmed at \d+\.\d+ s by uav2", text
+    )
     assert text.count("  pass  ") >= 4 and "result:    pass" in text
 
 
@@ -266,6 +276,7 @@ def test_report_lists_every_check_and_embeds_the_figures(run):
     flown = yaml.safe_load(md.split("```yaml\n", 1)[1].split("```", 1)[0])
     assert flown["tolerances"] == yaml.safe_load((out / "mission.yaml").read_text())["tolerances"]
     assert "| uav1 | 1 | 1 | 70.00 |" in md  # the fault table
+    assert f"The fire was detected at {summary['fire']['detected_s']:.2f} s by uav0" in md
 
 
 def test_report_marks_a_failed_check(run, tmp_path):

@@ -221,6 +221,32 @@ def reformations(data: RunData, tolerance_m: float) -> list[dict]:
     return out
 
 
+def fire_summary(data: RunData) -> dict | None:
+    """The fire's detection from the events: when the first alarm came and from whom, when it
+    was confirmed and by whom, and how many alarms were false (None without a fire)."""
+    first = data.start_ns
+    events = [e for e in data.events if e["kind"].startswith("fire.")]
+    if not events:
+        return None
+    alarms = [e for e in events if e["kind"] == "fire.alarm"]
+    confirmed = next((e for e in events if e["kind"] == "fire.confirmed"), None)
+    ignition = next((e for e in events if e["kind"] == "fire.ignition"), None)
+
+    def source(e) -> str:
+        uav = str(e["values"].get("uav", "?"))
+        return f"uav{uav}" if uav.isdigit() else uav
+
+    return {
+        "ignition_s": None if ignition is None else (ignition["stamp_ns"] - first) / 1e9,
+        "detected_s": (alarms[0]["stamp_ns"] - first) / 1e9 if alarms else None,
+        "detected_by": source(alarms[0]) if alarms else None,
+        "confirmed_s": None if confirmed is None else (confirmed["stamp_ns"] - first) / 1e9,
+        "confirmed_by": None if confirmed is None else source(confirmed),
+        "alarms": len(alarms),
+        "false_alarms": sum(1 for e in alarms if e["values"].get("genuine") == "False"),
+    }
+
+
 def inspect_run(
     data: RunData,
     tolerances: dict | None = None,
@@ -246,13 +272,14 @@ def inspect_run(
         "topics": topic_table(data),
         "timeline": timeline(data),
         "phases": phase_metrics(data),
+        "fire": fire_summary(data),
         "reformations": reformations(data, float(tolerances.get("formation_error_m", 0.05))),
         "metrics": mission_metrics(data, tolerances, hover=hover, gusts=list(gusts)),
     }
 
 
-def _m(value, digits: int = 3) -> str:
-    return "-" if value is None else f"{value:.{digits}f}"
+def _m(value, unit: str = "m", digits: int = 3) -> str:
+    return "-" if value is None else f"{value:.{digits}f} {unit}"
 
 
 def format_inspection(report: dict) -> str:
@@ -278,13 +305,11 @@ def format_inspection(report: dict) -> str:
     for p in report["phases"]:
         lines.append(f"  {p['name']} ({p['start_s']:.2f} - {p['end_s']:.2f} s)")
         for name, s in p["tracking"].items():
-            lines.append(
-                f"    {name} tracking error: RMS {_m(s['rms_m'])} m, peak {_m(s['peak_m'])} m"
-            )
+            lines.append(f"    {name} tracking error: RMS {_m(s['rms_m'])}, peak {_m(s['peak_m'])}")
         for name, s in p["followers"].items():
             lines.append(
-                f"    {name} formation error: RMS {_m(s['rms_m'])} m, peak {_m(s['peak_m'])} m,"
-                f" peak after {SETTLE_S:g} s {_m(s['peak_after_settle_m'])} m"
+                f"    {name} formation error: RMS {_m(s['rms_m'])}, peak {_m(s['peak_m'])},"
+                f" peak after {SETTLE_S:g} s {_m(s['peak_after_settle_m'])}"
             )
         sep = p["min_separation"]
         if sep is not None:
@@ -293,6 +318,17 @@ def format_inspection(report: dict) -> str:
                 f" ({' - '.join(sep['pair'])} at {sep['t_s']:.2f} s)"
             )
     metrics = report["metrics"]
+    fire = report.get("fire")
+    if fire and fire["detected_s"] is not None:
+        confirmed = (
+            "not confirmed"
+            if fire["confirmed_s"] is None
+            else f"confirmed at {fire['confirmed_s']:.2f} s by {fire['confirmed_by']}"
+        )
+        lines.append(
+            f"fire:      detected at {fire['detected_s']:.2f} s by {fire['detected_by']}, "
+            f"{confirmed} ({fire['alarms']} alarms, {fire['false_alarms']} false)"
+        )
     if report["reformations"]:
         lines.append("formation changes:")
         for r in report["reformations"]:
@@ -312,7 +348,7 @@ def format_inspection(report: dict) -> str:
         )
     for c in metrics["team_changes"]:
         reform = ", ".join(
-            f"{n} re-formed in {_m(r['reform_s'], 2)} s" for n, r in c["followers"].items()
+            f"{n} re-formed in {_m(r['reform_s'], 's', 2)}" for n, r in c["followers"].items()
         )
         lines.append(f"team:      {c['uav']} lost at {c['lost_s']:.2f} s; {reform}")
     lines.append("checks:")

@@ -169,6 +169,20 @@ def report_blocks(summary: dict, mission_yaml: str | None, figures: list[Path]) 
                 ["phase", "interval", "what", "RMS [m]", "peak [m]", "peak after 10 s [m]"], rows
             ),
         ]
+    fire = summary.get("fire")
+    if fire and fire.get("detected_s") is not None:
+        confirmed = (
+            "was not confirmed"
+            if fire["confirmed_s"] is None
+            else f"was confirmed at {fire['confirmed_s']:.2f} s by {fire['confirmed_by']}"
+        )
+        blocks += [
+            Heading("Fire"),
+            Paragraph(
+                f"The fire was detected at {fire['detected_s']:.2f} s by {fire['detected_by']}"
+                f" and {confirmed}; {fire['alarms']} alarms, {fire['false_alarms']} false."
+            ),
+        ]
     reforms = summary.get("reformations") or []
     if reforms:
         blocks += [

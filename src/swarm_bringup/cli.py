@@ -67,6 +67,7 @@ def _write_summary(out: Path, mission: Mission, info: dict, figures: bool = True
         **info,
         "metrics": inspection["metrics"],
         "phases": inspection["phases"],
+        "fire": inspection["fire"],
         "reformations": inspection["reformations"],
         "timeline": inspection["timeline"],
     }
