@@ -1,9 +1,16 @@
-"""``make bench``: speed of the stack, measured in one run on this machine.
+"""``make bench``: the speed targets of the stack, measured in one run on this machine.
 
-Prints and writes ``docs/performance.md``: simulated seconds per wall second for the in-process
-simulator and for the ROS 2 lockstep run of ``ellipse`` (one process per node, and composed in
-one process), and the per-step cost of the controller and of the dynamics in microseconds.
-Each figure is the median of several repetitions, with its spread (min..max).
+Prints each target with its measured figure and pass/short, and writes its section of
+``docs/performance.md`` (other sections, e.g. the fault sweeps, are kept): the in-process
+simulator (3-UAV ``fire``, 100 and 1,000 UAVs in one formation), ROS 2 lockstep one process per
+node and ``--single-process`` (3-UAV ``fire``, 5 and 20 UAVs), ROS 2 realtime (5 UAVs: missed
+control deadlines, odometry-to-command latency from the bag's stamps), peak memory per node
+process, bag size per UAV-minute; the scaling curves (``docs/img/scaling.png``: simulated
+seconds per wall second against N, and the in-process step split into physics, control,
+formation, planner and recording); the per-step cost of controller and dynamics; the controller
+comparison. Each figure is the median of ``--repeats`` runs with its spread (min..max).
+Peers (RotorPy, crazyflow, gym-pybullet-drones, Crazyswarm2) are quoted from the issue's
+measurements on this machine unless installed (none is, by default).
 """
 
 from __future__ import annotations
@@ -11,7 +18,9 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import re
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -200,69 +209,334 @@ def machine() -> str:
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, {platform.system()}"
 
 
+# -- the targets ----------------------------------------------------------------------------------
+def in_process(mission, repeats: int) -> tuple[list[float], dict]:
+    """Simulated s per wall s of ``repeats`` in-process runs, and the last run's step split."""
+    from swarm_bringup.simulator import simulate
+
+    rtfs, split = [], {}
+    for _ in range(repeats):
+        result = simulate(mission)
+        rtfs.append(result.real_time_factor)
+        split = {k: v / result.wall_time_s for k, v in result.step_wall_s.items()}
+    return rtfs, split
+
+
+def in_process_subprocess(n: int, duration: float, timeout: float) -> float | None:
+    """One in-process run of ``grid_mission(n)`` in a child process with a wall-time limit;
+    its real-time factor, or None when it did not finish in time."""
+    code = (
+        "from swarm_bringup.scale import grid_mission\n"
+        "from swarm_bringup.simulator import simulate\n"
+        f"print(simulate(grid_mission({n}, duration_s={duration})).real_time_factor)\n"
+    )
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout
+        )
+    except subprocess.TimeoutExpired:
+        return None
+    if proc.returncode != 0:
+        raise RuntimeError(proc.stderr)
+    return float(proc.stdout.strip().splitlines()[-1])
+
+
+def ros(mission, repeats: int, single_process: bool = False, realtime: bool = False) -> list:
+    """``repeats`` ROS 2 runs: ``(real-time factor, outcome, bag metrics)`` each."""
+    from swarm_analysis.bagdata import load_run
+    from swarm_analysis.metrics import uav_metrics
+    from swarm_bringup.orchestrator import Orchestrator
+
+    out = []
+    for i in range(repeats):
+        with tempfile.TemporaryDirectory() as tmp:
+            run_dir = Path(tmp) / f"run{i}"
+            outcome = Orchestrator(
+                mission,
+                run_dir,
+                realtime=realtime,
+                single_process=single_process,
+                progress=False,
+            ).run()
+            if outcome.failure:
+                raise RuntimeError(outcome.failure)
+            data = load_run(run_dir / "bag")
+            bag_bytes = sum(f.stat().st_size for f in (run_dir / "bag").glob("*.mcap"))
+            info = {
+                "bag_bytes": bag_bytes,
+                "uavs": {u: uav_metrics(t, 0.0) for u, t in data.uavs.items()},
+                "deadlines": missed_deadlines(data, mission.control_period_ns),
+                "dropped": dropped_samples(data, mission),
+            }
+            out.append((outcome.sim_time_s / outcome.stepping_wall_s, outcome, info))
+    return out
+
+
+def missed_deadlines(data, period_ns: int) -> tuple[int, int]:
+    """``(missed, due)``: control steps whose command came later than one control period after
+    the odometry it answers (command log time - odometry stamp), or never came."""
+    missed = due = 0
+    for track in data.uavs.values():
+        due += len(track.odom_ns)
+        answered = dict(zip(track.cmd_ns.tolist(), track.cmd_log_ns.tolist(), strict=True))
+        for stamp in track.odom_ns.tolist():
+            log = answered.get(stamp)
+            if log is None or log - stamp > period_ns:
+                missed += 1
+    return missed, due
+
+
+def dropped_samples(data, mission) -> int:
+    """Per-step samples missing from the bag (lockstep: every UAV has steps 0..K on odometry,
+    setpoint and command)."""
+    want = mission.step_count + 1
+    return sum(
+        max(0, want - len(t.odom_ns))
+        + max(0, want - len(t.setpoint_ns))
+        + max(0, want - len(t.cmd_ns))
+        for t in data.uavs.values()
+    )
+
+
+PEERS = {
+    "fire3": "RotorPy 1 UAV ~5x; crazyflow 1 drone ~30x",
+    "grid100": "RotorPy (torch) 100 ~1x; crazyflow 100 ~19x; gym-pybullet-drones 100 ~0.5x",
+    "ros5": "Crazyswarm2 sim 5 drones through ROS ~0.07x",
+}
+"""The peers' figures measured on this machine (the issue's numbers; not installed here)."""
+
+
+def scaling_figure(in_proc: dict, ros_lockstep: dict, splits: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 5))
+    for label, series, style in (
+        ("in-process simulator", in_proc, "o-"),
+        ("ROS 2 lockstep, one process per node", ros_lockstep, "s-"),
+    ):
+        if series:
+            ns = sorted(series)
+            ax.plot(ns, [series[n] for n in ns], style, label=label)
+    ax.axhline(1.0, color="0.5", lw=0.8, ls=":")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("UAVs in one formation N")
+    ax.set_ylabel("simulated s per wall s")
+    ax.set_title("Speed against team size (this machine)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    parts = ["physics", "control", "formation", "planner", "recording"]
+    ns = sorted(splits)
+    bottom = np.zeros(len(ns))
+    for part in parts:
+        values = np.array([splits[n].get(part, 0.0) for n in ns])
+        bx.bar([str(n) for n in ns], values, bottom=bottom, label=part)
+        bottom += values
+    bx.set_xlabel("UAVs in one formation N (in-process)")
+    bx.set_ylabel("wall time per control step [ms]")
+    bx.set_title("Where an in-process step goes")
+    bx.legend()
+    bx.grid(True, axis="y", alpha=0.3)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_section(path: Path, name: str, body: str) -> None:
+    """Replace (or append) the ``<!-- name -->`` ... ``<!-- /name -->`` section of ``path``."""
+    begin, end = f"<!-- {name} -->", f"<!-- /{name} -->"
+    section = f"{begin}\n{body.rstrip()}\n{end}\n"
+    text = path.read_text() if path.exists() else "# Performance\n"
+    if begin in text:
+        text = re.sub(re.escape(begin) + ".*?" + re.escape(end) + "\n?", section, text, flags=re.S)
+    else:
+        text = text.rstrip("\n") + "\n\n" + section
+    path.write_text(text)
+
+
 def main() -> int:
+    from swarm_bringup.mission import load_mission
+    from swarm_bringup.scale import grid_mission
+
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--duration", type=float, default=10.0, help="simulated s per ROS run")
+    parser.add_argument("--quick", action="store_true", help="one repeat, short runs")
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "performance.md")
+    parser.add_argument("--no-ros", action="store_true", help="in-process figures only")
     args = parser.parse_args()
-
+    repeats = 1 if args.quick else args.repeats
+    scale = 0.25 if args.quick else 1.0
     rows = []
 
-    def add(name, values, unit, fmt="{:.2f}"):
+    def add(name, values, unit, target=None, at_least=True, fmt="{:.2f}", peer="-"):
+        values = [v for v in values if v is not None]
+        if not values:
+            rows.append((name, "-", "-", unit, target, "short (did not finish)", peer))
+            print(f"{name:62s} did not finish", flush=True)
+            return None
         med, lo, hi = median_spread(values)
-        rows.append((name, fmt.format(med), f"{fmt.format(lo)}..{fmt.format(hi)}", unit))
-        print(
-            f"{name:58s} {fmt.format(med):>10s} {unit}  ({fmt.format(lo)}..{fmt.format(hi)})",
-            flush=True,
+        verdict = "-"
+        if target is not None:
+            verdict = "pass" if (med >= target if at_least else med < target) else "short"
+        op = ">=" if at_least else "<"
+        goal = f"{op} {target:g}" if target is not None else "-"
+        rows.append(
+            (
+                name,
+                fmt.format(med),
+                f"{fmt.format(lo)}..{fmt.format(hi)}",
+                unit,
+                goal,
+                verdict,
+                peer,
+            )
         )
+        print(f"{name:62s} {fmt.format(med):>9s} {unit:16s} {goal:>8s}  {verdict}", flush=True)
+        return med
 
-    add(
-        "in-process simulator, ellipse (1 UAV)",
-        bench_in_process(20.0, args.repeats),
-        "sim s / wall s",
+    fire = load_mission("fire").with_duration(200.0 * scale)
+    rtfs, fire_split = in_process(fire, repeats)
+    add("in-process, fire (3 UAVs)", rtfs, "sim s / wall s", 100.0, peer=PEERS["fire3"])
+    rtfs, split100 = in_process(grid_mission(100, duration_s=5.0 * scale), repeats)
+    med100 = add(
+        "in-process, 100 UAVs in one formation", rtfs, "sim s / wall s", 20.0, peer=PEERS["grid100"]
     )
+    if med100:
+        add(
+            "in-process, 100 UAVs: vehicle-seconds per wall second",
+            [100 * r for r in rtfs],
+            "UAV s / wall s",
+            2000.0,
+            fmt="{:.0f}",
+        )
+    rtf1000 = in_process_subprocess(1000, 0.2, timeout=60.0 if args.quick else 900.0)
+    add("in-process, 1,000 UAVs in one formation (0.2 s)", [rtf1000], "sim s / wall s", 0.0)
+
+    in_proc_curve, splits = {}, {}
+    for n in (1, 3, 10, 30, 100):
+        mission = grid_mission(n, duration_s=(10.0 if n <= 30 else 5.0) * scale)
+        r, split = in_process(mission, 1)
+        in_proc_curve[n] = r[0]
+        steps = mission.step_count + 1
+        splits[n] = {k: v * (mission.duration_s / r[0]) / steps * 1e3 for k, v in split.items()}
+    ros_curve = {}
+    if not args.no_ros:
+        fire_ros = load_mission("fire").with_duration(20.0 * scale * 2)
+        runs = ros(fire_ros, repeats)
+        add(
+            "ROS 2 lockstep, fire (3 UAVs), one process per node",
+            [r for r, _, _ in runs],
+            "sim s / wall s",
+            2.0,
+        )
+        _, outcome, info = runs[-1]
+        add(
+            "  peak memory of the largest node process",
+            [max(outcome.peak_rss_mb.values())],
+            "MB",
+            100.0,
+            at_least=False,
+            fmt="{:.0f}",
+        )
+        minutes = fire_ros.duration_s / 60.0
+        add(
+            "  bag size per UAV-minute (fire)",
+            [info["bag_bytes"] / 1e6 / (3 * minutes)],
+            "MB",
+            fmt="{:.2f}",
+        )
+        add(
+            "  per-step samples dropped",
+            [float(info["dropped"])],
+            "samples",
+            1.0,
+            at_least=False,
+            fmt="{:.0f}",
+        )
+        for n, target, dur in ((5, 1.5, 10.0), (20, 0.3, 5.0)):
+            runs = ros(grid_mission(n, duration_s=dur * scale * 2), repeats)
+            med = add(
+                f"ROS 2 lockstep, {n} UAVs, one process per node",
+                [r for r, _, _ in runs],
+                "sim s / wall s",
+                target,
+                peer=PEERS["ros5"] if n == 5 else "-",
+            )
+            ros_curve[n] = med
+        runs = ros(fire_ros, repeats, single_process=True)
+        add(
+            "ROS 2 lockstep --single-process, fire (3 UAVs)",
+            [r for r, _, _ in runs],
+            "sim s / wall s",
+            10.0,
+        )
+        for n, target, dur in ((5, 6.0, 10.0), (20, 1.5, 5.0)):
+            runs = ros(grid_mission(n, duration_s=dur * scale * 2), repeats, single_process=True)
+            add(
+                f"ROS 2 lockstep --single-process, {n} UAVs",
+                [r for r, _, _ in runs],
+                "sim s / wall s",
+                target,
+            )
+        for n in (1, 3, 10):
+            runs = ros(grid_mission(n, duration_s=10.0 * scale), 1)
+            ros_curve[n] = runs[0][0]
+        runs = ros(grid_mission(5, duration_s=20.0 * scale), repeats, realtime=True)
+        missed = [100.0 * i["deadlines"][0] / max(1, i["deadlines"][1]) for _, _, i in runs]
+        add(
+            "ROS 2 realtime, 5 UAVs at 100 Hz: missed control deadlines",
+            missed,
+            "%",
+            0.1,
+            at_least=False,
+            fmt="{:.3f}",
+        )
+        p99 = [max(m["cmd_latency_ms_p99"] for m in i["uavs"].values()) for _, _, i in runs]
+        add(
+            "ROS 2 realtime, 5 UAVs: odometry-to-command latency p99",
+            p99,
+            "ms",
+            5.0,
+            at_least=False,
+        )
     add(
-        "ROS 2 lockstep, ellipse, one process per node (5 processes)",
-        bench_ros(args.duration, args.repeats, single_process=False),
-        "sim s / wall s",
-    )
-    add(
-        "ROS 2 lockstep, ellipse, --single-process",
-        bench_ros(args.duration, args.repeats, single_process=True),
-        "sim s / wall s",
-    )
-    add(
-        "controller step (LQR + SMC, 1 UAV)",
-        bench_controller_us(5000, args.repeats),
-        "µs",
-        "{:.1f}",
+        "controller step (LQR + SMC, 1 UAV)", bench_controller_us(5000, repeats), "µs", fmt="{:.1f}"
     )
     add(
         "dynamics step (10 RK4 sub-steps, 1 UAV)",
-        bench_dynamics_us(2000, args.repeats),
+        bench_dynamics_us(2000, repeats),
         "µs",
-        "{:.1f}",
+        fmt="{:.1f}",
     )
-    comparison = controller_comparison(args.repeats)
-
+    scaling_figure(in_proc_curve, ros_curve, splits, args.out.parent / "img" / "scaling.png")
+    comparison = [] if args.quick else controller_comparison(repeats)
+    split_text = ", ".join(f"{k} {100 * v:.0f} %" for k, v in fire_split.items())
     lines = [
-        "# Performance",
+        "## Speed targets (`make bench`)",
         "",
         "Written by `make bench` (`scripts/bench.py`); each figure is the median of "
-        f"{args.repeats} runs, with min..max. ROS runs exclude process start-up (measured from "
-        "the run's start event to its end).",
+        f"{repeats} runs, with min..max. ROS runs exclude process start-up (measured from "
+        "the run's start event to its end). 'grid' missions: one leader and N - 1 l-ψ followers"
+        " in rows behind it (`swarm_bringup/scale.py`).",
         "",
         f"Machine: {machine()}. Measured {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
         "",
-        "| figure | median | spread | unit |",
-        "|---|---:|---:|---|",
-        *[f"| {n} | {m} | {s} | {u} |" for n, m, s, u in rows],
+        "| figure | median | spread | unit | target | verdict | peers on this machine |",
+        "|---|---:|---:|---|---:|---|---|",
+        *[f"| {n} | {m} | {s} | {u} | {g} | {v} | {p} |" for n, m, s, u, g, v, p in rows],
         "",
-        *comparison_lines(comparison),
+        f"Where the in-process `fire` run's wall time goes: {split_text}.",
+        "",
+        "![scaling](img/scaling.png)",
+        "",
     ]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines))
+    write_section(args.out, "bench", "\n".join(lines))
+    if comparison:
+        write_section(args.out, "controller-comparison", "\n".join(comparison_lines(comparison)))
     print(f"wrote {args.out}")
     return 0
 

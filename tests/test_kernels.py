@@ -33,3 +33,27 @@ def test_numba_and_numpy_integrators_agree():
         b.step(cmd, 0.01)
     np.testing.assert_allclose(b.state, a.state, rtol=0, atol=1e-9)
     assert np.any(a.state[:4, 2] == 0.0) or np.all(a.state[:4, 2] > 0.0)
+
+
+def test_compiled_odometry_and_rotor_mixing_equal_numpy():
+    """The odometry of a state (quaternion, body-frame twist) and the inputs the rotors produce
+    (eq 2 inverted, saturation, γ, eq 2) are the numpy reference's, to the last bit."""
+    from quad_dynamics.model import odometry_from_state, odometry_numpy
+
+    rng = np.random.default_rng(5)
+    state = rng.normal(size=(40, 12))
+    state[:, 3:5] *= 0.6
+    state[:, 5] *= 4.0  # headings beyond ±π
+    fast, ref = odometry_from_state(state, 2.5, "numba"), odometry_numpy(state, 2.5)
+    for name in ("position", "orientation", "linear_velocity", "angular_velocity"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(ref, name))
+    assert fast.stamp == ref.stamp == 2.5
+    dyn = QuadrotorDynamics([DEFAULT_AIRFRAME] * 40, state)
+    dyn.rotor_effectiveness_loss[:] = rng.uniform(0.0, 1.0, (40, 4))
+    dyn.rotor_effectiveness_loss[:10] = 0.0
+    cmd = np.column_stack([rng.uniform(-2, 40, 40), rng.normal(scale=0.8, size=(40, 3))])
+    dyn.backend = "numba"
+    fast_u = dyn.produced_inputs(cmd)
+    dyn.backend = "numpy"
+    np.testing.assert_array_equal(fast_u, dyn.produced_inputs(cmd))
+    assert np.all(fast_u[:, 0] <= 4 * DEFAULT_AIRFRAME.rotor_thrust_max_n + 1e-12)

@@ -23,7 +23,14 @@ from the commands it sent and the motion it got, never from the injected value:
 
 No update is made on the ground (the ground, not the rotors, holds the vehicle up), while the
 vehicle is tilted beyond ``max_tilt_rad`` (tumbling), or when a rotor is asked for (almost)
-nothing. Pure numpy, vectorised over vehicles; no ROS.
+nothing. No ROS.
+
+Two backends compute :meth:`RotorFaultEstimator.update`: the numpy code of this module,
+vectorised over vehicles (the readable reference), and :func:`ftcc_supervisor.kernels.update_rows`,
+the same arithmetic as a compiled loop over vehicles (numba; numpy's per-call overhead on these
+small arrays dominates for few vehicles). The backend is the process-wide
+:data:`quad_dynamics.kernels.BACKEND` (``SWARM_BACKEND=numba|numpy``) unless the constructor is
+given one; both give the same numbers (``tests/test_fdd_kernels.py``).
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ftcc_supervisor import kernels
 from quad_dynamics.model import rotor_forces_from_inputs
 from swarm_interfaces.airframe import Airframe, AirframeArrays
 from swarm_interfaces.state import Odometry, body_rates_to_euler_rates, rotation_matrix
@@ -71,6 +79,11 @@ class RotorFaultEstimator:
     ``U1..U4`` commanded at step k-1 (held over the step). Returns γ̂ ``(N, 4)``;
     :attr:`faulty` ``(N, 4)`` says which rotors are detected as faulty and
     :attr:`detected_at_s` when (NaN: never).
+
+    ``backend`` is ``"numba"`` or ``"numpy"`` (default: :data:`quad_dynamics.kernels.BACKEND`).
+    The numpy code binds new arrays to :attr:`gamma`, :attr:`gamma_raw` and
+    :attr:`detected_at_s` at each update; the compiled one writes into the bound arrays (copy
+    them to keep a history). Either way they may be reset or replaced between updates.
     """
 
     def __init__(
@@ -79,6 +92,7 @@ class RotorFaultEstimator:
         control_period_s: float,
         settings: FddSettings | None = None,
         count: int | None = None,
+        backend: str | None = None,
     ):
         if isinstance(airframes, Airframe):
             airframes = [airframes] * (count or 1)
@@ -95,6 +109,50 @@ class RotorFaultEstimator:
         self.detected_at_s = np.full((n, 4), np.nan)
         self._above_since = np.full((n, 4), np.nan)
         self._prev: tuple | None = None
+        self.backend = backend or kernels.BACKEND
+        if self.backend not in ("numba", "numpy"):
+            raise ValueError(f"backend must be numba or numpy (got {self.backend!r})")
+        if self.backend == "numba" and not kernels.available():
+            raise RuntimeError("the numba backend needs numba and SWARM_BACKEND=numba")
+        p = self.params
+        # Parameter arrays, once: k1..k3 [N s/m], Jxx..Jzz [kg m²], L k4, L k5, k6 [N m s].
+        self._drag_linear = np.stack([p.drag_x_n_s_m, p.drag_y_n_s_m, p.drag_z_n_s_m], 1)
+        self._inertia = np.stack([p.inertia_xx_kg_m2, p.inertia_yy_kg_m2, p.inertia_zz_kg_m2], 1)
+        self._drag_angular = np.stack(
+            [p.arm_length_m * p.drag_roll_n_s, p.arm_length_m * p.drag_pitch_n_s, p.drag_yaw_n_m_s],
+            1,
+        )
+        self._weight_impulse = p.mass_kg * p.gravity_m_s2 * self.dt  # m g Δt [N s]
+        # The same, packed for the compiled kernel (columns: kernels.PARAMETER_COLUMNS).
+        self._kernel_params = np.ascontiguousarray(
+            np.column_stack(
+                [
+                    p.mass_kg,
+                    self._weight_impulse,
+                    self._drag_linear,
+                    self._inertia,
+                    self._drag_angular,
+                    p.arm_length_m,
+                    p.yaw_moment_per_thrust_m,
+                    p.rotor_thrust_max_n,
+                ]
+            )
+        )
+        s = self.settings
+        self._kernel_settings = np.array(
+            [
+                self.dt,
+                self.forgetting,
+                s.ground_clearance_m,
+                s.max_tilt_rad,
+                s.min_command_n,
+                s.detect_threshold,
+                s.confirm_s - 1e-9,
+            ]
+        )
+        # The previous sample for the kernel: p, v (world), euler, euler rates, body z axis.
+        self._prev_buffer = np.zeros((n, 15))
+        self._prev_views = tuple(self._prev_buffer[:, 3 * k : 3 * k + 3] for k in range(5))
 
     def produced_forces(self, odom: Odometry) -> np.ndarray | None:
         """Rotor forces ``(N, 4)`` [N] the motion since the previous call shows (None on the
@@ -113,20 +171,19 @@ class RotorFaultEstimator:
         dt = self.dt
         axis = z0 + z1
         axis /= np.linalg.norm(axis, axis=1, keepdims=True)
-        drag_lin = np.stack([p.drag_x_n_s_m, p.drag_y_n_s_m, p.drag_z_n_s_m], 1)
-        force = p.mass_kg[:, None] * (v1 - v0) + drag_lin * (p1 - p0)
-        force[:, 2] += p.mass_kg * p.gravity_m_s2 * dt
+        force = p.mass_kg[:, None] * (v1 - v0) + self._drag_linear * (p1 - p0)
+        force[:, 2] += self._weight_impulse
         u1 = np.sum(force * axis, axis=1) / dt
-        inertia = np.stack([p.inertia_xx_kg_m2, p.inertia_yy_kg_m2, p.inertia_zz_kg_m2], 1)
-        drag_ang = np.stack(
-            [p.arm_length_m * p.drag_roll_n_s, p.arm_length_m * p.drag_pitch_n_s, p.drag_yaw_n_m_s],
-            1,
-        )
-        torque = (inertia * (r1 - r0) + drag_ang * _wrap(e1 - e0)) / dt
+        torque = (self._inertia * (r1 - r0) + self._drag_angular * _wrap(e1 - e0)) / dt
         inputs = np.column_stack([u1, torque])
         return rotor_forces_from_inputs(inputs, p.arm_length_m, p.yaw_moment_per_thrust_m)
 
     def update(self, odom: Odometry, commanded_inputs: np.ndarray) -> np.ndarray:
+        """Fold in the step [k-1, k]: ``odom`` at k, ``commanded_inputs`` ``(N, 4)`` U1 [N],
+        U2..U4 [N m] sent at k-1. Returns γ̂ ``(N, 4)`` [-] (the first call only stores the
+        sample)."""
+        if self.backend == "numba":
+            return self._update_compiled(odom, commanded_inputs)
         s, p = self.settings, self.params
         produced = self.produced_forces(odom)
         if produced is None:
@@ -149,6 +206,43 @@ class RotorFaultEstimator:
         common = np.mean(np.sort(self.gamma_raw, axis=1)[:, :2], axis=1, keepdims=True)
         self.gamma = np.clip(self.gamma_raw - common, 0.0, 1.0)
         self._detect(odom.stamp)
+        return self.gamma
+
+    def _update_compiled(self, odom: Odometry, commanded_inputs) -> np.ndarray:
+        """:meth:`update` by :func:`kernels.update_rows` (same numbers as the numpy code)."""
+        n = self._prev_buffer.shape[0]
+        prev = self._prev
+        if prev is not None and prev is not self._prev_views:
+            for buffer, value in zip(self._prev_views, prev, strict=True):
+                buffer[...] = value  # left by the numpy code (backend switched)
+        if commanded_inputs is None and prev is None:
+            commanded = np.zeros((n, 4))  # not used on the first call
+        else:
+            commanded = np.asarray(commanded_inputs, dtype=float)
+        euler = odom.euler()
+        ok = kernels.update_rows(
+            prev is not None,
+            float(odom.stamp),
+            odom.position,
+            euler,
+            np.tan(euler[..., 1]),  # as body_rates_to_euler_rates computes it
+            odom.linear_velocity,
+            odom.angular_velocity,
+            commanded,
+            self._kernel_params,
+            self._kernel_settings,
+            self._prev_buffer,
+            self._sxy,
+            self._sxx,
+            self.gamma_raw,
+            self.gamma,
+            self.faulty,
+            self.detected_at_s,
+            self._above_since,
+        )
+        if not ok:
+            raise ValueError(f"odometry and commanded inputs must be for {n} vehicles")
+        self._prev = self._prev_views
         return self.gamma
 
     def _detect(self, t: float) -> None:

@@ -17,6 +17,13 @@ of magnitude faster than the position loop.
 
 Every array carries a leading vehicle axis; one object controls one UAV in a ROS node or a
 thousand in the in-process simulator, with the same numbers. Imports neither rclpy nor messages.
+
+Two implementations compute :meth:`LqrSmcController.compute`: the numpy methods below (the
+readable reference, one per block of the cascade) and the compiled loop over vehicles of
+:mod:`quad_controller.kernels`, used with the numba backend (``SWARM_BACKEND``, see
+:mod:`quad_dynamics.kernels`) whenever the instance's laws are this class's own; a subclass
+that overrides a law (the comparison variants) runs the numpy methods. Both give the same
+inputs to 1e-12 (``tests/test_controller_kernels.py``).
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from quad_controller import kernels
 from quad_controller.lqr import LqrDesign, LqrWeights, design_axis_lqr
 from quad_controller.smc import SmcGains, sliding_acceleration, wrap_angle
 from swarm_interfaces.airframe import Airframe, AirframeArrays
@@ -61,15 +69,28 @@ class LqrSmcController:
     airframes : the nominal model the controller believes in, one per vehicle.
     config : gains; the LQR gain is designed here, once.
     control_period_s : sample period [s] (integral state only).
+    backend : ``"numba"`` or ``"numpy"`` (default: :data:`quad_dynamics.kernels.BACKEND`);
+        ``"numba"`` runs the compiled kernel unless a subclass overrides one of the laws
+        (:attr:`uses_kernel`).
     """
 
     name = "lqr_smc"
+
+    _KERNEL_LAWS = (
+        "desired_horizontal_acceleration",
+        "attitude_references",
+        "vertical_acceleration",
+        "angular_acceleration",
+        "yaw_within_authority",
+    )
+    """The methods :func:`quad_controller.kernels.lqr_smc_rows` inlines."""
 
     def __init__(
         self,
         airframes: Sequence[Airframe],
         config: ControllerConfig | None = None,
         control_period_s: float = 0.01,
+        backend: str | None = None,
     ):
         self.config = config or ControllerConfig()
         self.params = AirframeArrays(airframes)
@@ -82,6 +103,28 @@ class LqrSmcController:
         self.position_error_integral = np.zeros((n, 2))
         self.attitude_reference = np.zeros((n, 3))
         """Last (φ_r, θ_r, ψ_r) [rad], for logging."""
+        self.backend = backend or kernels.BACKEND
+        if self.backend not in ("numba", "numpy"):
+            raise ValueError(f"backend must be numba or numpy (got {self.backend!r})")
+        own_laws = all(
+            getattr(type(self), law) is getattr(LqrSmcController, law) for law in self._KERNEL_LAWS
+        )
+        self._kernel = None
+        if self.backend == "numba" and own_laws:
+            if kernels.COMPILED is None:
+                raise RuntimeError("backend numba requested but numba is not available")
+            self._kernel = kernels.COMPILED
+            self._inputs_shape = (n, 4)
+            # Constants of the kernel, packed once: (N, ·) airframe columns and the gains.
+            self._kernel_params = kernels.pack_parameters(self.params)
+            self._kernel_gains = kernels.pack_gains(
+                self.config, self._accel_gain, self.design.has_integral, self.control_period_s
+            )
+
+    @property
+    def uses_kernel(self) -> bool:
+        """True when :meth:`compute` runs the compiled kernel, False for the numpy methods."""
+        return self._kernel is not None
 
     @property
     def count(self) -> int:
@@ -138,7 +181,30 @@ class LqrSmcController:
 
     # -- whole cascade --------------------------------------------------------------------------
     def compute(self, odometry: Odometry, setpoint: Setpoint) -> np.ndarray:
-        """Control inputs ``(N, 4)`` ``[U1 N, U2 N m, U3 N m, U4 N m]`` for one sample."""
+        """Control inputs ``(N, 4)`` ``[U1 N, U2 N m, U3 N m, U4 N m]`` for one sample.
+
+        With the kernel (:attr:`uses_kernel`) the integral state and :attr:`attitude_reference`
+        are updated in place; the numpy path below rebinds them to new arrays.
+        """
+        if self._kernel is not None:
+            inputs = np.empty(self._inputs_shape)
+            self._kernel(
+                odometry.position,
+                odometry.orientation,
+                odometry.linear_velocity,
+                odometry.angular_velocity,
+                setpoint.position,
+                setpoint.velocity,
+                setpoint.acceleration,
+                setpoint.yaw,
+                setpoint.yaw_rate,
+                self._kernel_params,
+                self._kernel_gains,
+                self.position_error_integral,
+                self.attitude_reference,
+                inputs,
+            )
+            return inputs
         cfg, p = self.config, self.params
         euler = odometry.euler()
         rates = body_rates_to_euler_rates(euler, odometry.angular_velocity)

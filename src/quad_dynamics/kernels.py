@@ -178,6 +178,56 @@ def _integrate_rows(
     return out
 
 
+def _odometry_rows(state, position, orientation, linear_velocity, angular_velocity):
+    """Per vehicle: the odometry of ``state`` (same arithmetic as
+    :func:`quad_dynamics.model.odometry_numpy`): quaternion of the Z-Y-X angles, velocity
+    rotated into the body frame (Rᵀ v), Euler rates -> body rates."""
+    for i in range(state.shape[0]):
+        phi, theta, psi = state[i, 3], state[i, 4], state[i, 5]
+        cr, sr = math.cos(phi), math.sin(phi)
+        cp, sp = math.cos(theta), math.sin(theta)
+        cy, sy = math.cos(psi), math.sin(psi)
+        r00, r01, r02 = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
+        r10, r11, r12 = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
+        r20, r21, r22 = -sp, cp * sr, cp * cr
+        vx, vy, vz = state[i, 6], state[i, 7], state[i, 8]
+        linear_velocity[i, 0] = r00 * vx + r10 * vy + r20 * vz
+        linear_velocity[i, 1] = r01 * vx + r11 * vy + r21 * vz
+        linear_velocity[i, 2] = r02 * vx + r12 * vy + r22 * vz
+        hcr, hsr = math.cos(0.5 * phi), math.sin(0.5 * phi)
+        hcp, hsp = math.cos(0.5 * theta), math.sin(0.5 * theta)
+        hcy, hsy = math.cos(0.5 * psi), math.sin(0.5 * psi)
+        orientation[i, 0] = hsr * hcp * hcy - hcr * hsp * hsy
+        orientation[i, 1] = hcr * hsp * hcy + hsr * hcp * hsy
+        orientation[i, 2] = hcr * hcp * hsy - hsr * hsp * hcy
+        orientation[i, 3] = hcr * hcp * hcy + hsr * hsp * hsy
+        dr, dp, dy = state[i, 9], state[i, 10], state[i, 11]
+        angular_velocity[i, 0] = dr - sp * dy
+        angular_velocity[i, 1] = cr * dp + sr * cp * dy
+        angular_velocity[i, 2] = -sr * dp + cr * cp * dy
+        for j in range(3):
+            position[i, j] = state[i, j]
+
+
+def _produced_rows(commanded, arm, yaw_k, f_max, loss, out):
+    """Per vehicle: ``U`` the rotors produce for the commanded ``U`` (eq 2 inverted, clipped to
+    [0, F_max], times ``1 - γ``, mixed again); same arithmetic as ``produced_inputs``."""
+    for i in range(commanded.shape[0]):
+        u1, u2, u3, u4 = commanded[i, 0], commanded[i, 1], commanded[i, 2], commanded[i, 3]
+        front = 0.25 * (u1 + u4 / yaw_k[i])
+        side = 0.25 * (u1 - u4 / yaw_k[i])
+        pitch = 0.5 * u3 / arm[i]
+        roll = 0.5 * u2 / arm[i]
+        f = (front + pitch, front - pitch, side + roll, side - roll)
+        g = [0.0, 0.0, 0.0, 0.0]
+        for j in range(4):
+            g[j] = min(max(f[j], 0.0), f_max[i]) * (1.0 - loss[i, j])
+        out[i, 0] = g[0] + g[1] + g[2] + g[3]
+        out[i, 1] = arm[i] * (g[2] - g[3])
+        out[i, 2] = arm[i] * (g[0] - g[1])
+        out[i, 3] = yaw_k[i] * (g[0] + g[1] - g[2] - g[3])
+
+
 def _select_backend() -> str:
     wanted = os.environ.get("SWARM_BACKEND", "numba")
     if wanted not in ("numba", "numpy"):
@@ -197,6 +247,8 @@ if BACKEND == "numba":
 
     _derivative_row = numba.njit(cache=True)(_derivative_row)
     _COMPILED = numba.njit(cache=True)(_integrate_rows)
+    _odometry_rows = numba.njit(cache=True)(_odometry_rows)
+    _produced_rows = numba.njit(cache=True)(_produced_rows)
 
 
 def integrate_numba(state, inputs, p, substeps, h):
@@ -222,3 +274,24 @@ def integrate(state, inputs, p, substeps, h, backend: str | None = None):
     if (backend or BACKEND) == "numba":
         return integrate_numba(state, inputs, p, substeps, h)
     return integrate_numpy(state, inputs, p, substeps, h)
+
+
+def odometry_arrays(state: np.ndarray, backend: str | None = None) -> tuple | None:
+    """``(position, orientation xyzw, body linear velocity, body angular velocity)`` of
+    ``(N, 12)`` states, compiled; None on the numpy backend (the caller computes it)."""
+    if (backend or BACKEND) != "numba":
+        return None
+    n = state.shape[0]
+    out = (np.empty((n, 3)), np.empty((n, 4)), np.empty((n, 3)), np.empty((n, 3)))
+    _odometry_rows(np.ascontiguousarray(state), *out)
+    return out
+
+
+def produced_inputs(commanded, arm, yaw_k, f_max, loss, backend: str | None = None):
+    """Compiled ``produced_inputs`` (see :meth:`QuadrotorDynamics.produced_inputs`); None on
+    the numpy backend."""
+    if (backend or BACKEND) != "numba":
+        return None
+    out = np.empty((commanded.shape[0], 4))
+    _produced_rows(commanded, arm, yaw_k, f_max, np.ascontiguousarray(loss, dtype=float), out)
+    return out

@@ -156,6 +156,16 @@ class QuadrotorDynamics:
     def produced_inputs(self, commanded: np.ndarray) -> np.ndarray:
         """``U`` the rotors produce for a commanded ``U``: mix, clip to [0, F_max], apply γ."""
         p = self.params
+        fast = kernels.produced_inputs(
+            np.ascontiguousarray(commanded, dtype=float),
+            p.arm_length_m,
+            p.yaw_moment_per_thrust_m,
+            p.rotor_thrust_max_n,
+            self.rotor_effectiveness_loss,
+            self.backend,
+        )
+        if fast is not None:
+            return fast
         forces = rotor_forces_from_inputs(commanded, p.arm_length_m, p.yaw_moment_per_thrust_m)
         forces = np.clip(forces, 0.0, p.rotor_thrust_max_n[:, None])
         forces = forces * (1.0 - self.rotor_effectiveness_loss)
@@ -202,11 +212,21 @@ class QuadrotorDynamics:
     # -- observation ----------------------------------------------------------------------------
     def odometry(self, stamp: float) -> Odometry:
         """The state as ``nav_msgs/Odometry`` carries it (twist in the body frame)."""
-        return odometry_from_state(self.state, stamp)
+        return odometry_from_state(self.state, stamp, self.backend)
 
 
-def odometry_from_state(state: np.ndarray, stamp: float) -> Odometry:
-    """Model state ``(N, 12)`` -> :class:`~swarm_interfaces.state.Odometry` (body-frame twist)."""
+def odometry_from_state(state: np.ndarray, stamp: float, backend: str | None = None) -> Odometry:
+    """Model state ``(N, 12)`` -> :class:`~swarm_interfaces.state.Odometry` (body-frame twist);
+    compiled on the numba backend (:func:`kernels.odometry_arrays`), else numpy."""
+    fast = kernels.odometry_arrays(state, backend)
+    if fast is not None:
+        position, orientation, linear, angular = fast
+        return Odometry(float(stamp), position, orientation, linear, angular)
+    return odometry_numpy(state, stamp)
+
+
+def odometry_numpy(state: np.ndarray, stamp: float) -> Odometry:
+    """The reference of :func:`odometry_from_state` in numpy."""
     euler = state[:, EUL]
     R = rotation_matrix(euler)
     v = state[:, VEL]

@@ -136,6 +136,7 @@ def cmd_run(args) -> int:
         "interrupted": outcome.interrupted,
         "failure": outcome.failure,
         "exit_codes": outcome.exit_codes,
+        "peak_rss_mb": outcome.peak_rss_mb,
     }
     summary = (
         _write_summary(out, mission, info, not args.no_figures) if (out / "bag").exists() else None

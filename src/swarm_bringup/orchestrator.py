@@ -58,6 +58,19 @@ class RunOutcome:
     sim_time_s: float = 0.0
     processes: int = 0
     exit_codes: dict[str, int | None] = field(default_factory=dict)
+    peak_rss_mb: dict[str, float] = field(default_factory=dict)
+    """Peak resident memory of each process (``VmHWM``, Linux), read before it is stopped."""
+
+
+def peak_rss_mb(pid: int) -> float | None:
+    """``VmHWM`` of a live process [MB] (None where /proc does not say)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
 
 
 def _monitor_node(lockstep: bool, context):
@@ -246,6 +259,10 @@ class Orchestrator:
             tmp.rename(self.out_dir / "processes.json")
             self._supervise(monitor, executor, expected, outcome)
         finally:
+            for child in self.children:
+                rss = peak_rss_mb(child.popen.pid) if child.popen.poll() is None else None
+                if rss is not None:
+                    outcome.peak_rss_mb[child.label] = rss
             self.stop_all()
             for child in self.children:
                 outcome.exit_codes[child.label] = child.popen.returncode

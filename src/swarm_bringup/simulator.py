@@ -54,6 +54,11 @@ class SimulationResult:
     modes: list = field(default_factory=list)
     """``(step, on-board mode per vehicle)`` whenever a mode changed."""
     wall_time_s: float = 0.0
+    step_wall_s: dict[str, float] = field(default_factory=dict)
+    """Wall time [s] the run spent in each part of a step: ``physics`` (dynamics, disturbances,
+    faults), ``control`` (the on-board controllers with fault detection), ``formation`` (the
+    leaders' references and the formation layer), ``planner`` (ground station or schedule, and
+    the FTCC supervisor), ``recording`` (copying the step into the result)."""
     events: list[dict] = field(default_factory=list)
     formations: list = field(default_factory=list)
     plans: list = field(default_factory=list)
@@ -314,11 +319,16 @@ class Simulation:
         res.modes.append((0, modes))
         started = time.perf_counter()
         report_every = max(1, steps // 100)
+        clock = time.perf_counter
+        spent = dict.fromkeys(("physics", "control", "formation", "planner", "recording"), 0.0)
         for k in range(steps + 1):
+            t0 = clock()
             stamp = ns_to_s(int(res.time_ns[k]))
             res.state[k] = self.dynamics.state
             odom = self.dynamics.odometry(stamp)
+            t1 = clock()
             sp = self.setpoints(k, stamp, odom)
+            t2 = clock()
             inputs = self.controller.compute(odom, sp)
             for t_ev, i, kind, message, values in self.controller.take_events():
                 onboard_events.append(
@@ -330,7 +340,9 @@ class Simulation:
             res.fault_factor[k] = self.controller.fault_factor
             res.gamma_estimate[k] = self.controller.fdd.gamma
             res.flagged[k] = self.controller.fdd.faulty
+            t3 = clock()
             self.planner_tick(k, stamp, odom)
+            t4 = clock()
             res.odom_position[k] = odom.position
             res.odom_orientation[k] = odom.orientation
             res.odom_linear_velocity[k] = odom.linear_velocity
@@ -341,6 +353,7 @@ class Simulation:
             res.setpoint_yaw[k] = sp.yaw
             res.setpoint_yaw_rate[k] = sp.yaw_rate
             res.cmd[k] = inputs
+            t5 = clock()
             if k < steps:
                 force, torque = self.disturbances.at(stamp, self.vehicles)
                 self.dynamics.disturbance_force[:] = force
@@ -362,9 +375,16 @@ class Simulation:
                 self.dynamics.rotor_effectiveness_loss[:] = gamma
                 res.injected_gamma[k] = gamma
                 self.dynamics.step(inputs, dt)
+            t6 = clock()
+            spent["physics"] += (t1 - t0) + (t6 - t5)
+            spent["formation"] += t2 - t1
+            spent["control"] += t3 - t2
+            spent["planner"] += t4 - t3
+            spent["recording"] += t5 - t4
             if progress is not None and k % report_every == 0:
                 progress(stamp, len(onboard_events) + self.planner_events, self.phase)
         res.wall_time_s = time.perf_counter() - started
+        res.step_wall_s = spent
         res.formations = list(self.formation_log)
         res.plans = list(self.plan_log)
         gcs_events = [
