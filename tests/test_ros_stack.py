@@ -164,20 +164,23 @@ def test_sigint_stops_every_process_and_finalises_the_bag(tmp_path):
 
 
 def test_single_process_equals_in_process(tmp_path):
-    swarm(
-        "run",
-        "hover",
-        "--duration",
-        "5",
-        "--single-process",
-        "--out",
-        str(tmp_path / "one"),
-        "--no-figures",
+    """All nodes in one process give the in-process numbers, with random wind and sensor noise
+    (each DynamicsNode draws its vehicle's own stream, as the simulator does)."""
+    mission = tmp_path / "noisy-hover.yaml"
+    mission.write_text(
+        "extends: hover\nname: noisy-hover\n"
+        "noise: {seed: 7, turbulence: {force_n: 0.3},"
+        " odometry: {position_m: 0.003, velocity_m_s: 0.01, attitude_rad: 0.002}}\n"
     )
-    swarm("sim", "hover", "--duration", "5", "--out", str(tmp_path / "sim"), "--no-figures")
+    common = ("--duration", "5", "--no-figures")
+    swarm("run", str(mission), "--single-process", "--out", str(tmp_path / "one"), *common)
+    swarm("sim", str(mission), "--out", str(tmp_path / "sim"), *common)
     assert max_position_difference(tmp_path / "one" / "bag", tmp_path / "sim" / "bag") < 1e-9
     summary = json.loads((tmp_path / "one" / "summary.json").read_text())
     assert summary["processes"] == 1
+    # The noise is there: the reported hover wanders by millimetres, not 1e-6.
+    z = load_run(tmp_path / "sim" / "bag").uavs["uav0"].position[300:, 2]
+    assert 1e-3 < np.std(z) < 0.05
 
 
 def test_realtime_hover_takes_off_and_holds(tmp_path):

@@ -35,7 +35,18 @@ A UAV that is the formation's leader (a follower promoted after a fault) or has 
 gets no formation setpoint from here: its row holds its current position and the caller
 replaces it (the leader's reference, the UAV's own landing).
 
-Pure numpy; imports neither rclpy nor messages.
+Two backends compute the same setpoints (``backend``, default the process-wide
+:data:`quad_dynamics.kernels.BACKEND`, ``SWARM_BACKEND``):
+
+* ``numpy`` — the per-follower code below (:meth:`FormationController._blended_target`,
+  :meth:`~FormationController._separate`, :meth:`~FormationController._detours`,
+  :meth:`~FormationController._stagger`), the readable reference;
+* ``numba`` — the compiled loops of :mod:`formation_controller.kernels` over all followers at
+  once (and over all pairs at a formation change), bit-identical on FMA machines and within
+  1e-12 elsewhere (``tests/test_formation_kernels.py``). What the controller looks up in a
+  formation (roles, parents, offsets) is computed once per formation, for both.
+
+numpy (and numba); imports neither rclpy nor messages.
 """
 
 from __future__ import annotations
@@ -44,6 +55,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from formation_controller import kernels
 from formation_controller.geometry import circle_intersection, rotate
 from formation_controller.graph import L_L, L_PSI, Formation
 from quad_controller.smc import SmcGains, saturation
@@ -105,6 +117,96 @@ class _Blend:
     """With ``old_point``: the old target coasts from it at this velocity from ``start_s``."""
 
 
+class _FormationTable:
+    """What the controller reads from one formation, worked out once: roles, parents, l-ψ edge
+    offsets and l-l geometry (pure functions of the formation), and the controller's follower
+    rows in the layout of :func:`kernels.formation_rows` (``kind``, ``parent``, ``offset``)."""
+
+    def __init__(self, formation: Formation, followers: list[int]):
+        self.formation = formation
+        self.roles = formation.roles()
+        graph = np.asarray(formation.graph)
+        self.parents: list[list[int]] = [[] for _ in range(graph.shape[1])]
+        for p, m in zip(*np.nonzero(graph), strict=True):  # row-major: parents in index order
+            self.parents[int(m)].append(int(p))
+        self.flown = [m for m in followers if self.roles[m] in (L_PSI, L_L)]
+        """The UAVs of ``followers`` that are followers of this formation."""
+        self.flown_set = frozenset(self.flown)
+        self._offsets: dict[int, np.ndarray] = {}
+        self._ll: dict[int, tuple[float, float, int, float]] = {}
+        count = len(followers)
+        self.kind = np.full(count, kernels.NOT_FLOWN, dtype=np.int64)
+        self.parent = np.zeros(count, dtype=np.int64)
+        self.offset = np.zeros((count, 3))
+        self.ll_rows: list[tuple[int, int]] = []
+        """(row, UAV) of the l-l followers."""
+        for row, m in enumerate(followers):
+            if self.roles[m] == L_PSI:
+                self.kind[row] = kernels.LPSI
+                (self.parent[row],) = self.parents[m]
+                self.offset[row] = self.edge_offset(m)
+            elif self.roles[m] == L_L:
+                self.kind[row] = kernels.GIVEN
+                self.ll_rows.append((row, m))
+        self.flown_rows = self.kind != kernels.NOT_FLOWN
+
+    def edge_offset(self, m: int) -> np.ndarray:
+        """:meth:`Formation.edge_offset`."""
+        if m not in self._offsets:
+            (p,) = self.parents[m]
+            self._offsets[m] = self.formation.slots[m] - self.formation.slots[p]
+        return self._offsets[m]
+
+    def ll_geometry(self, m: int) -> tuple[float, float, int, float]:
+        """:meth:`Formation.ll_geometry`."""
+        if m not in self._ll:
+            self._ll[m] = self.formation.ll_geometry(m)
+        return self._ll[m]
+
+
+@dataclass
+class _BlendRows:
+    """The blends in progress in the layout of :func:`kernels.formation_rows` (numba backend),
+    one row per follower; ``from_ll`` lists the rows blending from an l-l target:
+    ``(row, UAV, old formation)``."""
+
+    kind: np.ndarray
+    parent: np.ndarray
+    offset: np.ndarray
+    given: np.ndarray
+    point: np.ndarray
+    velocity: np.ndarray
+    start: np.ndarray
+    duration: np.ndarray
+    climb: np.ndarray
+    from_ll: list
+
+    @classmethod
+    def none(cls, count: int) -> _BlendRows:
+        return cls(
+            kind=np.full(count, kernels.NO_BLEND, dtype=np.int64),
+            parent=np.zeros(count, dtype=np.int64),
+            offset=np.zeros((count, 3)),
+            given=np.zeros((count, kernels.TARGET_WIDTH)),
+            point=np.zeros((count, 3)),
+            velocity=np.zeros((count, 3)),
+            start=np.zeros(count),
+            duration=np.ones(count),
+            climb=np.zeros(count),
+            from_ll=[],
+        )
+
+
+def _packed_target(target) -> np.ndarray:
+    """``(p*, v*, a*, ψ, ψ̇)`` as one row of ``kernels.TARGET_WIDTH`` columns."""
+    pos, vel, acc, yaw, yaw_rate = target
+    return np.concatenate([pos, vel, acc, [yaw, yaw_rate]])
+
+
+DETOUR_FRACTIONS = np.linspace(0.05, 0.95, 19)
+"""Where along its straight path a blend is checked for UAVs in the way."""
+
+
 class FormationController:
     """Setpoints of the followers ``followers`` (indices into the team of ``count`` UAVs).
 
@@ -116,6 +218,8 @@ class FormationController:
         target is its start position, so take-off blends into the formation.
     gains : formation gains.
     control_period_s : control period [s] (finite differences).
+    backend : ``"numba"`` (compiled loops over all followers) or ``"numpy"`` (the per-follower
+        reference); default :data:`quad_dynamics.kernels.BACKEND`.
     """
 
     def __init__(
@@ -124,6 +228,7 @@ class FormationController:
         initial_positions: np.ndarray,
         gains: FormationGains | None = None,
         control_period_s: float = 0.01,
+        backend: str | None = None,
     ):
         self.followers = list(followers)
         self.gains = gains or FormationGains()
@@ -136,6 +241,29 @@ class FormationController:
         self._prev_ll: dict[tuple[int, int], tuple] = {}
         """l-l target of the last step per (follower, version): (t, p*, v*, a*)."""
         self.last_targets: np.ndarray = np.zeros((len(self.followers), 3))
+        self.backend = backend or kernels.BACKEND
+        if self.backend not in ("numba", "numpy"):
+            raise ValueError(f"backend must be numba or numpy (got {self.backend!r})")
+        if self.backend == "numba" and not kernels.COMPILED:
+            raise RuntimeError("backend numba requested but numba is not available")
+        self._rows = np.asarray(self.followers, dtype=np.int64)
+        self._tables: dict[int, _FormationTable] = {}
+        """Per formation in use (by identity): its :class:`_FormationTable`."""
+        self._blend_rows = _BlendRows.none(len(self.followers))
+        """:attr:`blends` packed for the kernel (numba backend)."""
+        self._given = np.zeros((len(self.followers), kernels.TARGET_WIDTH))
+        """l-l targets of this step, packed for the kernel (numba backend)."""
+
+    @property
+    def compiled(self) -> bool:
+        """True when :meth:`compute` and the reconfiguration planning run the kernels."""
+        return self.backend == "numba"
+
+    def _table(self, formation: Formation) -> _FormationTable:
+        table = self._tables.get(id(formation))
+        if table is None or table.formation is not formation:
+            table = self._tables[id(formation)] = _FormationTable(formation, self.followers)
+        return table
 
     # -- formation changes ----------------------------------------------------------------------
     def set_formation(self, formation: Formation, t: float, odom: Odometry) -> None:
@@ -146,8 +274,9 @@ class FormationController:
         old = self.formation
         plans = []
         flown = self.flown_by_formation(formation)
+        flown_set = self._table(formation).flown_set
         for m in list(self.blends):
-            if m not in flown:
+            if m not in flown_set:
                 del self.blends[m]
         gone = ~formation.active_mask
         coasting = {}
@@ -168,8 +297,12 @@ class FormationController:
                 MIN_JERK_PEAK * dist / self.gains.max_reconfiguration_speed_m_s,
             )
             plans.append([m, start, end, t, duration])
-        climbs = self._detours(plans, kin["p"])
-        self._stagger(plans)
+        if self.compiled:
+            climbs = self._detours_compiled(plans, kin["p"])
+            self._stagger_compiled(plans)
+        else:
+            climbs = self._detours(plans, kin["p"])
+            self._stagger(plans)
         for m, _start, _end, start_s, duration in plans:
             if m in coasting:
                 point, velocity = coasting[m]
@@ -179,27 +312,30 @@ class FormationController:
             hold = None if old is not None else self._hold_point(m)
             self.blends[m] = _Blend(old, hold, start_s, duration, climbs[m])
         self.formation = formation
+        in_use = {id(formation)} | {id(b.old) for b in self.blends.values() if b.old is not None}
+        self._tables = {k: table for k, table in self._tables.items() if k in in_use}
+        if self.compiled:
+            self._pack_blends()
 
-    @staticmethod
-    def _depends_on(formation: Formation, m: int, gone: np.ndarray) -> bool:
+    def _depends_on(self, formation: Formation, m: int, gone: np.ndarray) -> bool:
         """Whether m's target in ``formation`` derives from a UAV in ``gone`` (through its
         chain of parents)."""
-        frontier, seen = list(formation.parents(m)), set()
+        parents = self._table(formation).parents
+        frontier, seen = list(parents[m]), set()
         while frontier:
             p = frontier.pop()
             if gone[p]:
                 return True
             if p not in seen:
                 seen.add(p)
-                frontier += formation.parents(p)
+                frontier += parents[p]
         return False
 
     def flown_by_formation(self, formation: Formation | None = None) -> list[int]:
         """The UAVs of :attr:`followers` that are followers of ``formation`` (default: the one
         in force)."""
         formation = formation if formation is not None else self.formation
-        roles = formation.roles()
-        return [m for m in self.followers if roles[m] in (L_PSI, L_L)]
+        return list(self._table(formation).flown)
 
     def _hold_point(self, m: int) -> np.ndarray:
         return self.initial_positions[m].copy()
@@ -214,12 +350,28 @@ class FormationController:
             others = [positions[j] for j in range(positions.shape[0]) if j != m]
             others += [e for j, e in ends.items() if j != m]
             climbs[m] = 0.0
-            for u in np.linspace(0.05, 0.95, 19):
+            for u in DETOUR_FRACTIONS:
                 point = start + (end - start) * u
                 if any(np.linalg.norm(point - q) < sep for q in others):
                     climbs[m] = 2.0 * sep
                     break
         return climbs
+
+    def _detours_compiled(self, plans: list, positions: np.ndarray) -> dict[int, float]:
+        """:meth:`_detours` by :func:`kernels.detour_climbs`."""
+        if not plans:
+            return {}
+        climbs = np.zeros(len(plans))
+        kernels.detour_climbs(
+            np.array([plan[0] for plan in plans], dtype=np.int64),
+            np.array([plan[1] for plan in plans], dtype=float),
+            np.array([plan[2] for plan in plans], dtype=float),
+            np.ascontiguousarray(positions, dtype=float),
+            DETOUR_FRACTIONS,
+            self.gains.command_separation_m,
+            climbs,
+        )
+        return {plan[0]: float(c) for plan, c in zip(plans, climbs, strict=True)}
 
     def _stagger(self, plans: list) -> None:
         """Delay blends whose straight paths would pass closer than the minimum separation."""
@@ -236,6 +388,22 @@ class FormationController:
             if not moved:
                 return
 
+    def _stagger_compiled(self, plans: list) -> None:
+        """:meth:`_stagger` by :func:`kernels.stagger_starts`."""
+        if not plans:
+            return
+        starts = np.array([plan[3] for plan in plans], dtype=float)
+        kernels.stagger_starts(
+            np.array([plan[1] for plan in plans], dtype=float),
+            np.array([plan[2] for plan in plans], dtype=float),
+            starts,
+            np.array([plan[4] for plan in plans], dtype=float),
+            self.gains.command_separation_m,
+        )
+        for plan, start in zip(plans, starts, strict=True):
+            if start != plan[3]:
+                plan[3] = float(start)
+
     @staticmethod
     def _paths_conflict(a, b, sep: float) -> bool:
         t0 = min(a[3], b[3])
@@ -247,9 +415,36 @@ class FormationController:
                 return True
         return False
 
+    def _pack_blends(self) -> None:
+        """:attr:`blends` into :attr:`_blend_rows` (after every formation change)."""
+        rows = _BlendRows.none(len(self.followers))
+        for row, m in enumerate(self.followers):
+            blend = self.blends.get(m)
+            if blend is None:
+                continue
+            rows.start[row], rows.duration[row] = blend.start_s, blend.duration_s
+            rows.climb[row] = blend.climb_m
+            if blend.old is not None:
+                old = self._table(blend.old)
+                if old.kind[row] == kernels.LPSI:
+                    rows.kind[row] = kernels.FROM_LPSI
+                    rows.parent[row], rows.offset[row] = old.parent[row], old.offset[row]
+                else:  # l-l (its target, or the error of a leader, comes from _target)
+                    rows.kind[row] = kernels.FROM_GIVEN
+                    rows.from_ll.append((row, m, blend.old))
+            elif blend.old_velocity is not None:
+                rows.kind[row] = kernels.FROM_COAST
+                rows.point[row], rows.velocity[row] = blend.old_point, blend.old_velocity
+            else:
+                rows.kind[row] = kernels.FROM_HOLD
+                rows.point[row] = blend.old_point
+        self._blend_rows = rows
+
     # -- per-step -------------------------------------------------------------------------------
     def _kinematics(self, odom: Odometry) -> dict:
         euler = odom.euler()
+        if self.compiled:
+            return self._kinematics_compiled(odom, euler)
         rates = body_rates_to_euler_rates(euler, odom.angular_velocity)
         velocity = odom.world_velocity()
         if self._prev_velocity is None:
@@ -267,12 +462,34 @@ class FormationController:
             "yaw_accel": yaw_accel,
         }
 
+    def _kinematics_compiled(self, odom: Odometry, euler: np.ndarray) -> dict:
+        """:meth:`_kinematics` by :func:`kernels.kinematics_rows`."""
+        n = odom.count
+        out = {"p": odom.position, "yaw": euler[:, 2]}
+        out["v"], out["a"] = np.empty((n, 3)), np.empty((n, 3))
+        out["yaw_rate"], out["yaw_accel"] = np.empty(n), np.empty(n)
+        none = self._prev_velocity is None
+        kernels.kinematics_rows(
+            euler,
+            odom.linear_velocity,
+            odom.angular_velocity,
+            np.empty((0, 3)) if none else self._prev_velocity,
+            np.empty(0) if none else self._prev_yaw_rate,
+            self.dt,
+            out["v"],
+            out["a"],
+            out["yaw_rate"],
+            out["yaw_accel"],
+        )
+        return out
+
     def _target(self, formation: Formation, m: int, kin: dict, t: float):
         """(p*, v*, a*, yaw, yaw rate) of follower m under ``formation``."""
-        role = formation.roles()[m]
+        table = self._table(formation)
+        role = table.roles[m]
         if role == L_PSI:
-            (p,) = formation.parents(m)
-            off = formation.edge_offset(m)
+            (p,) = table.parents[m]
+            off = table.edge_offset(m)
             yaw, yaw_rate = kin["yaw"][p], kin["yaw_rate"][p]
             r_xy = rotate(off[:2], yaw)
             pos = kin["p"][p] + np.array([r_xy[0], r_xy[1], off[2]])
@@ -286,8 +503,8 @@ class FormationController:
             )
             return pos, vel, acc, yaw, yaw_rate
         if role == L_L:
-            a, b = formation.parents(m)
-            d_a, d_b, side, dz = formation.ll_geometry(m)
+            a, b = table.parents[m]
+            d_a, d_b, side, dz = table.ll_geometry(m)
             xy = circle_intersection(kin["p"][a][:2], kin["p"][b][:2], d_a, d_b, side)
             pos = np.array([xy[0], xy[1], 0.5 * (kin["p"][a][2] + kin["p"][b][2]) + dz])
             key = (m, formation.version)
@@ -343,30 +560,95 @@ class FormationController:
         if self.formation is None:
             raise RuntimeError("no formation set")
         kin = self._kinematics(odom)
-        g = self.gains.smc
-        out = Setpoint.hold(t, kin["p"][self.followers], kin["yaw"][self.followers])
-        flown = self.flown_by_formation()
-        for row, m in enumerate(self.followers):
-            if m not in flown:
-                continue
-            pos, vel, acc, yaw, yaw_rate = self._blended_target(m, kin, t)
-            self.last_targets[row] = pos
-            err = pos - kin["p"][m]
-            err_rate = vel - kin["v"][m]
-            s = err_rate + g.slope * err
-            accel = acc + g.slope * err_rate + g.switching_gain * saturation(s, g.boundary_layer)
-            out.position[row], out.velocity[row], out.acceleration[row] = pos, vel, accel
-            out.yaw[row], out.yaw_rate[row] = yaw, yaw_rate
-        self._separate(out, kin["p"])
+        if self.compiled:
+            out = self._compute_rows(t, kin)
+            self._separate_compiled(out, kin["p"])
+        else:
+            out = Setpoint.hold(t, kin["p"][self.followers], kin["yaw"][self.followers])
+            g = self.gains.smc
+            flown = self._table(self.formation).flown_set
+            for row, m in enumerate(self.followers):
+                if m not in flown:
+                    continue
+                pos, vel, acc, yaw, yaw_rate = self._blended_target(m, kin, t)
+                self.last_targets[row] = pos
+                err = pos - kin["p"][m]
+                err_rate = vel - kin["v"][m]
+                s = err_rate + g.slope * err
+                accel = (
+                    acc + g.slope * err_rate + g.switching_gain * saturation(s, g.boundary_layer)
+                )
+                out.position[row], out.velocity[row], out.acceleration[row] = pos, vel, accel
+                out.yaw[row], out.yaw_rate[row] = yaw, yaw_rate
+            self._separate(out, kin["p"])
         self._prev_velocity = kin["v"]
         self._prev_yaw_rate = kin["yaw_rate"]
+        return out
+
+    def _compute_rows(self, t: float, kin: dict) -> Setpoint:
+        """The loop of :meth:`compute` over all followers in :func:`kernels.formation_rows`;
+        the l-l targets (with their finite-difference memory) are formed here first."""
+        count = len(self.followers)
+        out = Setpoint(
+            t,
+            np.empty((count, 3)),
+            np.empty((count, 3)),
+            np.empty((count, 3)),
+            np.empty(count),
+            np.empty(count),
+        )
+        table = self._table(self.formation)
+        rows = self._blend_rows
+        for row, m in table.ll_rows:
+            self._given[row] = _packed_target(self._target(self.formation, m, kin, t))
+        for row, m, old in rows.from_ll:
+            blending = rows.kind[row] == kernels.FROM_GIVEN
+            if blending and not (t - rows.start[row]) / rows.duration[row] >= 1.0:
+                rows.given[row] = _packed_target(self._target(old, m, kin, t))
+        g = self.gains.smc
+        ended = kernels.formation_rows(
+            t,
+            self._rows,
+            table.kind,
+            table.parent,
+            table.offset,
+            self._given,
+            rows.kind,
+            rows.parent,
+            rows.offset,
+            rows.given,
+            rows.point,
+            rows.velocity,
+            rows.start,
+            rows.duration,
+            rows.climb,
+            kin["p"],
+            kin["v"],
+            kin["a"],
+            kin["yaw"],
+            kin["yaw_rate"],
+            kin["yaw_accel"],
+            g.slope,
+            g.switching_gain,
+            g.boundary_layer,
+            out.position,
+            out.velocity,
+            out.acceleration,
+            out.yaw,
+            out.yaw_rate,
+            self.last_targets,
+        )
+        if ended:
+            for row, m in enumerate(self.followers):
+                if rows.kind[row] == kernels.NO_BLEND:
+                    self.blends.pop(m, None)
         return out
 
     def _separate(self, sp: Setpoint, positions: np.ndarray) -> None:
         """Safety layer: no commanded position closer than the minimum separation to another
         UAV's current position; no commanded velocity or acceleration toward it there."""
         sep = self.gains.command_separation_m
-        flown = self.flown_by_formation()
+        flown = self._table(self.formation).flown_set
         for row, m in enumerate(self.followers):
             if m not in flown:
                 continue
@@ -389,3 +671,15 @@ class FormationController:
                         toward = float(vec[row] @ unit)
                         if toward < 0.0:
                             vec[row] = vec[row] - toward * unit
+
+    def _separate_compiled(self, sp: Setpoint, positions: np.ndarray) -> None:
+        """:meth:`_separate` by :func:`kernels.separate_rows`."""
+        kernels.separate_rows(
+            sp.position,
+            sp.velocity,
+            sp.acceleration,
+            self._rows,
+            self._table(self.formation).flown_rows,
+            positions,
+            self.gains.command_separation_m,
+        )

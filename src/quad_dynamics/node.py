@@ -21,6 +21,7 @@ from std_msgs.msg import Float64MultiArray
 from quad_dynamics.disturbance import DisturbanceSchedule
 from quad_dynamics.faults import FaultSchedule
 from quad_dynamics.model import QuadrotorDynamics
+from quad_dynamics.noise import OdometryNoise, Turbulence
 from swarm_interfaces import topics
 from swarm_interfaces.airframe import Airframe
 from swarm_interfaces.conversions import msg_to_wrench, odometry_to_msg, time_ns
@@ -38,12 +39,17 @@ class DynamicsNode(SwarmNode):
         *,
         disturbances: DisturbanceSchedule | None = None,
         faults: FaultSchedule | None = None,
+        turbulence: Turbulence | None = None,
+        odometry_noise: OdometryNoise | None = None,
         index: int = 0,
         lockstep: bool = True,
     ):
         super().__init__(f"{uav}_dynamics", lockstep=lockstep)
         self.disturbances = disturbances or DisturbanceSchedule()
         self.faults = faults or FaultSchedule()
+        self.turbulence = turbulence
+        self.odometry_noise = odometry_noise
+        """Random wind and sensor noise of this vehicle (``quad_dynamics.noise``), or None."""
         self.injected: np.ndarray | None = None
         """γ injected at run time (replaces the schedule), or None."""
         self.index = index
@@ -114,6 +120,8 @@ class DynamicsNode(SwarmNode):
 
     def _apply_disturbance(self, t: float) -> None:
         force, torque = self.disturbances.at(t, [self.index])
+        if self.turbulence is not None:
+            force = force + self.turbulence.step()
         self.model.disturbance_force[:] = force
         self.model.disturbance_torque[:] = torque
         gamma = self.faults.at(t, [self.index])[0] if self.injected is None else self.injected
@@ -130,6 +138,8 @@ class DynamicsNode(SwarmNode):
 
     def publish_odometry(self, stamp_ns: int) -> None:
         odom = self.model.odometry(stamp_ns / 1e9)
+        if self.odometry_noise is not None:
+            odom = self.odometry_noise.apply(odom)
         self.odom_pub.publish(odometry_to_msg(odom, 0, self.uav, stamp_ns))
         self.published_ns = stamp_ns
 

@@ -2,6 +2,7 @@
 
     swarm run MISSION [--out DIR] [--realtime] [--duration S] [--single-process]
     swarm sim MISSION [--out DIR] [--duration S]
+    swarm sweep MISSION [--set PATH=V1,V2,...]... [--seeds N] [--jobs N] [--cluster ADDRESS]
     swarm inspect BAG [--json]
     swarm plot BAG [--out DIR]
     swarm view BAG [--out FILE] [--spawn]
@@ -44,14 +45,7 @@ def _analysis_options(mission: Mission | None) -> dict:
     """What the metrics need to know of the mission: tolerances, hover, gusts."""
     if mission is None:
         return {"tolerances": {}, "mission": None}
-    return {
-        "tolerances": mission.data["tolerances"],
-        "mission": mission.name,
-        "hover": mission.data.get("reference", {}).get("type") == "hover",
-        "gusts": [
-            (g["start_s"], g["start_s"] + g["duration_s"]) for g in mission.data["disturbances"]
-        ],
-    }
+    return {"mission": mission.name, **mission.analysis_options()}
 
 
 def _write_summary(out: Path, mission: Mission, info: dict, figures: bool = True) -> dict:
@@ -179,6 +173,48 @@ def cmd_sim(args) -> int:
         "real_time_factor": result.real_time_factor,
     }
     _print_result(out, _write_summary(out, mission, info, not args.no_figures))
+    return EXIT_OK
+
+
+def cmd_sweep(args) -> int:
+    from swarm_bringup.sweep import (
+        parse_assignment,
+        run_sweep,
+        summary_figure,
+        sweep_cases,
+        write_tables,
+    )
+
+    mission = load_mission(args.mission).with_duration(args.duration)
+    assignments = [parse_assignment(a) for a in args.set]
+    cases = sweep_cases(mission, assignments, args.seeds)
+    if args.jobs is not None and args.jobs < 1:
+        raise MissionError(f"--jobs: must be at least 1 (got {args.jobs})")
+    out = Path(args.out) if args.out else Path("runs") / f"sweep-{_default_out(mission).name}"
+    _check_out(out)
+    where = f"cluster {args.cluster}" if args.cluster else f"{args.jobs or 'all'} local processes"
+    print(f"{len(cases)} runs of {mission.name} on {where}", file=sys.stderr)
+    started = time.perf_counter()
+
+    def progress(done, total):
+        if not args.no_progress:
+            print(f"  {done}/{total} runs, {time.perf_counter() - started:.0f} s", file=sys.stderr)
+
+    rows = run_sweep(mission, cases, args.jobs, args.cluster, progress)
+    out.mkdir(parents=True)
+    (out / "mission.yaml").write_text(mission.to_yaml())
+    written = write_tables(rows, out)
+    written.append(summary_figure(rows, [p for p, _ in assignments], out))
+    wall = time.perf_counter() - started
+    sim_s = len(rows) * mission.duration_s
+    passed = sum(1 for r in rows if r["passed"])
+    print(f"output:   {out}")
+    for path in written:
+        print(f"          {path}")
+    print(
+        f"runs:     {len(rows)} ({passed} pass every check), {sim_s:.0f} s simulated in"
+        f" {wall:.1f} s ({sim_s / wall:.1f}x real time overall)"
+    )
     return EXIT_OK
 
 
@@ -377,6 +413,31 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sim", help="run a mission in the in-process simulator (no ROS)")
     mission_args(p)
     p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser(
+        "sweep",
+        help="parameter sweep / Monte Carlo on the in-process simulator (CSV, Parquet, figure)",
+    )
+    p.add_argument("mission", metavar="MISSION", help="built-in mission name or a YAML file")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="PATH=V1,V2",
+        help="a mission field and its values (dotted path, list items by index; repeat for a"
+        " grid), e.g. faults.0.gamma=0.2,0.5 or noise.turbulence.force_n=0,0.2,0.4",
+    )
+    p.add_argument(
+        "--seeds", type=int, default=1, help="seeds 0..N-1 per case (noise and sensor seed)"
+    )
+    p.add_argument("--jobs", type=int, help="local processes (default: every core)")
+    p.add_argument(
+        "--cluster", metavar="ADDRESS", help="a Dask scheduler (tcp://host:8786) instead"
+    )
+    p.add_argument("--duration", type=float, metavar="S", help="override the duration [s]")
+    p.add_argument("--out", metavar="DIR", help="output folder (default runs/sweep-...)")
+    p.add_argument("--no-progress", action="store_true", help="no progress lines")
+    p.set_defaults(func=cmd_sweep)
 
     bag_help = "a bag folder (runs/<run>/bag), its run folder, or one .mcap file"
     p = sub.add_parser(

@@ -296,6 +296,27 @@ FTCC = Obj(
     }
 )
 
+NOISE = Obj(
+    fields={
+        "seed": Num(ge=0, integer=True, default=0),
+        "turbulence": Obj(
+            fields={
+                "force_n": Num(ge=0, default=0.0),
+                "time_constant_s": Num(gt=0, default=2.0),
+            }
+        ),
+        "odometry": Obj(
+            fields={
+                "position_m": Num(ge=0, default=0.0),
+                "velocity_m_s": Num(ge=0, default=0.0),
+                "attitude_rad": Num(ge=0, le=0.5, default=0.0),
+                "rate_rad_s": Num(ge=0, default=0.0),
+            }
+        ),
+    }
+)
+"""Random wind and sensor noise (``quad_dynamics.noise``), reproducible per ``seed``."""
+
 UAV = Obj(
     fields={
         "name": Str(required=True, pattern=r"[a-z][a-z0-9_]*"),
@@ -359,6 +380,7 @@ MISSION = Obj(
         "disturbances": List(item=GUST, default=[]),
         "faults": List(item=FAULT, default=[]),
         "ftcc": FTCC,
+        "noise": NOISE,
         "tolerances": Obj(
             fields={
                 "transient_s": Num(ge=0, default=10.0),
@@ -667,6 +689,46 @@ class Mission:
                 )
                 for g in self.data["disturbances"]
             )
+        )
+
+    def noise(self):
+        """The mission's :class:`~quad_dynamics.noise.NoiseSettings`."""
+        from quad_dynamics.noise import NoiseSettings
+
+        n = self.data["noise"]
+        odo, wind = n["odometry"], n["turbulence"]
+        return NoiseSettings(
+            seed=n["seed"],
+            turbulence_n=wind["force_n"],
+            turbulence_time_constant_s=wind["time_constant_s"],
+            position_m=odo["position_m"],
+            velocity_m_s=odo["velocity_m_s"],
+            attitude_rad=odo["attitude_rad"],
+            rate_rad_s=odo["rate_rad_s"],
+        )
+
+    def analysis_options(self) -> dict:
+        """What scoring a run of this mission needs (``mission_metrics``' keyword arguments):
+        its tolerances, whether it is a hover, and its gusts' (start, end) [s]."""
+        return {
+            "tolerances": self.data["tolerances"],
+            "hover": self.data.get("reference", {}).get("type") == "hover",
+            "gusts": [
+                (g["start_s"], g["start_s"] + g["duration_s"]) for g in self.data["disturbances"]
+            ],
+        }
+
+    def noise_models(self, vehicles: list[int]) -> tuple:
+        """``(Turbulence or None, OdometryNoise or None)`` of ``vehicles`` (their indices), None
+        where the mission has none; the in-process simulator builds them for every vehicle, a
+        DynamicsNode for its own, and both draw the same numbers per vehicle."""
+        from quad_dynamics.noise import OdometryNoise, Turbulence
+
+        settings = self.noise()
+        period_s = self.control_period_ns / 1e9
+        return (
+            Turbulence(settings, vehicles, period_s) if settings.has_turbulence else None,
+            OdometryNoise(settings, vehicles) if settings.has_odometry_noise else None,
         )
 
     def faults(self):

@@ -101,6 +101,7 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool):
         state = initial_state(
             mission.initial_positions()[index : index + 1], mission.initial_yaws()[index]
         )
+        turbulence, odometry_noise = mission.noise_models([index])
         return DynamicsNode(
             uav,
             mission.airframe(index),
@@ -109,6 +110,8 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool):
             period,
             disturbances=mission.disturbances(),
             faults=mission.faults(),
+            turbulence=turbulence,
+            odometry_noise=odometry_noise,
             index=index,
             lockstep=lockstep,
         )

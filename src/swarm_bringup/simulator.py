@@ -185,6 +185,7 @@ class Simulation:
         )
         self.controller = mission.make_fault_tolerant_controller(list(range(len(airframes))))
         self.disturbances = mission.disturbances()
+        self.turbulence, self.odometry_noise = mission.noise_models(list(range(len(airframes))))
         self.faults = mission.faults()
         self.vehicles = list(range(len(airframes)))
         self.planner = None
@@ -326,6 +327,8 @@ class Simulation:
             stamp = ns_to_s(int(res.time_ns[k]))
             res.state[k] = self.dynamics.state
             odom = self.dynamics.odometry(stamp)
+            if self.odometry_noise is not None:
+                odom = self.odometry_noise.apply(odom)
             t1 = clock()
             sp = self.setpoints(k, stamp, odom)
             t2 = clock()
@@ -356,6 +359,8 @@ class Simulation:
             t5 = clock()
             if k < steps:
                 force, torque = self.disturbances.at(stamp, self.vehicles)
+                if self.turbulence is not None:
+                    force = force + self.turbulence.step()
                 self.dynamics.disturbance_force[:] = force
                 self.dynamics.disturbance_torque[:] = torque
                 gamma = self.faults.at(stamp, self.vehicles)
