@@ -225,14 +225,16 @@ class Formation:
         if not (np.isfinite(self.speed_factor) and 0.0 < self.speed_factor <= 1.0):
             raise GraphError(f"speed factor must be in (0, 1] (got {self.speed_factor!r})")
         members = np.flatnonzero(self.active_mask)
-        for a, i in enumerate(members):
-            for j in members[a + 1 :]:
-                gap = float(np.linalg.norm(slots[i] - slots[j]))
-                if gap < min_separation:
-                    raise GraphError(
-                        f"offsets collide: {_name(names, i)} and {_name(names, j)} are "
-                        f"{gap:.3f} m apart (minimum separation {min_separation} m)"
-                    )
+        for a, i in enumerate(members[:-1]):  # the first colliding pair, in index order
+            others = members[a + 1 :]
+            gaps = np.linalg.norm(slots[others] - slots[i], axis=1)
+            close = np.flatnonzero(gaps < min_separation)
+            if len(close):
+                j, gap = others[close[0]], float(gaps[close[0]])
+                raise GraphError(
+                    f"offsets collide: {_name(names, i)} and {_name(names, j)} are "
+                    f"{gap:.3f} m apart (minimum separation {min_separation} m)"
+                )
         for m, role in enumerate(self.roles()):
             if role == L_L:
                 a, b = self.parents(m)

@@ -99,6 +99,9 @@ class FaultTolerantController:
         n = len(airframes)
         self.landing_gamma = np.array([landing_fault_factor(a) for a in airframes])
         self.mode = [NOMINAL] * n
+        self._nominal = np.ones(n, dtype=bool)
+        self._motors_off = np.zeros(n, dtype=bool)
+        """Masks kept with :attr:`mode` (a step touches only the UAVs that are not nominal)."""
         self.landing_start = np.full((n, 4), np.nan)
         """Where and when each landing started: x, y, z [m], t [s]."""
         self.events: list[tuple] = []
@@ -120,13 +123,20 @@ class FaultTolerantController:
     # -- modes ----------------------------------------------------------------------------------
     def _set_mode(self, i: int, mode: str, t: float, message: str, **values) -> None:
         self.mode[i] = mode
+        self._nominal[i] = mode == NOMINAL
+        self._motors_off[i] = mode in MOTORS_OFF
         self.events.append((t, i, f"fault.{mode}", message, values))
 
     def _update_modes(self, odom: Odometry, newly_flagged: np.ndarray) -> None:
         t = odom.stamp
         gamma_j = self.fault_factor
+        # A nominal UAV with nothing flagged and γ_j = 0 has no transition to make: only the
+        # others are visited.
+        visit = np.flatnonzero(~self._nominal | (gamma_j > 0.0) | newly_flagged.any(axis=1))
+        if not len(visit):
+            return
         tilt = np.max(np.abs(odom.euler()[:, :2]), axis=1)
-        for i in range(self.count):
+        for i in visit:
             for rotor in np.flatnonzero(newly_flagged[i]):
                 self.events.append(
                     (
@@ -163,6 +173,8 @@ class FaultTolerantController:
                 self._set_mode(i, LANDED, t, "on the ground: motors off")
 
     def _landing_setpoints(self, setpoint: Setpoint) -> Setpoint:
+        if self._nominal.all():
+            return setpoint
         rows = [i for i, m in enumerate(self.mode) if m == LANDING]
         if not rows:
             return setpoint
@@ -193,8 +205,7 @@ class FaultTolerantController:
         self._update_modes(odometry, self.fdd.faulty & ~flagged_before)
         inputs = self.controller.compute(odometry, self._landing_setpoints(setpoint))
         inputs = self.compensate(inputs)
-        off = np.array([m in MOTORS_OFF for m in self.mode])
-        inputs[off] = 0.0
+        inputs[self._motors_off] = 0.0
         self._last_cmd = inputs
         return inputs
 
