@@ -228,11 +228,15 @@ class FireFront:
                 for v in self.rates(self.points, t)
             )
         factor = np.ones(len(self.points))
-        for centre, radius, until, slow in self.suppression:
-            if t < until:
-                # Smooth in space (Gaussian of width ``radius``) so the front stays smooth.
-                d2 = np.sum((self.points - centre) ** 2, axis=1) / radius**2
-                factor = np.minimum(factor, 1.0 - (1.0 - slow) * np.exp(-d2))
+        active = [(c, r, s) for c, r, until, s in self.suppression if t < until]
+        if active:
+            # Smooth in space (Gaussian of width ``radius``) so the front stays smooth; every
+            # active release at once, the slowest wins.
+            centres = np.array([c for c, _, _ in active])
+            radii = np.array([r for _, r, _ in active])
+            slows = np.array([s for _, _, s in active])
+            d2 = np.sum((self.points[:, None, :] - centres[None]) ** 2, axis=2) / radii**2
+            factor = np.minimum(factor, np.min(1.0 - (1.0 - slows) * np.exp(-d2), axis=1))
         return a * factor, b * factor, c * factor, theta
 
     def suppress(self, centre, radius_m: float, until_s: float, factor: float) -> int:
