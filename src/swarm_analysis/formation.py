@@ -43,7 +43,7 @@ def _aligned_positions(data: RunData) -> tuple[np.ndarray, np.ndarray, np.ndarra
     every UAV covers, the others interpolated linearly (yaw unwrapped) onto them."""
     names = data.uav_names
     tracks = [data.uavs[n] for n in names]
-    if any(len(t.odom_ns) == 0 for t in tracks):
+    if not tracks or any(len(t.odom_ns) == 0 for t in tracks):
         return np.array([], dtype=np.int64), np.empty((0, len(names), 3)), np.empty((0, len(names)))
     stamps = tracks[0].odom_ns
     for t in tracks[1:]:

@@ -193,7 +193,7 @@ def mission_metrics(
             for e in data.events
         ],
         "checks": checks,
-        "passed": all(c["passed"] for c in checks),
+        "passed": bool(data.uavs) and all(c["passed"] for c in checks),
         "truncated": data.truncated,
     }
 

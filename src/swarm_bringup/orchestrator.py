@@ -31,6 +31,9 @@ from swarm_bringup.progress import ProgressBar
 STOP_GRACE_S = 5.0
 READY_TIMEOUT_S = 90.0
 STALL_TIMEOUT_S = 60.0
+FIRST_STEP_S_PER_PROCESS = 4.0
+"""Before the first step advances, every process loads its compiled kernels at once (numba's
+cache): the stall allowance grows by this much per process (64 processes for 20 UAVs)."""
 FINAL_ACK_TIMEOUT_S = 10.0
 
 
@@ -285,6 +288,11 @@ class Orchestrator:
         bar = ProgressBar(duration, enabled=self.progress)
         ready_deadline = time.monotonic() + READY_TIMEOUT_S
         last_progress_ns, last_progress_wall = -1, time.monotonic()
+
+        def stall_s(sim_ns: int) -> float:
+            first = FIRST_STEP_S_PER_PROCESS * len(self.children) if sim_ns == 0 else 0.0
+            return STALL_TIMEOUT_S + first
+
         while not self._interrupted:
             executor.spin_once(timeout_sec=0.05)
             dead = self._dead_child()
@@ -307,8 +315,10 @@ class Orchestrator:
             bar.update(sim_s, now - monitor.started_wall, monitor.events, monitor.phase)
             if monitor.sim_ns != last_progress_ns:
                 last_progress_ns, last_progress_wall = monitor.sim_ns, now
-            elif now - last_progress_wall > STALL_TIMEOUT_S and not monitor.done:
-                outcome.failure = f"lockstep stalled at t = {sim_s:.2f} s for {STALL_TIMEOUT_S} s"
+            elif now - last_progress_wall > stall_s(monitor.sim_ns) and not monitor.done:
+                outcome.failure = (
+                    f"lockstep stalled at t = {sim_s:.2f} s for {stall_s(monitor.sim_ns):.0f} s"
+                )
                 break
             if monitor.done:
                 deadline = now + FINAL_ACK_TIMEOUT_S
