@@ -35,33 +35,6 @@ def median_spread(values: list[float]) -> tuple[float, float, float]:
     return statistics.median(values), min(values), max(values)
 
 
-def bench_in_process(duration: float, repeats: int) -> list[float]:
-    from swarm_bringup.mission import load_mission
-    from swarm_bringup.simulator import simulate
-
-    mission = load_mission("ellipse").with_duration(duration)
-    return [simulate(mission).real_time_factor for _ in range(repeats)]
-
-
-def bench_ros(duration: float, repeats: int, single_process: bool) -> list[float]:
-    from swarm_bringup.mission import load_mission
-    from swarm_bringup.orchestrator import Orchestrator
-
-    mission = load_mission("ellipse").with_duration(duration)
-    out = []
-    for i in range(repeats):
-        with tempfile.TemporaryDirectory() as tmp:
-            outcome = Orchestrator(
-                mission, Path(tmp) / f"run{i}", single_process=single_process, progress=False
-            ).run()
-            if outcome.failure:
-                print(f"  run failed: {outcome.failure}", flush=True)
-                out.append((None, outcome, None))
-                continue
-            out.append(outcome.sim_time_s / outcome.stepping_wall_s)
-    return out
-
-
 def bench_controller_us(calls: int, repeats: int) -> list[float]:
     from quad_controller.controller import LqrSmcController
     from quad_controller.references import Ellipse
