@@ -30,6 +30,9 @@ from swarm_bringup.progress import ProgressBar
 
 STOP_GRACE_S = 5.0
 READY_TIMEOUT_S = 90.0
+READY_S_PER_PROCESS = 3.0
+"""Start-up allowance per process on top of ``READY_TIMEOUT_S``: each imports rclpy, numpy and
+numba (62 processes for 20 UAVs share the cores)."""
 STALL_TIMEOUT_S = 60.0
 FIRST_STEP_S_PER_PROCESS = 4.0
 """Before the first step advances, every process loads its compiled kernels at once (numba's
@@ -286,7 +289,8 @@ class Orchestrator:
     def _supervise(self, monitor, executor, expected: set[str], outcome: RunOutcome) -> None:
         duration = self.mission.duration_s
         bar = ProgressBar(duration, enabled=self.progress)
-        ready_deadline = time.monotonic() + READY_TIMEOUT_S
+        ready_s = READY_TIMEOUT_S + READY_S_PER_PROCESS * len(self.children)
+        ready_deadline = time.monotonic() + ready_s
         last_progress_ns, last_progress_wall = -1, time.monotonic()
 
         def stall_s(sim_ns: int) -> float:
@@ -306,7 +310,7 @@ class Orchestrator:
             if monitor.started_wall is None:
                 if now > ready_deadline:
                     missing = sorted(expected - monitor.ready)
-                    outcome.failure = f"nodes not ready after {READY_TIMEOUT_S:.0f} s: {missing}"
+                    outcome.failure = f"nodes not ready after {ready_s:.0f} s: {missing}"
                     break
                 continue
             if self.realtime:
