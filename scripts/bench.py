@@ -350,17 +350,23 @@ def main() -> int:
     rows = []
 
     def add(name, values, unit, target=None, at_least=True, fmt="{:.2f}", peer="-"):
+        """One figure; ``target`` a number (>= or < it passes) or ``"runs"`` (finishing
+        passes)."""
         values = [v for v in values if v is not None]
+        if target == "runs":
+            goal = "runs"
+        else:
+            goal = "-" if target is None else f"{'>=' if at_least else '<'} {target:g}"
         if not values:
-            rows.append((name, "-", "-", unit, target, "short (did not finish)", peer))
+            rows.append((name, "-", "-", unit, goal, "short (did not finish)", peer))
             print(f"{name:62s} did not finish", flush=True)
             return None
         med, lo, hi = median_spread(values)
         verdict = "-"
-        if target is not None:
+        if target == "runs":
+            verdict = "pass"
+        elif target is not None:
             verdict = "pass" if (med >= target if at_least else med < target) else "short"
-        op = ">=" if at_least else "<"
-        goal = f"{op} {target:g}" if target is not None else "-"
         rows.append(
             (
                 name,
@@ -391,7 +397,7 @@ def main() -> int:
             fmt="{:.0f}",
         )
     rtf1000 = in_process_subprocess(1000, 0.2, timeout=60.0 if args.quick else 900.0)
-    add("in-process, 1,000 UAVs in one formation (0.2 s)", [rtf1000], "sim s / wall s", 0.0)
+    add("in-process, 1,000 UAVs in one formation (0.2 s)", [rtf1000], "sim s / wall s", "runs")
 
     in_proc_curve, splits = {}, {}
     for n in (1, 3, 10, 30, 100):

@@ -122,14 +122,19 @@ def _with_context(context):
     return init
 
 
-def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path):
-    out = tmp_path / "ros"
-    proc = subprocess.Popen(
-        [*SWARM, "run", "hover", "--duration", "10", "--out", str(out), "--no-progress"],
+def _start_hover(out, duration_s: int) -> subprocess.Popen:
+    """``swarm run hover`` in the background (the test talks to it while it flies)."""
+    return subprocess.Popen(
+        [*SWARM, "run", "hover", "--duration", str(duration_s), "--out", str(out), "--no-progress"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
+
+
+def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path):
+    out = tmp_path / "ros"
+    proc = _start_hover(out, 10)
     info = wait_for(
         lambda: (
             (out / "processes.json").exists() and json.loads((out / "processes.json").read_text())
@@ -219,12 +224,7 @@ def test_swarm_fault_fails_a_rotor_of_a_running_mission(tmp_path):
     """``swarm fault RUN UAV --rotor K --gamma G`` reaches the running dynamics node; the UAV
     detects the fault itself and its estimate settles on the injected value."""
     out = tmp_path / "ros"
-    proc = subprocess.Popen(
-        [*SWARM, "run", "hover", "--duration", "16", "--out", str(out), "--no-progress"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    proc = _start_hover(out, 16)
     wait_for(lambda: (out / "processes.json").exists(), 60, "processes.json")
     bad = swarm("fault", str(out), "uav9", "--rotor", "2", "--gamma", "0.3", check=False)
     assert bad.returncode == 2 and "unknown UAV 'uav9'" in bad.stderr

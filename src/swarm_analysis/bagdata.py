@@ -135,6 +135,18 @@ class RunData:
     def uav_names(self) -> list[str]:
         return sorted(self.uavs, key=lambda n: (len(n), n))
 
+    def event_uav(self, event: dict) -> str | None:
+        """The UAV an event names (its ``uav`` value): the ground station's fire events give
+        the UAV's index, the others its name; None when the event names none."""
+        value = event["values"].get("uav")
+        if value is None:
+            return None
+        value = str(value)
+        names = self.uav_names
+        if value.isdigit() and int(value) < len(names):
+            return names[int(value)]
+        return value
+
 
 def _sorted(stamps: list[int], *arrays: list) -> tuple:
     order = np.argsort(np.asarray(stamps, dtype=np.int64), kind="stable")

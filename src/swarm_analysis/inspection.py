@@ -23,6 +23,7 @@ from swarm_analysis.bagdata import RunData
 from swarm_analysis.figures import phase_starts
 from swarm_analysis.formation import aligned_positions, formation_errors, plan_index
 from swarm_analysis.metrics import mission_metrics, tracking_error
+from swarm_interfaces import topics
 
 SETTLE_S = 10.0
 """Time [s] a phase gets before its ``peak_after_settle_m`` counts (a reconfiguration's
@@ -74,7 +75,7 @@ def timeline(data: RunData) -> list[dict]:
             {
                 "t_s": (plan.stamp_ns - first) / 1e9,
                 "kind": "formation.version",
-                "source": "/swarm/formation",
+                "source": topics.FORMATION,
                 "message": f"version {plan.version}: {int(active.sum())} UAVs led by {leaders[k]}",
             }
         )
@@ -232,16 +233,12 @@ def fire_summary(data: RunData) -> dict | None:
     confirmed = next((e for e in events if e["kind"] == "fire.confirmed"), None)
     ignition = next((e for e in events if e["kind"] == "fire.ignition"), None)
 
-    def source(e) -> str:
-        uav = str(e["values"].get("uav", "?"))
-        return f"uav{uav}" if uav.isdigit() else uav
-
     return {
         "ignition_s": None if ignition is None else (ignition["stamp_ns"] - first) / 1e9,
         "detected_s": (alarms[0]["stamp_ns"] - first) / 1e9 if alarms else None,
-        "detected_by": source(alarms[0]) if alarms else None,
+        "detected_by": data.event_uav(alarms[0]) if alarms else None,
         "confirmed_s": None if confirmed is None else (confirmed["stamp_ns"] - first) / 1e9,
-        "confirmed_by": None if confirmed is None else source(confirmed),
+        "confirmed_by": None if confirmed is None else data.event_uav(confirmed),
         "alarms": len(alarms),
         "false_alarms": sum(1 for e in alarms if e["values"].get("genuine") == "False"),
     }

@@ -67,13 +67,6 @@ def recording_id(data: RunData) -> str:
     return bag.parent.name if bag.name == "bag" and bag.parent.name else bag.name
 
 
-def _uav_name(value) -> str | None:
-    if value is None:
-        return None
-    value = str(value)
-    return f"uav{value}" if value.isdigit() else value
-
-
 def write_recording(
     data: RunData, path: Path, *, trail_s: float = 10.0, rate_hz: float = 10.0
 ) -> Path:
@@ -242,7 +235,7 @@ def _injected(data: RunData) -> dict[tuple[str, int], list[tuple[int, float]]]:
         if e["kind"] != "fault.injected":
             continue
         values = e["values"]
-        name = _uav_name(values.get("uav"))
+        name = data.event_uav(e)
         try:
             rotor, gamma = int(values.get("rotor", 0)), float(values["gamma"])
         except (KeyError, ValueError):
