@@ -185,9 +185,9 @@ class Simulation:
         )
         self.controller = mission.make_fault_tolerant_controller(list(range(len(airframes))))
         self.disturbances = mission.disturbances()
-        self.turbulence, self.odometry_noise = mission.noise_models(list(range(len(airframes))))
         self.faults = mission.faults()
         self.vehicles = list(range(len(airframes)))
+        self.turbulence, self.odometry_noise = mission.noise_models(self.vehicles)
         self.planner = None
         if mission.has_fire:
             self.planner = FirePlanner(mission)
