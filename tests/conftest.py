@@ -1,22 +1,34 @@
 import sys
 from pathlib import Path
 
+import pytest
+
 sys.path.insert(0, str(Path(__file__).parent))
 
 # The longest modules first: `make test` runs the suite on all cores (pytest-xdist, one module
 # per worker at a time), and a long module started last would leave the other cores idle.
 LONGEST_FIRST = (
-    "test_ros_fire",
-    "test_ros_formation",
+    "test_ros_realtime",  # first: it holds the machine alone, before the ROS modules start
     "test_ftcc",
     "test_fire_mission",
-    "test_ros_stack",
     "test_formation",
+    "test_ros_fire",
+    "test_ros_formation",
+    "test_ros_stack",
     "test_node_boundary",
     "test_figures",
     "test_inspect",
     "test_view",
 )
+
+
+@pytest.fixture
+def shared_machine():
+    """Holds the machine shared for a test that starts ROS runs itself (``helpers.machine``)."""
+    from helpers import machine
+
+    with machine():
+        yield
 
 
 def pytest_collection_modifyitems(config, items):

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import fcntl
 import os
 import subprocess
 import sys
+import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -15,9 +18,44 @@ from swarm_analysis.bagdata import load_run
 SWARM = [sys.executable, "-m", "swarm_bringup.cli"]
 
 
+_MACHINE_LOCKS = Path(tempfile.gettempdir()) / f"firefly-swarm-tests-{os.getuid()}"
+
+
+@contextmanager
+def machine(exclusive: bool = False, timeout: float = 1800.0):
+    """Hold the machine for a ROS run: shared by lockstep runs (they only share the CPU), alone
+    for a realtime run, whose deadlines a dozen other busy node processes would break. A file
+    lock, so every pytest-xdist worker (and any other test session of this user) takes part.
+    The realtime test runs first (``conftest.LONGEST_FIRST``), so it seldom waits."""
+    _MACHINE_LOCKS.mkdir(exist_ok=True)
+    with open(_MACHINE_LOCKS / "runs", "a") as runs:
+        mode = fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH
+
+        def take() -> bool:
+            try:
+                fcntl.flock(runs, mode | fcntl.LOCK_NB)
+                return True
+            except BlockingIOError:
+                return False
+
+        wait_for(take, timeout, "the machine for a ROS run", 0.05)
+        try:
+            yield
+        finally:
+            fcntl.flock(runs, fcntl.LOCK_UN)
+
+
 def swarm(
     *args: str, cwd: Path | None = None, timeout: float = 600.0, check: bool = True
 ) -> subprocess.CompletedProcess:
+    """Run the CLI; a ``run`` holds the machine (:func:`machine`), alone with ``--realtime``."""
+    if args and args[0] == "run":
+        with machine(exclusive="--realtime" in args):
+            return _swarm(args, cwd, timeout, check)
+    return _swarm(args, cwd, timeout, check)
+
+
+def _swarm(args, cwd, timeout, check) -> subprocess.CompletedProcess:
     proc = subprocess.run(
         [*SWARM, *args],
         cwd=cwd,

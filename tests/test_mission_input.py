@@ -123,3 +123,22 @@ def test_existing_output_folder_is_refused(tmp_path):
     proc = swarm("sim", "hover", "--out", str(tmp_path / "out"), check=False, timeout=60)
     assert proc.returncode == 2 and "already exists" in proc.stderr
     assert (tmp_path / "out" / "keep.txt").read_text() == "mine"
+
+
+def test_duration_override_is_checked_with_the_whole_mission(tmp_path):
+    """``--duration`` shorter than a scheduled fault's onset fails like the file would, before
+    any process starts, naming the override."""
+    path = tmp_path / "late-fault.yaml"
+    path.write_text(
+        "extends: fire-leader-fault\nname: late-fault\n"
+        "faults:\n  - {uav: uav0, rotor: 1, gamma: 1.0, start_s: 42.0}\n"
+    )
+    for command in ("run", "sim"):
+        out = tmp_path / command
+        proc = swarm(command, str(path), "--duration", "30", "--out", str(out), check=False)
+        assert proc.returncode == 2
+        assert proc.stderr.strip().splitlines() == [
+            "error: late-fault.yaml with --duration 30: faults[0].start_s: after the end of the"
+            " mission (42.0 > duration_s 30.0)"
+        ]
+        assert not out.exists()

@@ -132,6 +132,7 @@ def _start_hover(out, duration_s: int) -> subprocess.Popen:
     )
 
 
+@pytest.mark.usefixtures("shared_machine")
 def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path):
     out = tmp_path / "ros"
     proc = _start_hover(out, 10)
@@ -220,6 +221,7 @@ def test_fault_injection_at_run_time_applies_from_the_next_step(ros_context, mon
     node.destroy_node()
 
 
+@pytest.mark.usefixtures("shared_machine")
 def test_swarm_fault_fails_a_rotor_of_a_running_mission(tmp_path):
     """``swarm fault RUN UAV --rotor K --gamma G`` reaches the running dynamics node; the UAV
     detects the fault itself and its estimate settles on the injected value."""

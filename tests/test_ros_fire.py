@@ -76,3 +76,6 @@ def test_lockstep_fire_reproduces_in_process_run(tmp_path):
     assert summary["processes"] == 12  # clock, recorder, ground station, 3 nodes per UAV
     assert summary["metrics"]["passed"], summary["metrics"]["checks"]
     assert all(v == 0 for v in summary["metrics"]["rejected_inputs"].values())
+    # Every node built its kernels before it said ready: no step waited for the compiler.
+    assert summary["metrics"]["kernels_compiled_after_ready"] == {}
+    assert summary["failure"] is None and set(summary["exit_codes"].values()) == {0}

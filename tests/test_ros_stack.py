@@ -1,4 +1,5 @@
-"""The ROS 2 stack end to end: lockstep equals in-process, bags, isolation, Ctrl-C, realtime.
+"""The ROS 2 stack end to end: lockstep equals in-process, bags, isolation, Ctrl-C (realtime:
+``test_ros_realtime``).
 
 Every run gets its own DDS domain with localhost-only discovery (the orchestrator allocates it),
 starts its own processes and stops every one of them; waits are on conditions with deadlines.
@@ -181,23 +182,3 @@ def test_single_process_equals_in_process(tmp_path):
     # The noise is there: the reported hover wanders by millimetres, not 1e-6.
     z = load_run(tmp_path / "sim" / "bag").uavs["uav0"].position[300:, 2]
     assert 1e-3 < np.std(z) < 0.05
-
-
-def test_realtime_hover_takes_off_and_holds(tmp_path):
-    swarm(
-        "run",
-        "hover",
-        "--duration",
-        "8",
-        "--realtime",
-        "--out",
-        str(tmp_path / "rt"),
-        "--no-figures",
-    )
-    track = load_run(tmp_path / "rt" / "bag").uavs["uav0"]
-    span = (track.odom_ns[-1] - track.odom_ns[0]) / 1e9
-    assert span == pytest.approx(8.0, abs=0.5)
-    # 100 Hz on wall-clock timers; the count depends on load (deadline misses are benchmarked,
-    # not tested): at least half the nominal samples, and physics kept up with the wall clock.
-    assert len(track.odom_ns) >= 0.5 * 100 * span
-    assert abs(track.position[-1, 2] - 2.0) < 0.05

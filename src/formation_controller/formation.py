@@ -51,6 +51,7 @@ numpy (and numba); imports neither rclpy nor messages.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -253,6 +254,17 @@ class FormationController:
         """:attr:`blends` packed for the kernel (numba backend)."""
         self._given = np.zeros((len(self.followers), kernels.TARGET_WIDTH))
         """l-l targets of this step, packed for the kernel (numba backend)."""
+
+    def warm_up(self, formation: Formation) -> None:
+        """Fly ``formation`` for two steps from the initial positions on a copy, so the compiled
+        kernels are built (or loaded from numba's cache) before a node announces ready; this
+        controller is left untouched."""
+        scratch = copy.deepcopy(self)
+        odom = Odometry.at_rest(0.0, self.initial_positions)
+        scratch.set_formation(formation, 0.0, odom)
+        for k in range(2):
+            odom.stamp = k * self.dt
+            scratch.compute(odom.stamp, odom)
 
     @property
     def compiled(self) -> bool:

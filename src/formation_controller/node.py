@@ -94,6 +94,9 @@ class FormationNode(SwarmNode):
             self.create_subscription(Path, topics.LEADER_PATH, self.on_path, qos(topics.PLAN_QOS))
         self.announce_ready()
 
+    def warm_up(self) -> None:
+        self.core.warm_up(self.initial_formation)
+
     def on_odom(self, index: int, msg: OdometryMsg) -> None:
         topic = topics.odom(self.uavs[index])
         odom = msg_to_odometry(msg)

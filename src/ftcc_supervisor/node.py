@@ -144,7 +144,7 @@ class SupervisedPlannerNode(SwarmNode):
     # -- realtime -------------------------------------------------------------------------------
     def on_start(self) -> None:
         if not self.lockstep:
-            self.create_timer(self.tick_ns / 1e9, self._realtime_tick)
+            self.create_step_timer(self.tick_ns / 1e9, self._realtime_tick)
 
     def _realtime_tick(self) -> None:
         if len(self.latest_odom) < len(self.uavs):

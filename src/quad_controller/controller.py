@@ -28,6 +28,7 @@ inputs to 1e-12 (``tests/test_controller_kernels.py``).
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -254,3 +255,15 @@ class LqrSmcController:
         low = np.maximum(pitch - U1, U1 + roll - 4.0 * f_max)
         high = np.minimum(U1 - roll, 4.0 * f_max - U1 - pitch)
         return np.where(low <= high, np.clip(U4 / K, low, high), 0.0) * K
+
+
+def warm_up(controller, count: int, control_period_s: float) -> None:
+    """Run three samples of ``controller`` (any object with ``compute(odometry, setpoint)``:
+    the cascade, a comparison variant or the fault-tolerant wrapper) on a copy, hovering 1 m
+    above the origin, so its compiled kernels are built (or loaded from numba's cache) before a
+    node announces ready; ``controller`` itself is left untouched."""
+    scratch = copy.deepcopy(controller)
+    goal = np.tile([0.0, 0.0, 1.0], (count, 1))
+    for k in range(3):
+        t = k * control_period_s
+        scratch.compute(Odometry.at_rest(t, np.zeros((count, 3))), Setpoint.hold(t, goal))

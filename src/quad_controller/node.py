@@ -19,6 +19,7 @@ from nav_msgs.msg import Odometry as OdometryMsg
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
+from quad_controller.controller import warm_up
 from swarm_interfaces import topics
 from swarm_interfaces.conversions import (
     MalformedMessageError,
@@ -68,6 +69,9 @@ class ControllerNode(SwarmNode):
             MultiDOFJointTrajectory, topics.setpoint(uav), self.on_setpoint, step
         )
         self.announce_ready()
+
+    def warm_up(self) -> None:
+        warm_up(self.controller, 1, self.period_ns / 1e9)
 
     def _stamp_ok(self, topic: str, stamp: int) -> bool:
         if stamp <= self.last_cmd_ns:

@@ -41,6 +41,7 @@ This module imports neither rclpy nor any message type.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 
 import numpy as np
@@ -208,6 +209,13 @@ class QuadrotorDynamics:
         )
         self.state = x
         return x
+
+    def warm_up(self, dt: float) -> None:
+        """One step and one odometry read on a copy, so the compiled kernels are built (or loaded
+        from numba's cache) now, not in the first step of a run; this model is left untouched."""
+        scratch = copy.deepcopy(self)
+        scratch.step(np.zeros((self.count, 4)), dt)
+        scratch.odometry(0.0)
 
     # -- observation ----------------------------------------------------------------------------
     def odometry(self, stamp: float) -> Odometry:

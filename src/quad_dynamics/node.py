@@ -71,6 +71,9 @@ class DynamicsNode(SwarmNode):
             self.create_subscription(Clock, topics.CLOCK, self.on_clock, step)
         self.announce_ready()
 
+    def warm_up(self) -> None:
+        self.model.warm_up(self.dt)
+
     def on_cmd(self, msg: WrenchStamped) -> None:
         cmd = msg_to_wrench(msg)
         stamp = time_ns(msg.header.stamp)
@@ -147,7 +150,7 @@ class DynamicsNode(SwarmNode):
     def on_start(self) -> None:
         if not self.lockstep:
             self.publish_odometry(self.now_ns())
-            self.create_timer(self.dt, self._realtime_step)
+            self.create_step_timer(self.dt, self._realtime_step)
 
     def _realtime_step(self) -> None:
         # Keep physics time equal to wall time: a late tick integrates the periods it missed.

@@ -251,8 +251,10 @@ def inspect_run(
     mission: str | None = None,
     hover: bool = False,
     gusts: list[tuple[float, float]] = (),
+    odometry: tuple[float, float] | None = None,
 ) -> dict:
-    """Everything ``swarm inspect`` shows, as a JSON-ready dict."""
+    """Everything ``swarm inspect`` shows, as a JSON-ready dict (``odometry``: see
+    :func:`~swarm_analysis.metrics.mission_metrics`)."""
     tolerances = dict(tolerances or {})
     first, last = data.start_ns, data.end_ns
     size = (
@@ -271,7 +273,9 @@ def inspect_run(
         "phases": phase_metrics(data),
         "fire": fire_summary(data),
         "reformations": reformations(data, float(tolerances.get("formation_error_m", 0.05))),
-        "metrics": mission_metrics(data, tolerances, hover=hover, gusts=list(gusts)),
+        "metrics": mission_metrics(
+            data, tolerances, hover=hover, gusts=list(gusts), odometry=odometry
+        ),
     }
 
 

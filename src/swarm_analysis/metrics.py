@@ -7,6 +7,7 @@ import numpy as np
 from swarm_analysis.bagdata import RunData, UavTrack
 from swarm_analysis.faults import injected_faults, team_changes
 from swarm_analysis.formation import formation_errors, min_separation, plan_index
+from swarm_interfaces.compiled import LATE_COMPILES
 
 
 def tracking_error(track: UavTrack) -> tuple[np.ndarray, np.ndarray]:
@@ -46,6 +47,15 @@ def rejected_inputs(data: RunData) -> dict[str, int]:
     for d in data.diagnostics:
         last[d["source"]] = d["values"]
     return {node: int(values.get("rejected", "0")) for node, values in sorted(last.items())}
+
+
+def late_compiles(data: RunData) -> dict[str, int]:
+    """Per node, the numba kernels it compiled after announcing ready (each one stalled a step;
+    ``swarm_interfaces.compiled``), from its last diagnostics report; nodes with none left out."""
+    last: dict[str, int] = {}
+    for d in data.diagnostics:
+        last[d["source"]] = int(d["values"].get(LATE_COMPILES, "0"))
+    return {node: n for node, n in sorted(last.items()) if n}
 
 
 def _check(name: str, value: float, limit: float, at_least: bool = False) -> dict:
@@ -132,11 +142,33 @@ def formation_metrics(
     return out, checks
 
 
+REALTIME_MIN_SAMPLES = 0.5
+"""Fraction of the nominal odometry samples a realtime run must record (wall-clock timers lose
+ticks under load; lockstep and in-process runs record every one)."""
+
+
+def odometry_checks(data: RunData, rate_hz: float, duration_s: float) -> list[dict]:
+    """One check per UAV: it recorded every odometry sample of the run (steps 0..N on simulated
+    time; at least :data:`REALTIME_MIN_SAMPLES` of them on wall-clock stamps)."""
+    nominal = int(round(duration_s * rate_hz)) + 1
+    wall_clock = data.start_ns > 10**17  # stamps since 1973, not simulated time from 0
+    need = int(REALTIME_MIN_SAMPLES * nominal) if wall_clock else nominal
+    return [
+        _check(f"{uav} odometry samples recorded", len(track.odom_ns), need, at_least=True)
+        for uav, track in data.uavs.items()
+    ]
+
+
 def mission_metrics(
-    data: RunData, tolerances: dict, hover: bool = False, gusts: list[tuple[float, float]] = ()
+    data: RunData,
+    tolerances: dict,
+    hover: bool = False,
+    gusts: list[tuple[float, float]] = (),
+    odometry: tuple[float, float] | None = None,
 ) -> dict:
     """Metrics and pass/fail checks; ``hover`` adds the altitude-hold check of a hover mission,
-    ``gusts`` the (start, end) [s] of disturbances (excluded from, and checked for recovery)."""
+    ``gusts`` the (start, end) [s] of disturbances (excluded from, and checked for recovery),
+    ``odometry`` ``(rate [Hz], duration [s])`` the check that every sample was recorded."""
     transient = float(tolerances.get("transient_s", 10.0))
     faults = injected_faults(data)
     changes = team_changes(data, float(tolerances.get("reform_error_m", 0.1)))
@@ -147,7 +179,7 @@ def mission_metrics(
     names = data.uav_names
     scorers = {uav: _leading(data, names.index(uav), transient, lost) for uav in names}
     per_uav = {uav: uav_metrics(data.uavs[uav], transient, scorers[uav]) for uav in names}
-    checks = []
+    checks = odometry_checks(data, *odometry) if odometry is not None else []
     rms_tol = tolerances.get("tracking_rms_m")
     alt_tol = tolerances.get("hover_altitude_error_m")
     leaders = {names[p.leader] for p in data.plans} if data.plans else set(names[:1])
@@ -183,6 +215,7 @@ def mission_metrics(
         "faults": faults,
         "team_changes": changes,
         "rejected_inputs": rejected_inputs(data),
+        "kernels_compiled_after_ready": late_compiles(data),
         "events": [
             {
                 "t_s": e["stamp_ns"] / 1e9,

@@ -709,8 +709,10 @@ class Mission:
 
     def analysis_options(self) -> dict:
         """What scoring a run of this mission needs (``mission_metrics``' keyword arguments):
-        its tolerances, whether it is a hover, and its gusts' (start, end) [s]."""
+        its tolerances, whether it is a hover, its gusts' (start, end) [s] and its odometry
+        (rate [Hz], duration [s])."""
         return {
+            "odometry": (1e9 / self.control_period_ns, self.duration_s),
             "tolerances": self.data["tolerances"],
             "hover": self.data.get("reference", {}).get("type") == "hover",
             "gusts": [
@@ -775,8 +777,10 @@ class Mission:
         if duration_s is None:
             return self
         Num(gt=0, le=86400.0).check(duration_s, "--duration")
+        # Checked whole again: faults, gusts and schedules must still fall inside the run.
         data = dict(self.data, duration_s=float(duration_s))
-        return dataclasses.replace(self, data=data)
+        checked = parse_mission(data, f"{self.source} with --duration {duration_s:g}")
+        return dataclasses.replace(self, data=checked.data)
 
     def to_yaml(self) -> str:
         return yaml.safe_dump(self.data, sort_keys=False)

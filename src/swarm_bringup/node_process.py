@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from swarm_bringup.mission import Mission, load_mission
@@ -21,6 +23,10 @@ from swarm_interfaces import topics
 
 CLOCK, RECORDER, PLANNER = "clock", "recorder", "planner"
 UAV_ROLES = ("dynamics", "controller", "reference")
+STOP_POLL_S = 0.1
+"""Longest an idle process waits before it looks at a stop request [s]."""
+TEARDOWN_S = 4.0
+"""Longest a stopping process spends destroying its nodes once its files are closed [s]."""
 
 
 def plan_roles(mission: Mission) -> list[str]:
@@ -158,9 +164,15 @@ def main(argv: list[str] | None = None) -> int:
 
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
     mission = load_mission(args.mission)
-    rclpy.init()
+    # SIGINT/SIGTERM only set a flag, read between callbacks: a KeyboardInterrupt raised inside
+    # rclpy's C++ (taking a message, compiling a kernel) would surface as an unrelated error.
+    stop_signals: list[int] = []
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda signum, _frame: stop_signals.append(signum))
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     nodes = []
     try:
         nodes = [build_node(r, mission, args.run_dir, args.mode == "lockstep") for r in args.roles]
@@ -172,7 +184,8 @@ def main(argv: list[str] | None = None) -> int:
             executor = SingleThreadedExecutor()
         for node in nodes:
             executor.add_node(node)
-        executor.spin()
+        while not stop_signals and rclpy.ok():
+            executor.spin_once(timeout_sec=STOP_POLL_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -180,10 +193,28 @@ def main(argv: list[str] | None = None) -> int:
             close = getattr(node, "close", None)
             if close is not None:
                 close()
+        # Every file is closed (the bag is final); DDS teardown has hung for more than the
+        # orchestrator's grace on a loaded machine, so it gets TEARDOWN_S, then the process ends.
+        watchdog = threading.Timer(TEARDOWN_S, _end_teardown)
+        watchdog.daemon = True
+        watchdog.start()
+        for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
+        watchdog.cancel()
     return 0
 
 
+def _end_teardown() -> None:
+    print(f"note: ROS teardown took longer than {TEARDOWN_S:g} s; exiting", file=sys.stderr)
+    sys.stderr.flush()
+    os._exit(0)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    # Everything is closed (the bag is finalised in the recorder's close()); skip the
+    # interpreter's teardown of numba, scipy and rclpy, which takes seconds on a loaded machine.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

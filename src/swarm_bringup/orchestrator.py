@@ -9,7 +9,8 @@ Nothing is synchronised with sleeps: every wait is on a condition with a deadlin
 
 Stopping (at the end, on Ctrl-C, or when a process dies): SIGINT to every node process but the
 recorder, then to the recorder (it finalises the bag), SIGKILL for anything still alive after
-``STOP_GRACE_S``.
+``STOP_GRACE_S`` (plus ``STOP_S_PER_PROCESS`` each); a process killed or exiting non-zero fails
+the run.
 """
 
 from __future__ import annotations
@@ -28,7 +29,11 @@ from swarm_bringup.mission import Mission
 from swarm_bringup.node_process import RECORDER, node_name, plan_roles
 from swarm_bringup.progress import ProgressBar
 
-STOP_GRACE_S = 5.0
+STOP_GRACE_S = 10.0
+STALL_LISTEN_S = 3.0
+"""After a stall, how long the orchestrator listens to the per-step topics to say which lag."""
+STOP_S_PER_PROCESS = 0.5
+"""Stop allowance per process on top of ``STOP_GRACE_S`` (2 cores shared by dozens of them)."""
 READY_TIMEOUT_S = 90.0
 READY_S_PER_PROCESS = 3.0
 """Start-up allowance per process on top of ``READY_TIMEOUT_S``: each imports rclpy, numpy and
@@ -88,7 +93,7 @@ def _monitor_node(lockstep: bool, context):
 
     from swarm_interfaces import topics
     from swarm_interfaces.conversions import event_fields, time_ns
-    from swarm_interfaces.ros import RUN_DONE, RUN_START, qos
+    from swarm_interfaces.ros import RUN_DONE, RUN_START, cdr_header_stamp_ns, qos
 
     class Monitor(Node):
         def __init__(self):
@@ -105,6 +110,8 @@ def _monitor_node(lockstep: bool, context):
                 DiagnosticArray, topics.EVENTS, self._event, qos(topics.EVENT_QOS)
             )
             self.create_subscription(Header, topics.LOCKSTEP_ACK, self._ack, qos(topics.ACK_QOS))
+            self.last_stamp: dict[str, int] = {}
+            """Per-step topic -> latest stamp seen [ns], once :meth:`watch_steps` is called."""
             if lockstep:
                 self.create_subscription(
                     Clock,
@@ -112,6 +119,40 @@ def _monitor_node(lockstep: bool, context):
                     self._on_clock,
                     QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT),
                 )
+
+        def watch_steps(self, uavs: list[str]) -> None:
+            """Listen to every UAV's odometry, setpoint and command (only after a stall: their
+            history reaches a late reader, so the latest stamps arrive at once)."""
+            for uav in uavs:
+                for topic in (topics.odom(uav), topics.setpoint(uav), topics.cmd(uav)):
+                    self._watch(topic, qos(topics.STEP_QOS))
+
+        def _watch(self, topic: str, profile) -> None:
+            from geometry_msgs.msg import WrenchStamped
+            from nav_msgs.msg import Odometry
+            from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+            kind = topic.rsplit("/", 1)[1]
+            msg_type = {"odom": Odometry, "setpoint": MultiDOFJointTrajectory}.get(
+                kind, WrenchStamped
+            )
+
+            def seen(data: bytes) -> None:
+                stamp = cdr_header_stamp_ns(data)
+                if stamp is not None:
+                    self.last_stamp[topic] = max(self.last_stamp.get(topic, -1), stamp)
+
+            self.last_stamp[topic] = -1
+            self.create_subscription(msg_type, topic, seen, profile, raw=True)
+
+        def behind(self) -> str:
+            """The per-step topics whose latest sample is older than the clock's step."""
+            late = [
+                f"{topic} (last {'none' if s < 0 else f'{s / 1e9:.2f} s'})"
+                for topic, s in self.last_stamp.items()
+                if s < self.sim_ns
+            ]
+            return ", ".join(late[:8]) + (f" and {len(late) - 8} more" if len(late) > 8 else "")
 
         def _ready(self, msg):
             self.ready.add(msg.data)
@@ -202,7 +243,7 @@ class Orchestrator:
         for child in children:
             if child.popen.poll() is None:
                 child.popen.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + STOP_GRACE_S
+        deadline = time.monotonic() + STOP_GRACE_S + STOP_S_PER_PROCESS * len(children)
         for child in children:
             remaining = max(0.0, deadline - time.monotonic())
             try:
@@ -271,7 +312,10 @@ class Orchestrator:
                     outcome.peak_rss_mb[child.label] = rss
             self.stop_all()
             for child in self.children:
-                outcome.exit_codes[child.label] = child.popen.returncode
+                code = outcome.exit_codes[child.label] = child.popen.returncode
+                if code != 0 and outcome.failure is None:
+                    how = "was killed" if code == -signal.SIGKILL else f"exited with code {code}"
+                    outcome.failure = f"process {child.label} {how} on stop (log: {child.log_path})"
             if executor is not None:
                 executor.shutdown()
             if monitor is not None:
@@ -320,8 +364,14 @@ class Orchestrator:
             if monitor.sim_ns != last_progress_ns:
                 last_progress_ns, last_progress_wall = monitor.sim_ns, now
             elif now - last_progress_wall > stall_s(monitor.sim_ns) and not monitor.done:
+                monitor.watch_steps(self.mission.uav_names)
+                listen_until = time.monotonic() + STALL_LISTEN_S
+                while time.monotonic() < listen_until:
+                    executor.spin_once(timeout_sec=0.05)
+                waiting = monitor.behind()
                 outcome.failure = (
                     f"lockstep stalled at t = {sim_s:.2f} s for {stall_s(monitor.sim_ns):.0f} s"
+                    + (f"; behind the clock: {waiting}" if waiting else "")
                 )
                 break
             if monitor.done:

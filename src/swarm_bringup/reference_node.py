@@ -116,7 +116,7 @@ class ReferenceNode(SwarmNode):
 
     def on_start(self) -> None:
         if not self.lockstep:
-            self.create_timer(self.period_ns / 1e9, self._tick)
+            self.create_step_timer(self.period_ns / 1e9, self._tick)
             self._tick()
 
     def _tick(self) -> None:

@@ -16,6 +16,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import String
 
 from swarm_interfaces import topics
+from swarm_interfaces.compiled import LATE_COMPILES, compiled_kernel_count
 from swarm_interfaces.conversions import diagnostics_msg, event_fields, event_msg
 
 _RELIABILITY = {
@@ -81,11 +82,21 @@ class SwarmNode(Node):
             DiagnosticArray, topics.EVENTS, self._on_event, qos(topics.EVENT_QOS)
         )
         self.last_stamp_ns = 0
+        self._kernels_at_ready = compiled_kernel_count()
+        self._step_timers: list = []
 
     # -- lifecycle ------------------------------------------------------------------------------
     def announce_ready(self) -> None:
-        """Tell the clock this node has created every publisher and subscription."""
+        """Warm up (:meth:`warm_up`), then tell the clock this node has created every publisher
+        and subscription and is ready to step."""
+        self.warm_up()
+        self._kernels_at_ready = compiled_kernel_count()
         self._ready_pub.publish(String(data=self.get_name()))
+
+    def warm_up(self) -> None:
+        """Build (or load from numba's cache) the compiled kernels this node's steps run, on
+        scratch copies of its state, so no step waits for the compiler (nodes with kernels
+        override it)."""
 
     def _on_event(self, msg: DiagnosticArray) -> None:
         for event in event_fields(msg):
@@ -100,8 +111,17 @@ class SwarmNode(Node):
         """Called once when the run starts (realtime nodes start their timers here)."""
 
     def on_done(self, stamp_ns: int) -> None:
-        """Called when the run is over: publish the final counters."""
+        """Called when the run is over: stop the step timers, publish the final counters."""
+        for timer in self._step_timers:
+            timer.cancel()
         self.publish_diagnostics(stamp_ns, final=True)
+
+    def create_step_timer(self, period_s: float, callback):
+        """A realtime wall-clock timer that runs until the run is over (cancelled at
+        ``run.done``, so nothing is published past the mission's end)."""
+        timer = self.create_timer(period_s, callback)
+        self._step_timers.append(timer)
+        return timer
 
     # -- boundary -------------------------------------------------------------------------------
     def reject(self, topic: str, reason: str) -> None:
@@ -125,6 +145,7 @@ class SwarmNode(Node):
     def publish_diagnostics(self, stamp_ns: int, final: bool = False) -> None:
         counters = dict(self.counters)
         counters.setdefault("rejected", 0)
+        counters[LATE_COMPILES] = compiled_kernel_count() - self._kernels_at_ready
         counters["final"] = int(final)
         self._diag_pub.publish(diagnostics_msg(stamp_ns, self.get_name(), counters))
 

@@ -150,6 +150,15 @@ class Odometry:
     linear_velocity: np.ndarray
     angular_velocity: np.ndarray
 
+    @classmethod
+    def at_rest(cls, stamp: float, position: np.ndarray) -> Odometry:
+        """Vehicles at rest, level, heading east, at ``position`` ``(N, 3)`` [m]."""
+        position = np.atleast_2d(np.asarray(position, dtype=float)).copy()
+        n = position.shape[0]
+        orientation = np.zeros((n, 4))
+        orientation[:, 3] = 1.0
+        return cls(stamp, position, orientation, np.zeros((n, 3)), np.zeros((n, 3)))
+
     @property
     def count(self) -> int:
         return self.position.shape[0]

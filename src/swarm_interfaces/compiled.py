@@ -1,0 +1,31 @@
+"""How many compiled specialisations the stack's numba kernels hold in this process.
+
+Every node compiles (or loads from numba's on-disk cache) the kernels it runs before it announces
+ready (``warm_up``); a kernel compiled later stalls a step for seconds. Each node reports
+``compiled_kernel_count() - count at ready`` in its diagnostics (``kernels compiled after
+ready``), so a run shows whether any step waited for the compiler.
+"""
+
+from __future__ import annotations
+
+import sys
+
+LATE_COMPILES = "kernels compiled after ready"
+"""The diagnostics counter: specialisations a node compiled after it announced ready."""
+
+PACKAGES = ("quad_dynamics", "quad_controller", "formation_controller", "ftcc_supervisor")
+"""The packages whose ``kernels`` modules hold numba dispatchers."""
+
+
+def compiled_kernel_count() -> int:
+    """Compiled specialisations of every numba dispatcher in the loaded ``kernels`` modules."""
+    total = 0
+    for package in PACKAGES:
+        module = sys.modules.get(f"{package}.kernels")
+        if module is None:
+            continue
+        for value in vars(module).values():
+            overloads = getattr(value, "overloads", None)
+            if isinstance(overloads, dict):
+                total += len(overloads)
+    return total

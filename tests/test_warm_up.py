@@ -1,0 +1,71 @@
+"""Every node builds its compiled kernels before it announces ready, so no step waits seconds for
+numba: after the warm-up, flying the same objects compiles nothing more, and the warm-up leaves
+them as they were. Run in a fresh interpreter, where nothing else has compiled a kernel yet."""
+
+import json
+import subprocess
+import sys
+
+SCRIPT = r"""
+import copy, json
+import numpy as np
+from formation_controller.formation import FormationController
+from quad_controller.controller import warm_up
+from quad_dynamics.model import QuadrotorDynamics, initial_state
+from swarm_bringup.mission import load_mission
+from swarm_interfaces.compiled import compiled_kernel_count
+from swarm_interfaces.state import Odometry
+
+mission = load_mission("fire")
+dt = mission.control_period_ns / 1e9
+start = initial_state(mission.initial_positions()[1:2], mission.initial_yaws()[1])
+model = QuadrotorDynamics([mission.airframe(1)], start, mission.physics_rate_hz)
+controller = mission.make_fault_tolerant_controller([1])
+core = FormationController([1], mission.initial_positions(), mission.formation_gains(), dt)
+before = compiled_kernel_count()
+pristine = copy.deepcopy((model.state, core.formation, core.blends))
+model.warm_up(dt)
+warm_up(controller, 1, dt)
+core.warm_up(mission.initial_formation())
+untouched = (
+    np.array_equal(model.state, pristine[0])
+    and core.formation is None and core.blends == {}
+    and controller._last_cmd is None
+)
+ready = compiled_kernel_count()
+# Fly the follower for 3 s: the leader (row 0) and uav2 parked 5 m above their starts, a rotor of
+# the follower failing at 1 s so the fault detection and compensation run too.
+others = mission.initial_positions() + [0.0, 0.0, 5.0]
+team = Odometry.at_rest(0.0, others)
+core.set_formation(mission.initial_formation(), 0.0, team)
+for k in range(300):
+    t = k * dt
+    own = model.odometry(t)
+    team = Odometry.at_rest(t, others)
+    team.position[1] = own.position[0]
+    team.orientation[1] = own.orientation[0]
+    team.linear_velocity[1] = own.linear_velocity[0]
+    team.angular_velocity[1] = own.angular_velocity[0]
+    sp = core.compute(t, team)
+    if k == 100:
+        model.rotor_effectiveness_loss[0, 1] = 0.4
+    model.step(controller.compute(own, sp), dt)
+print(json.dumps({
+    "before": before, "ready": ready, "after": compiled_kernel_count(),
+    "untouched": bool(untouched), "climbed_m": float(model.state[0, 2] - start[0, 2]),
+    "flagged": bool(controller.fdd.faulty.any()),
+}))
+"""
+
+
+def test_warm_up_compiles_every_kernel_a_step_runs():
+    out = subprocess.run(
+        [sys.executable, "-c", SCRIPT], capture_output=True, text=True, timeout=600, check=True
+    )
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result["ready"] > result["before"]  # the warm-up built the kernels
+    assert result["after"] == result["ready"]  # and flying compiled nothing more
+    assert result["untouched"]
+    # The loop really flew: the follower took off and its fault was found.
+    assert result["climbed_m"] > 0.1  # a min-jerk blend: 0.25 m in 3 s
+    assert result["flagged"]
