@@ -41,21 +41,24 @@ def uav_metrics(track: UavTrack, transient_s: float, scored=None) -> dict:
     return out
 
 
-def rejected_inputs(data: RunData) -> dict[str, int]:
-    """Rejected-input counters of each node's last diagnostics report."""
+def _last_counters(data: RunData) -> dict[str, dict]:
+    """Each node's counters from its last diagnostics report, by node name."""
     last: dict[str, dict] = {}
     for d in data.diagnostics:
         last[d["source"]] = d["values"]
-    return {node: int(values.get("rejected", "0")) for node, values in sorted(last.items())}
+    return dict(sorted(last.items()))
+
+
+def rejected_inputs(data: RunData) -> dict[str, int]:
+    """Rejected-input counters of each node's last diagnostics report."""
+    return {node: int(v.get("rejected", "0")) for node, v in _last_counters(data).items()}
 
 
 def late_compiles(data: RunData) -> dict[str, int]:
     """Per node, the numba kernels it compiled after announcing ready (each one stalled a step;
     ``swarm_interfaces.compiled``), from its last diagnostics report; nodes with none left out."""
-    last: dict[str, int] = {}
-    for d in data.diagnostics:
-        last[d["source"]] = int(d["values"].get(LATE_COMPILES, "0"))
-    return {node: n for node, n in sorted(last.items()) if n}
+    counts = {node: int(v.get(LATE_COMPILES, "0")) for node, v in _last_counters(data).items()}
+    return {node: n for node, n in counts.items() if n}
 
 
 def _check(name: str, value: float, limit: float, at_least: bool = False) -> dict:
