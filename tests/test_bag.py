@@ -747,3 +747,94 @@ def test_fast_cdr_codec_equals_rclpy_on_the_per_step_messages():
             assert deserialize_message(cdr.clock_bytes(stamp), Clock) == cv.clock_msg(stamp)
     empty = serialize_message(MultiDOFJointTrajectory())
     assert cdr.setpoint_position(empty) == (0, None)
+
+
+def _assert_images_equal(a, b) -> None:
+    assert type(a) is type(b)
+    for name, value in vars(a).items():
+        np.testing.assert_array_equal(getattr(b, name), value, err_msg=name)
+
+
+def test_nodes_wire_codec_equals_rclpy_messages():
+    """What the nodes publish (``*_to_cdr``) deserializes with rclpy into the message the
+    ``*_to_msg`` conversions build; what they read (``cdr_to_*``) from rclpy's serialization of
+    any such message equals ``msg_to_*`` of it, bit for bit, random and hand-built messages."""
+    from geometry_msgs.msg import Transform, Twist, WrenchStamped
+    from nav_msgs.msg import Odometry as OdometryMsg
+    from rclpy.serialization import deserialize_message, serialize_message
+    from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
+
+    from swarm_interfaces import conversions as cv
+    from swarm_interfaces.state import Odometry, Setpoint
+
+    rng = np.random.default_rng(11)
+    for uav in ("uav0", "uav7", "a_vehicle_with_a_long_name"):
+        for _ in range(30):
+            stamp = int(rng.integers(0, 10**13))
+            odom = Odometry(stamp / 1e9, *(rng.normal(size=(1, n)) for n in (3, 4, 3, 3)))
+            msg = cv.odometry_to_msg(odom, 0, uav, stamp)
+            assert deserialize_message(cv.odometry_to_cdr(odom, 0, uav, stamp), OdometryMsg) == msg
+            msg.pose.covariance[5] = 3.0  # covariances are skipped, whatever they hold
+            got_stamp, got = cv.cdr_to_odometry(serialize_message(msg))
+            assert got_stamp == stamp
+            _assert_images_equal(cv.msg_to_odometry(msg), got)
+
+            sp = Setpoint(
+                stamp / 1e9,
+                *(rng.normal(size=(1, 3)) for _ in range(3)),
+                rng.uniform(-3, 3, size=1),
+                rng.normal(size=1),
+            )
+            msg = cv.setpoint_to_msg(sp, 0, uav, stamp)
+            raw = cv.setpoint_to_cdr(sp, 0, uav, stamp)
+            assert deserialize_message(raw, MultiDOFJointTrajectory) == msg
+            got_stamp, got = cv.cdr_to_setpoint(serialize_message(msg))
+            assert got_stamp == stamp
+            _assert_images_equal(cv.msg_to_setpoint(msg), got)
+
+            inputs = rng.normal(size=(1, 4))
+            msg = cv.wrench_to_msg(inputs, 0, uav, stamp)
+            assert (
+                deserialize_message(cv.wrench_to_cdr(inputs, 0, uav, stamp), WrenchStamped) == msg
+            )
+            got_stamp, got = cv.cdr_to_wrench(serialize_message(msg))
+            assert got_stamp == stamp
+            _assert_images_equal(cv.msg_to_wrench(msg), got)
+
+    # A setpoint with no velocity/acceleration, and ones of the wrong shape: same as msg_to_*.
+    msg = MultiDOFJointTrajectory(joint_names=["a", "b", "c"])
+    tf = Transform()
+    tf.translation.x, tf.rotation.z, tf.rotation.w = 2.5, np.sin(0.3), np.cos(0.3)
+    msg.points = [MultiDOFJointTrajectoryPoint(transforms=[tf])]
+    _assert_images_equal(cv.msg_to_setpoint(msg), cv.cdr_to_setpoint(serialize_message(msg))[1])
+    assert cv.cdr_to_setpoint(serialize_message(msg))[1].yaw[0] == pytest.approx(0.6)
+    shapes = [
+        [],
+        [MultiDOFJointTrajectoryPoint(transforms=[tf])] * 2,
+        [MultiDOFJointTrajectoryPoint(transforms=[])],
+        [MultiDOFJointTrajectoryPoint(transforms=[tf], velocities=[Twist(), Twist()])],
+    ]
+    for points in shapes:
+        msg.points = points
+        with pytest.raises(cv.MalformedMessageError) as by_msg:
+            cv.msg_to_setpoint(msg)
+        with pytest.raises(cv.MalformedMessageError) as by_cdr:
+            cv.cdr_to_setpoint(serialize_message(msg))
+        assert str(by_cdr.value) == str(by_msg.value)
+
+    # Bytes that are not the message: cut short, garbled lengths, another encoding.
+    good = {
+        cv.cdr_to_odometry: cv.odometry_to_cdr(odom, 0, "uav0", 10),
+        cv.cdr_to_setpoint: cv.setpoint_to_cdr(sp, 0, "uav0", 10),
+        cv.cdr_to_wrench: cv.wrench_to_cdr(inputs, 0, "uav0", 10),
+    }
+    for read, raw in good.items():
+        for bad in (
+            raw[: len(raw) // 2],
+            raw[:11],
+            b"",
+            raw[:12] + b"\xff\xff\xff\x7f" + raw[16:],
+            b"\x00\x00" + raw[2:],
+        ):
+            with pytest.raises(cv.MalformedMessageError, match="unreadable CDR"):
+                read(bad)

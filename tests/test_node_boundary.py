@@ -16,6 +16,7 @@ from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry as OdometryMsg
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
@@ -57,29 +58,36 @@ def test_controller_rejects_garbage_and_still_answers_good_input(ros_context, mo
     node = ControllerNode("uav0", LqrSmcController([DEFAULT_AIRFRAME]), PERIOD)
     sent = []
     node.cmd_pub.publish = sent.append
+    # The subscriptions are raw: callbacks get the CDR bytes rclpy would deliver.
     bad = _odom_msg(0)
     bad.pose.pose.position.x = math.nan
-    node.on_odom(bad)
+    node.on_odom(serialize_message(bad))
     inf = _odom_msg(0)
     inf.twist.twist.linear.z = math.inf
-    node.on_odom(inf)
+    node.on_odom(serialize_message(inf))
     empty = MultiDOFJointTrajectory()
-    node.on_setpoint(empty)
+    node.on_setpoint(serialize_message(empty))
     two = setpoint_to_msg(Setpoint.hold(0.0, [[0, 0, 1.0]]), 0, "uav0", 0)
     two.points = [two.points[0], two.points[0]]
-    node.on_setpoint(two)
+    node.on_setpoint(serialize_message(two))
     off_grid = _odom_msg(PERIOD // 2)
-    node.on_odom(off_grid)
+    node.on_odom(serialize_message(off_grid))
+    node.on_odom(serialize_message(_odom_msg(0))[:40])  # cut short
+    node.on_setpoint(b"\x00\x01\x00\x00" + b"\xff" * 30)  # garbled lengths
     assert sent == []
-    node.on_odom(_odom_msg(0))
-    node.on_setpoint(setpoint_to_msg(Setpoint.hold(0.0, [[0, 0, 1.0]]), 0, "uav0", 0))
-    assert len(sent) == 1 and all(
-        math.isfinite(v) for v in (sent[0].wrench.force.z, sent[0].wrench.torque.x)
-    )
+    node.on_odom(serialize_message(_odom_msg(0)))
+    good = setpoint_to_msg(Setpoint.hold(0.0, [[0, 0, 1.0]]), 0, "uav0", 0)
+    node.on_setpoint(serialize_message(good))
+    assert len(sent) == 1
+    cmd = deserialize_message(sent[0], WrenchStamped)
+    assert time_ns(cmd.header.stamp) == 0 and cmd.header.frame_id == "uav0/base_link"
+    assert all(math.isfinite(v) for v in (cmd.wrench.force.z, cmd.wrench.torque.x))
     stale = _odom_msg(0)
-    node.on_odom(stale)
-    assert node.counters["rejected"] == 6
+    node.on_odom(serialize_message(stale))
+    assert node.counters["rejected"] == 8
     assert node.counters[f"rejected {topics.odom('uav0')} non-finite"] == 2
+    unreadable = [k for k in node.counters if "unreadable CDR" in k]
+    assert sum(node.counters[k] for k in unreadable) == 2, unreadable
     assert (
         node.counters[
             f"rejected {topics.setpoint('uav0')} setpoint must carry exactly 1 point (got 0)"
@@ -105,10 +113,11 @@ def test_dynamics_rejects_non_finite_and_off_step_commands(ros_context, monkeypa
         msg.wrench.force.z = value
         if stamp < 0:
             node.published_ns = PERIOD
-        node.on_cmd(msg)
+        node.on_cmd(serialize_message(msg))
         node.published_ns = 0
+    node.on_cmd(serialize_message(WrenchStamped())[:20])  # cut short
     np.testing.assert_array_equal(node.model.state, state_before)
-    assert node.counters["rejected"] == 3
+    assert node.counters["rejected"] == 4
     node.destroy_node()
 
 
@@ -212,7 +221,7 @@ def test_fault_injection_at_run_time_applies_from_the_next_step(ros_context, mon
     node.on_injection(Float64MultiArray(data=[0.0, 0.0, 0.4, 0.0]))
     hover = DEFAULT_AIRFRAME.hover_thrust_n
     node.pending_cmd[0] = np.array([[hover, 0.0, 0.0, 0.0]])
-    node.on_clock(Clock(clock=time_msg(PERIOD)))
+    node.on_clock(serialize_message(Clock(clock=time_msg(PERIOD))))
     np.testing.assert_array_equal(node.model.rotor_effectiveness_loss[0], [0.0, 0.0, 0.4, 0.0])
     # Rotor 3 lost 40 % of its quarter of the hover thrust: 0.1 of the weight is missing.
     produced = node.model.applied_inputs[0, 0]

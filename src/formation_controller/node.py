@@ -30,11 +30,10 @@ from quad_controller.references import Reference
 from swarm_interfaces import topics
 from swarm_interfaces.conversions import (
     MalformedMessageError,
+    cdr_to_odometry,
     msg_to_formation,
-    msg_to_odometry,
     ns_to_s,
-    setpoint_to_msg,
-    time_ns,
+    setpoint_to_cdr,
 )
 from swarm_interfaces.ros import SwarmNode, qos
 from swarm_interfaces.state import Odometry
@@ -84,8 +83,12 @@ class FormationNode(SwarmNode):
         step = qos(topics.STEP_QOS)
         self.pub = self.create_publisher(MultiDOFJointTrajectory, topics.setpoint(self.uav), step)
         for i, name in enumerate(self.uavs):
-            self.create_subscription(
-                OdometryMsg, topics.odom(name), lambda msg, i=i: self.on_odom(i, msg), step
+            self.create_subscription(  # raw: read as CDR bytes (swarm_interfaces.cdr)
+                OdometryMsg,
+                topics.odom(name),
+                lambda data, i=i: self.on_odom(i, data),
+                step,
+                raw=True,
             )
         self.create_subscription(
             Float64MultiArray, topics.FORMATION, self.on_plan, qos(topics.PLAN_QOS)
@@ -97,13 +100,16 @@ class FormationNode(SwarmNode):
     def warm_up(self) -> None:
         self.core.warm_up(self.initial_formation)
 
-    def on_odom(self, index: int, msg: OdometryMsg) -> None:
+    def on_odom(self, index: int, data: bytes) -> None:
         topic = topics.odom(self.uavs[index])
-        odom = msg_to_odometry(msg)
+        try:
+            stamp, odom = cdr_to_odometry(data)
+        except MalformedMessageError as exc:
+            self.reject(topic, str(exc))
+            return
         if not odom.is_finite().all():
             self.reject(topic, "non-finite")
             return
-        stamp = time_ns(msg.header.stamp)
         if self.lockstep:
             if stamp % self.period_ns or stamp < self.next_step * self.period_ns:
                 self.reject(topic, "stale or off-grid stamp")
@@ -192,4 +198,4 @@ class FormationNode(SwarmNode):
         sp = self.core.compute(t, odom)
         if self.leading:
             sp = self.planned.setpoint(t_ref)
-        self.pub.publish(setpoint_to_msg(sp, 0, self.uav, stamp_ns))
+        self.pub.publish(setpoint_to_cdr(sp, 0, self.uav, stamp_ns))

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import numpy as np
 from nav_msgs.msg import Odometry as OdometryMsg
-from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray
 
 from ftcc_supervisor.supervisor import FtccSupervisor
@@ -87,7 +86,11 @@ class SupervisedPlannerNode(SwarmNode):
             return
         if self.lockstep and not self._tick_stamp_ok(topic, stamp):
             return
-        odom = cv.msg_to_odometry(deserialize_message(data, OdometryMsg))
+        try:
+            _, odom = cv.cdr_to_odometry(data)
+        except cv.MalformedMessageError as exc:
+            self.reject(topic, str(exc))
+            return
         if not odom.is_finite().all():
             self.reject(topic, "non-finite")
             return

@@ -23,12 +23,11 @@ from quad_controller.controller import warm_up
 from swarm_interfaces import topics
 from swarm_interfaces.conversions import (
     MalformedMessageError,
+    cdr_to_odometry,
+    cdr_to_setpoint,
     fault_msg,
     health_msg,
-    msg_to_odometry,
-    msg_to_setpoint,
-    time_ns,
-    wrench_to_msg,
+    wrench_to_cdr,
 )
 from swarm_interfaces.ros import SwarmNode, qos
 from swarm_interfaces.state import Odometry, Setpoint
@@ -64,9 +63,10 @@ class ControllerNode(SwarmNode):
                 DiagnosticArray, topics.health(uav), qos(topics.EVENT_QOS)
             )
         self.reported_tick = -1
-        self.create_subscription(OdometryMsg, topics.odom(uav), self.on_odom, step)
+        # Per-step topics are read and written as CDR bytes (swarm_interfaces.cdr).
+        self.create_subscription(OdometryMsg, topics.odom(uav), self.on_odom, step, raw=True)
         self.create_subscription(
-            MultiDOFJointTrajectory, topics.setpoint(uav), self.on_setpoint, step
+            MultiDOFJointTrajectory, topics.setpoint(uav), self.on_setpoint, step, raw=True
         )
         self.announce_ready()
 
@@ -82,13 +82,16 @@ class ControllerNode(SwarmNode):
             return False
         return True
 
-    def on_odom(self, msg: OdometryMsg) -> None:
+    def on_odom(self, data: bytes) -> None:
         topic = topics.odom(self.uav)
-        odom = msg_to_odometry(msg)
+        try:
+            stamp, odom = cdr_to_odometry(data)
+        except MalformedMessageError as exc:
+            self.reject(topic, str(exc))
+            return
         if not odom.is_finite().all():
             self.reject(topic, "non-finite")
             return
-        stamp = time_ns(msg.header.stamp)
         if not self._stamp_ok(topic, stamp):
             return
         if self.lockstep:
@@ -99,17 +102,16 @@ class ControllerNode(SwarmNode):
                 self.latest_setpoint = Setpoint.hold(odom.stamp, odom.position, odom.euler()[:, 2])
             self._publish(stamp, odom, self.latest_setpoint)
 
-    def on_setpoint(self, msg: MultiDOFJointTrajectory) -> None:
+    def on_setpoint(self, data: bytes) -> None:
         topic = topics.setpoint(self.uav)
         try:
-            sp = msg_to_setpoint(msg)
+            stamp, sp = cdr_to_setpoint(data)
         except MalformedMessageError as exc:
             self.reject(topic, str(exc))
             return
         if not sp.is_finite().all():
             self.reject(topic, "non-finite")
             return
-        stamp = time_ns(msg.header.stamp)
         if self.lockstep:
             if not self._stamp_ok(topic, stamp):
                 return
@@ -124,7 +126,7 @@ class ControllerNode(SwarmNode):
 
     def _publish(self, stamp: int, odom: Odometry, sp: Setpoint) -> None:
         inputs = self.controller.compute(odom, sp)
-        self.cmd_pub.publish(wrench_to_msg(inputs, 0, self.uav, stamp))
+        self.cmd_pub.publish(wrench_to_cdr(inputs, 0, self.uav, stamp))
         self.last_cmd_ns = stamp
         ftc = self.controller
         if not hasattr(ftc, "take_events"):

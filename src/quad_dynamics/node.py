@@ -24,8 +24,8 @@ from quad_dynamics.model import QuadrotorDynamics
 from quad_dynamics.noise import OdometryNoise, Turbulence
 from swarm_interfaces import topics
 from swarm_interfaces.airframe import Airframe
-from swarm_interfaces.conversions import msg_to_wrench, odometry_to_msg, time_ns
-from swarm_interfaces.ros import SwarmNode, qos
+from swarm_interfaces.conversions import MalformedMessageError, cdr_to_wrench, odometry_to_cdr
+from swarm_interfaces.ros import SwarmNode, cdr_header_stamp_ns, qos
 
 
 class DynamicsNode(SwarmNode):
@@ -63,20 +63,25 @@ class DynamicsNode(SwarmNode):
         self.next_tick_ns: list[int] = []
         step = qos(topics.STEP_QOS)
         self.odom_pub = self.create_publisher(OdometryMsg, topics.odom(uav), step)
-        self.create_subscription(WrenchStamped, topics.cmd(uav), self.on_cmd, step)
+        # Per-step topics are read and written as CDR bytes (swarm_interfaces.cdr): 100 µs less
+        # per message than rclpy's message objects.
+        self.create_subscription(WrenchStamped, topics.cmd(uav), self.on_cmd, step, raw=True)
         self.create_subscription(
             Float64MultiArray, topics.fault_injection(uav), self.on_injection, step
         )
         if lockstep:
-            self.create_subscription(Clock, topics.CLOCK, self.on_clock, step)
+            self.create_subscription(Clock, topics.CLOCK, self.on_clock, step, raw=True)
         self.announce_ready()
 
     def warm_up(self) -> None:
         self.model.warm_up(self.dt)
 
-    def on_cmd(self, msg: WrenchStamped) -> None:
-        cmd = msg_to_wrench(msg)
-        stamp = time_ns(msg.header.stamp)
+    def on_cmd(self, data: bytes) -> None:
+        try:
+            stamp, cmd = cdr_to_wrench(data)
+        except MalformedMessageError as exc:
+            self.reject(topics.cmd(self.uav), str(exc))
+            return
         if not cmd.is_finite().all():
             self.reject(topics.cmd(self.uav), "non-finite")
             return
@@ -102,8 +107,12 @@ class DynamicsNode(SwarmNode):
             return
         self.injected = gamma
 
-    def on_clock(self, msg: Clock) -> None:
-        self.next_tick_ns.append(time_ns(msg.clock))
+    def on_clock(self, data: bytes) -> None:
+        stamp = cdr_header_stamp_ns(data)
+        if stamp is None:
+            self.reject(topics.CLOCK, "unreadable")
+            return
+        self.next_tick_ns.append(stamp)
         self._advance()
 
     def _advance(self) -> None:
@@ -143,7 +152,7 @@ class DynamicsNode(SwarmNode):
         odom = self.model.odometry(stamp_ns / 1e9)
         if self.odometry_noise is not None:
             odom = self.odometry_noise.apply(odom)
-        self.odom_pub.publish(odometry_to_msg(odom, 0, self.uav, stamp_ns))
+        self.odom_pub.publish(odometry_to_cdr(odom, 0, self.uav, stamp_ns))
         self.published_ns = stamp_ns
 
     # -- realtime -------------------------------------------------------------------------------

@@ -14,7 +14,8 @@ from std_msgs.msg import Header, String
 
 from swarm_bringup.lockstep import LockstepBarrier
 from swarm_interfaces import topics
-from swarm_interfaces.conversions import clock_msg, time_ns
+from swarm_interfaces.cdr import clock_bytes
+from swarm_interfaces.conversions import time_ns
 from swarm_interfaces.ros import RUN_DONE, RUN_START, SwarmNode, cdr_header_stamp_ns, qos
 
 RECORDER_NODE = "recorder"
@@ -90,7 +91,7 @@ class LockstepClockNode(SwarmNode):
         if not self.started or self.finished:
             return
         for step in self.barrier.next_steps():
-            self.clock_pub.publish(clock_msg(self.barrier.stamp_ns(step)))
+            self.clock_pub.publish(clock_bytes(self.barrier.stamp_ns(step)))
         if self.barrier.done:
             self.finished = True
             self.publish_event(

@@ -87,7 +87,6 @@ def peak_rss_mb(pid: int) -> float | None:
 def _monitor_node(lockstep: bool, context):
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.node import Node
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import Header, String
 
@@ -112,17 +111,11 @@ def _monitor_node(lockstep: bool, context):
             self.create_subscription(Header, topics.LOCKSTEP_ACK, self._ack, qos(topics.ACK_QOS))
             self.last_stamp: dict[str, int] = {}
             """Per-step topic -> latest stamp seen [ns], once :meth:`watch_steps` is called."""
-            if lockstep:
-                self.create_subscription(
-                    Clock,
-                    topics.CLOCK,
-                    self._on_clock,
-                    QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT),
-                )
 
         def watch_steps(self, uavs: list[str]) -> None:
-            """Listen to every UAV's odometry, setpoint and command (only after a stall: their
-            history reaches a late reader, so the latest stamps arrive at once)."""
+            """Listen to the clock and every UAV's odometry, setpoint and command (only after a
+            stall: their history reaches a late reader, so the latest stamps arrive at once)."""
+            self._watch(topics.CLOCK, qos(topics.STEP_QOS))
             for uav in uavs:
                 for topic in (topics.odom(uav), topics.setpoint(uav), topics.cmd(uav)):
                     self._watch(topic, qos(topics.STEP_QOS))
@@ -133,9 +126,11 @@ def _monitor_node(lockstep: bool, context):
             from trajectory_msgs.msg import MultiDOFJointTrajectory
 
             kind = topic.rsplit("/", 1)[1]
-            msg_type = {"odom": Odometry, "setpoint": MultiDOFJointTrajectory}.get(
-                kind, WrenchStamped
-            )
+            msg_type = {
+                "odom": Odometry,
+                "setpoint": MultiDOFJointTrajectory,
+                "clock": Clock,
+            }.get(kind, WrenchStamped)
 
             def seen(data: bytes) -> None:
                 stamp = cdr_header_stamp_ns(data)
@@ -147,10 +142,11 @@ def _monitor_node(lockstep: bool, context):
 
         def behind(self) -> str:
             """The per-step topics whose latest sample is older than the clock's step."""
+            clock = max(self.last_stamp.get(topics.CLOCK, -1), self.sim_ns)
             late = [
                 f"{topic} (last {'none' if s < 0 else f'{s / 1e9:.2f} s'})"
                 for topic, s in self.last_stamp.items()
-                if s < self.sim_ns
+                if s < clock and topic != topics.CLOCK
             ]
             return ", ".join(late[:8]) + (f" and {len(late) - 8} more" if len(late) > 8 else "")
 
@@ -168,11 +164,11 @@ def _monitor_node(lockstep: bool, context):
                     self.done = True
 
         def _ack(self, msg):
+            # Progress is the recorder's: every step it acknowledges is flown and recorded.
             if msg.frame_id == "recorder/final":
                 self.final_ack = True
-
-        def _on_clock(self, msg):
-            self.sim_ns = max(self.sim_ns, time_ns(msg.clock))
+            elif msg.frame_id == "recorder":
+                self.sim_ns = max(self.sim_ns, time_ns(msg.stamp))
 
     return Monitor()
 

@@ -3,8 +3,9 @@
 Subscriptions are raw (the CDR bytes go to the bag untouched). The log time of a message whose
 first field is a stamp (Header or Clock) is that stamp, otherwise the latest clock time in
 lockstep or the wall clock in realtime. In lockstep the recorder acknowledges step k on
-``/swarm/lockstep_ack`` once it holds every per-step topic's sample of step k; the clock never
-runs more than ``RECORDER_WINDOW_STEPS`` ahead of that, so nothing is ever dropped.
+``/swarm/lockstep_ack`` once it holds every per-step topic's sample of step k (every
+``RECORDER_ACK_PERIOD_STEPS`` steps, and the last step); the clock never runs more than
+``RECORDER_WINDOW_STEPS`` ahead of that, so nothing is ever dropped.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ class RecorderNode(SwarmNode):
         final_reporters: list[str],
         control_period_ns: int,
         *,
+        last_step: int | None = None,
         lockstep: bool = True,
         custom_data: dict[str, str] | None = None,
         metadata_records: dict[str, dict[str, str]] | None = None,
@@ -40,6 +42,7 @@ class RecorderNode(SwarmNode):
         self.latest_ns = 0
         self.per_step_latest: dict[str, int] = {s.name: -1 for s in specs if s.per_step}
         self.acked_step = -1
+        self.last_step = last_step
         self.stamped = {s.name for s in specs if s.msg_type in topics.STAMPED_TYPES}
         self.final_reporters = set(final_reporters)
         self.finals: set[str] = set()
@@ -73,8 +76,12 @@ class RecorderNode(SwarmNode):
         if not self.lockstep:
             return
         complete = min(self.per_step_latest.values())
-        if complete >= 0 and complete // self.period_ns > self.acked_step:
-            self.acked_step = complete // self.period_ns
+        step = complete // self.period_ns
+        if complete < 0 or step <= self.acked_step:
+            return
+        last = self.last_step is not None and step >= self.last_step
+        if last or step - self.acked_step >= topics.RECORDER_ACK_PERIOD_STEPS:
+            self.acked_step = step
             self.ack_pub.publish(Header(stamp=time_msg(complete), frame_id=RECORDER_NODE))
 
     def _note_final(self, data: bytes) -> None:

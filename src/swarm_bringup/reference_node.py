@@ -26,10 +26,9 @@ from swarm_interfaces.conversions import (
     MalformedMessageError,
     msg_to_formation,
     ns_to_s,
-    setpoint_to_msg,
-    time_ns,
+    setpoint_to_cdr,
 )
-from swarm_interfaces.ros import SwarmNode, qos
+from swarm_interfaces.ros import SwarmNode, cdr_header_stamp_ns, qos
 
 
 class ReferenceNode(SwarmNode):
@@ -56,7 +55,9 @@ class ReferenceNode(SwarmNode):
             MultiDOFJointTrajectory, topics.setpoint(uav), qos(topics.STEP_QOS)
         )
         if lockstep:
-            self.create_subscription(Clock, topics.CLOCK, self.on_clock, qos(topics.STEP_QOS))
+            self.create_subscription(
+                Clock, topics.CLOCK, self.on_clock, qos(topics.STEP_QOS), raw=True
+            )
         if plan_period_steps is not None:
             plan_qos = qos(topics.PLAN_QOS)
             self.create_subscription(Float64MultiArray, topics.FORMATION, self.on_plan, plan_qos)
@@ -66,7 +67,7 @@ class ReferenceNode(SwarmNode):
 
     def publish_at(self, stamp_ns: int, mission_time_ns: int) -> None:
         sp = self.planned.setpoint(ns_to_s(mission_time_ns))
-        self.pub.publish(setpoint_to_msg(sp, 0, self.uav, stamp_ns))
+        self.pub.publish(setpoint_to_cdr(sp, 0, self.uav, stamp_ns))
 
     # -- plans ----------------------------------------------------------------------------------
     def on_plan(self, msg: Float64MultiArray) -> None:
@@ -86,8 +87,12 @@ class ReferenceNode(SwarmNode):
         self._advance() if self.lockstep else self._apply_latest()
 
     # -- lockstep -------------------------------------------------------------------------------
-    def on_clock(self, msg: Clock) -> None:
-        self.clock_steps.add(time_ns(msg.clock) // self.period_ns)
+    def on_clock(self, data: bytes) -> None:
+        stamp = cdr_header_stamp_ns(data)
+        if stamp is None:
+            self.reject(topics.CLOCK, "unreadable")
+            return
+        self.clock_steps.add(stamp // self.period_ns)
         self._advance()
 
     def _advance(self) -> None:

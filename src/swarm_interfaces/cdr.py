@@ -74,6 +74,65 @@ def setpoint_position(data: bytes) -> tuple[int, tuple | None]:
     return stamp, _F64X3.unpack_from(data, _align(offset + 4, 8))
 
 
+# -- whole messages (the nodes' per-step inputs) ---------------------------------------------
+_D6_READ = struct.Struct("<6d")
+_SEQ_LIMIT = 1 << 16
+"""Longest sequence a per-step message may declare (a garbled length fails here, not later)."""
+
+
+def _sequence_length(data: bytes, offset: int) -> tuple[int, int]:
+    offset = _align(offset, 4)
+    (count,) = _U32.unpack_from(data, offset)
+    if count > _SEQ_LIMIT:
+        raise ValueError(f"sequence of {count} elements")
+    return count, offset + 4
+
+
+def read_odometry(data: bytes) -> tuple[int, tuple, tuple]:
+    """``nav_msgs/Odometry`` -> ``(stamp_ns, pose (x, y, z, qx, qy, qz, qw), twist (vx, vy,
+    vz, wx, wy, wz))``; the covariances are skipped. Raises ValueError (or struct.error) on
+    bytes that are not one."""
+    stamp, offset = _header(data)
+    offset = _align(_skip_string(data, offset), 8)  # child_frame_id, then the pose
+    pose = _F64X7.unpack_from(data, offset)
+    twist = _D6_READ.unpack_from(data, offset + 8 * (7 + 36))
+    return stamp, pose, twist
+
+
+def read_wrench(data: bytes) -> tuple[int, tuple]:
+    """``geometry_msgs/WrenchStamped`` -> ``(stamp_ns, (fx, fy, fz, tx, ty, tz))``."""
+    stamp, offset = _header(data)
+    return stamp, _D6_READ.unpack_from(data, _align(offset, 8))
+
+
+def read_trajectory(data: bytes) -> tuple[int, list[tuple[list, list, list]]]:
+    """``trajectory_msgs/MultiDOFJointTrajectory`` -> ``(stamp_ns, points)``, each point
+    ``(transforms, velocities, accelerations)``: lists of 7-tuples (translation, rotation
+    x, y, z, w) and 6-tuples (linear, angular)."""
+    stamp, offset = _header(data)
+    names, offset = _sequence_length(data, offset)
+    for _ in range(names):
+        offset = _skip_string(data, offset)
+    count, offset = _sequence_length(data, offset)
+    points = []
+    for _ in range(count):
+        point = []
+        for fmt in (_F64X7, _D6_READ, _D6_READ):
+            n, offset = _sequence_length(data, offset)
+            if n:
+                offset = _align(offset, 8)
+            values = []
+            for _ in range(n):
+                values.append(fmt.unpack_from(data, offset))
+                offset += fmt.size
+            point.append(values)
+        offset = _align(offset, 4) + 8  # time_from_start
+        points.append(tuple(point))
+    if offset > len(data):
+        raise ValueError("message shorter than its sequences")
+    return stamp, points
+
+
 # -- writing --------------------------------------------------------------------------------
 _ENCAPSULATION = b"\x00\x01\x00\x00"
 _ZERO36 = bytes(8 * 36)

@@ -11,6 +11,7 @@ way on both sides of the wire (:func:`ns_to_s`), so the ROS and in-process runs 
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +22,7 @@ from nav_msgs.msg import Odometry as OdometryMsg
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
+from swarm_interfaces import cdr
 from swarm_interfaces.state import (
     Odometry,
     Setpoint,
@@ -89,6 +91,39 @@ def msg_to_odometry(msg: OdometryMsg) -> Odometry:
     )
 
 
+def odometry_to_cdr(odom: Odometry, row: int, uav: str, stamp_ns: int) -> bytes:
+    """The CDR bytes of :func:`odometry_to_msg`'s message (what the nodes publish)."""
+    return cdr.odometry_bytes(
+        stamp_ns,
+        WORLD_FRAME,
+        base_link(uav),
+        odom.position[row],
+        odom.orientation[row],
+        odom.linear_velocity[row],
+        odom.angular_velocity[row],
+    )
+
+
+def cdr_to_odometry(data: bytes) -> tuple[int, Odometry]:
+    """``(stamp_ns, one-row image)`` of a ``nav_msgs/Odometry``'s CDR bytes; the same numbers
+    as :func:`msg_to_odometry` of the deserialized message."""
+    stamp, pose, twist = _read(cdr.read_odometry, data)
+    return stamp, Odometry(
+        stamp=ns_to_s(stamp),
+        position=np.array([pose[:3]]),
+        orientation=np.array([pose[3:]]),
+        linear_velocity=np.array([twist[:3]]),
+        angular_velocity=np.array([twist[3:]]),
+    )
+
+
+def _read(reader, data: bytes):
+    try:
+        return reader(data)
+    except (ValueError, struct.error, IndexError) as exc:
+        raise MalformedMessageError(f"unreadable CDR ({exc})") from None
+
+
 # -- setpoint --------------------------------------------------------------------------------
 def setpoint_to_msg(sp: Setpoint, row: int, uav: str, stamp_ns: int) -> MultiDOFJointTrajectory:
     """One-point trajectory: transform = position + yaw quaternion, velocity (angular.z = ψ̇_r),
@@ -139,6 +174,48 @@ def msg_to_setpoint(msg: MultiDOFJointTrajectory) -> Setpoint:
     )
 
 
+def setpoint_to_cdr(sp: Setpoint, row: int, uav: str, stamp_ns: int) -> bytes:
+    """The CDR bytes of :func:`setpoint_to_msg`'s message (what the nodes publish)."""
+    return cdr.setpoint_bytes(
+        stamp_ns,
+        WORLD_FRAME,
+        uav,
+        sp.position[row],
+        yaw_to_quaternion(sp.yaw[row]),
+        sp.velocity[row],
+        float(sp.yaw_rate[row]),
+        sp.acceleration[row],
+    )
+
+
+def cdr_to_setpoint(data: bytes) -> tuple[int, Setpoint]:
+    """``(stamp_ns, one-row image)`` of a setpoint's CDR bytes; the same numbers, and the same
+    :class:`MalformedMessageError` for a wrong shape, as :func:`msg_to_setpoint`."""
+    stamp, points = _read(cdr.read_trajectory, data)
+    if len(points) != 1:
+        raise MalformedMessageError(f"setpoint must carry exactly 1 point (got {len(points)})")
+    transforms, velocities, accelerations = points[0]
+    if len(transforms) != 1 or len(velocities) > 1 or len(accelerations) > 1:
+        raise MalformedMessageError(
+            "setpoint point must carry 1 transform and at most 1 velocity and 1 acceleration"
+            f" (got {len(transforms)}, {len(velocities)}, {len(accelerations)})"
+        )
+    tf = transforms[0]
+    vel = velocities[0] if velocities else _ZERO_TWIST
+    acc = accelerations[0] if accelerations else _ZERO_TWIST
+    return stamp, Setpoint(
+        stamp=ns_to_s(stamp),
+        position=np.array([tf[:3]]),
+        velocity=np.array([vel[:3]]),
+        acceleration=np.array([acc[:3]]),
+        yaw=np.array([float(quaternion_to_yaw(np.array(tf[3:])))]),
+        yaw_rate=np.array([vel[5]]),
+    )
+
+
+_ZERO_TWIST = (0.0,) * 6
+
+
 # -- command ---------------------------------------------------------------------------------
 def wrench_to_msg(inputs: np.ndarray, row: int, uav: str, stamp_ns: int) -> WrenchStamped:
     """``U1`` -> force.z [N]; ``U2, U3, U4`` -> torque.x/y/z [N m]; frame ``<uav>/base_link``."""
@@ -161,6 +238,17 @@ def msg_to_wrench(msg: WrenchStamped) -> Wrench:
         stamp=ns_to_s(time_ns(msg.header.stamp)),
         inputs=np.array([[w.force.z, w.torque.x, w.torque.y, w.torque.z]]),
     )
+
+
+def wrench_to_cdr(inputs: np.ndarray, row: int, uav: str, stamp_ns: int) -> bytes:
+    """The CDR bytes of :func:`wrench_to_msg`'s message (what the controllers publish)."""
+    return cdr.wrench_bytes(stamp_ns, base_link(uav), inputs[row])
+
+
+def cdr_to_wrench(data: bytes) -> tuple[int, Wrench]:
+    """``(stamp_ns, one-row image)`` of a ``geometry_msgs/WrenchStamped``'s CDR bytes."""
+    stamp, (_fx, _fy, fz, tx, ty, tz) = _read(cdr.read_wrench, data)
+    return stamp, Wrench(stamp=ns_to_s(stamp), inputs=np.array([[fz, tx, ty, tz]]))
 
 
 # -- events and diagnostics ------------------------------------------------------------------

@@ -40,6 +40,10 @@ STEP_HISTORY_DEPTH = 200
 RECORDER_WINDOW_STEPS = 50
 """Lockstep clock never runs more than this many steps ahead of the recorder's acknowledgement."""
 
+RECORDER_ACK_PERIOD_STEPS = 10
+"""The recorder acknowledges every this many complete steps (and the last step): an ack per step
+cost the clock and the orchestrator a message delivery each per step."""
+
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 ODOM_TYPE = "nav_msgs/msg/Odometry"
 SETPOINT_TYPE = "trajectory_msgs/msg/MultiDOFJointTrajectory"
