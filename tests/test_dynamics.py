@@ -140,3 +140,37 @@ def test_airframe_validation_names_the_field():
     assert "mass_kg" in problems
     assert dict(Airframe(rotor_thrust_max_n=3.0).validate()).keys() == {"rotor_thrust_max_n"}
     assert Airframe().validate() == []
+
+
+def test_images_are_finite_exactly_when_every_value_is_and_the_quaternion_is_unit():
+    """``Odometry.is_finite`` / ``Setpoint.is_finite`` on one vehicle (the nodes' plain-float
+    path) and on several (numpy) agree with the definition, NaN, ±inf and huge values
+    included."""
+    import math
+
+    from swarm_interfaces.state import Odometry, Setpoint
+
+    rng = np.random.default_rng(5)
+    bad = [math.nan, math.inf, -math.inf, 1e200]
+    seen = {True: 0, False: 0}
+    for trial in range(2000):
+        n = int(rng.integers(1, 4))
+        q = rng.normal(size=(n, 4))
+        if trial % 2:
+            q /= np.linalg.norm(q, axis=1, keepdims=True)
+        odom = Odometry(0.0, rng.normal(size=(n, 3)), q, *rng.normal(size=(2, n, 3)))
+        sp = Setpoint(0.0, *rng.normal(size=(3, n, 3)), rng.normal(size=n), rng.normal(size=n))
+        for arr in (*vars(odom).values(), *vars(sp).values()):
+            if isinstance(arr, np.ndarray) and rng.random() < 0.2:
+                arr.reshape(n, -1)[rng.integers(n), 0] = bad[rng.integers(len(bad))]
+        for i in range(n):
+            values = [v for f in list(vars(odom).values())[1:] for v in f[i]]
+            unit = abs(math.sqrt(sum(v * v for v in q[i])) - 1.0) < 1e-3
+            expected = all(math.isfinite(v) for v in values) and unit
+            assert bool(odom.is_finite()[i]) is expected
+            seen[expected] += 1
+            sp_values = [*sp.position[i], *sp.velocity[i], *sp.acceleration[i]]
+            sp_values += [sp.yaw[i], sp.yaw_rate[i]]
+            assert bool(sp.is_finite()[i]) is all(math.isfinite(v) for v in sp_values)
+        assert odom.is_finite().shape == (n,) and sp.is_finite().shape == (n,)
+    assert min(seen.values()) > 500

@@ -16,6 +16,7 @@ This module imports neither rclpy nor any message type.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -198,14 +199,21 @@ class Odometry:
 
     def is_finite(self) -> np.ndarray:
         """``(N,)`` bool: every field of the row is finite and the quaternion has a norm near 1."""
-        ok = (
-            np.all(np.isfinite(self.position), axis=1)
-            & np.all(np.isfinite(self.orientation), axis=1)
-            & np.all(np.isfinite(self.linear_velocity), axis=1)
-            & np.all(np.isfinite(self.angular_velocity), axis=1)
-        )
-        norm = np.sqrt(np.sum(np.nan_to_num(self.orientation) ** 2, axis=1))
-        return ok & (np.abs(norm - 1.0) < 1e-3)
+        fields = (self.position, self.orientation, self.linear_velocity, self.angular_velocity)
+        if self.position.shape[0] == 1:
+            # Every node checks every sample it receives, one vehicle each: plain floats are
+            # 10x faster than numpy on 13 numbers.
+            values = [v for f in fields for v in f[0].tolist()]
+            if not all(map(math.isfinite, values)):
+                return np.zeros(1, dtype=bool)
+            x, y, z, w = values[3:7]
+            return np.array([abs(math.sqrt(x * x + y * y + z * z + w * w) - 1.0) < 1e-3])
+        # The rows that are not finite fail the norm test as well, so it needs no masking.
+        ok = np.isfinite(np.concatenate(fields, axis=1)).all(axis=1)
+        q = self.orientation
+        with np.errstate(invalid="ignore", over="ignore"):
+            norm = np.sqrt(np.einsum("ij,ij->i", q, q))
+            return ok & (np.abs(norm - 1.0) < 1e-3)
 
 
 @dataclass
@@ -271,10 +279,12 @@ class Setpoint:
         )
 
     def is_finite(self) -> np.ndarray:
+        fields = (self.position, self.velocity, self.acceleration)
+        if self.position.shape[0] == 1:  # one vehicle (every node's input): plain floats
+            values = [v for f in (*fields, self.yaw, self.yaw_rate) for v in f.ravel().tolist()]
+            return np.array([all(map(math.isfinite, values))])
         return (
-            np.all(np.isfinite(self.position), axis=1)
-            & np.all(np.isfinite(self.velocity), axis=1)
-            & np.all(np.isfinite(self.acceleration), axis=1)
+            np.isfinite(np.concatenate(fields, axis=1)).all(axis=1)
             & np.isfinite(self.yaw)
             & np.isfinite(self.yaw_rate)
         )
