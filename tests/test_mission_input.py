@@ -142,3 +142,14 @@ def test_duration_override_is_checked_with_the_whole_mission(tmp_path):
             " mission (42.0 > duration_s 30.0)"
         ]
         assert not out.exists()
+
+
+def test_unknown_executor_is_refused_before_anything_starts(tmp_path, monkeypatch):
+    monkeypatch.setenv("SWARM_EXECUTOR", "fast")
+    out = tmp_path / "out"
+    proc = swarm("run", "hover", "--out", str(out), check=False, timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "error: SWARM_EXECUTOR='fast': must be one of events, single"
+    ]
+    assert not out.exists()

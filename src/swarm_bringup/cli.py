@@ -102,8 +102,14 @@ def _print_result(out: Path, summary: dict) -> None:
 
 
 def cmd_run(args) -> int:
+    from swarm_bringup.node_process import executor_kind
     from swarm_bringup.orchestrator import Orchestrator
 
+    try:
+        executor_kind()
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     mission = load_mission(args.mission).with_duration(args.duration)
     out = Path(args.out) if args.out else _default_out(mission)
     _check_out(out)

@@ -31,6 +31,15 @@ EXECUTOR_ENV = "SWARM_EXECUTOR"
 """``events`` (default): rclpy's C++ ``EventsExecutor``; ``single``: ``SingleThreadedExecutor``.
 Measured here: a raw message costs its subscriber 148 µs of CPU with the first, 618 µs with the
 second (most of a lockstep step is such deliveries)."""
+EXECUTORS = ("events", "single")
+
+
+def executor_kind() -> str:
+    """The executor the environment asks for (``SWARM_EXECUTOR``); ValueError if unknown."""
+    kind = os.environ.get(EXECUTOR_ENV, "events")
+    if kind not in EXECUTORS:
+        raise ValueError(f"{EXECUTOR_ENV}={kind!r}: must be one of {', '.join(EXECUTORS)}")
+    return kind
 
 
 def plan_roles(mission: Mission) -> list[str]:
@@ -181,8 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     nodes = []
     try:
         nodes = [build_node(r, mission, args.run_dir, args.mode == "lockstep") for r in args.roles]
-        kind = os.environ.get(EXECUTOR_ENV, "events")
-        if kind == "single":
+        if executor_kind() == "single":
             executor = SingleThreadedExecutor()
         else:
             from rclpy.experimental import EventsExecutor
