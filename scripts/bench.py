@@ -236,7 +236,7 @@ def ros(mission, repeats: int, single_process: bool = False, realtime: bool = Fa
             if outcome.failure:
                 print(f"  run failed: {outcome.failure}", flush=True)
                 out.append((None, outcome, None))
-                continue
+                break  # one failure says it: the repeats would take as long for nothing
             data = load_run(run_dir / "bag")
             bag_bytes = sum(f.stat().st_size for f in (run_dir / "bag").glob("*.mcap"))
             info = {
@@ -479,7 +479,10 @@ def main() -> int:
             at_least=False,
             fmt="{:.3f}",
         )
-        p99 = [max(m["cmd_latency_ms_p99"] for m in i["uavs"].values()) for _, _, i in runs]
+        p99 = [
+            max(m.get("cmd_latency_ms_p99", float("inf")) for m in i["uavs"].values())
+            for _, _, i in runs
+        ]
         add(
             "ROS 2 realtime, 5 UAVs: odometry-to-command latency p99",
             p99,

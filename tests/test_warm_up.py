@@ -69,3 +69,37 @@ def test_warm_up_compiles_every_kernel_a_step_runs():
     # The loop really flew: the follower took off and its fault was found.
     assert result["climbed_m"] > 0.1  # a min-jerk blend: 0.25 m in 3 s
     assert result["flagged"]
+
+
+LAZY = r"""
+import json, sys
+from swarm_bringup import clock_node, mission, recorder_node, reference_node
+from quad_controller import controller, node as controller_node
+from quad_dynamics import model as dynamics_model
+from formation_controller import formation
+from ftcc_supervisor import fdd, onboard
+from swarm_interfaces.compiled import compiled_kernel_count
+
+m = mission.load_mission("fire")
+steps = {"imported": ("numba" in sys.modules, compiled_kernel_count())}
+m.reference().sample(1.0)  # what the leader's reference node computes
+steps["reference"] = ("numba" in sys.modules, compiled_kernel_count())
+start = dynamics_model.initial_state(m.initial_positions()[:1], m.initial_yaws()[0])
+dynamics = dynamics_model.QuadrotorDynamics([m.airframe(0)], start, m.physics_rate_hz)
+dynamics.warm_up(m.control_period_ns / 1e9)
+steps["dynamics"] = ("numba" in sys.modules, compiled_kernel_count())
+print(json.dumps(steps))
+"""
+
+
+def test_kernels_load_only_where_they_run():
+    """Importing every node module and parsing a mission loads no numba (the clock, recorder
+    and reference processes stay without it: 104 MB and 1 s of CPU each); the first model that
+    steps loads and compiles its kernels."""
+    out = subprocess.run(
+        [sys.executable, "-c", LAZY], capture_output=True, text=True, timeout=600, check=True
+    )
+    steps = json.loads(out.stdout.strip().splitlines()[-1])
+    assert steps["imported"] == [False, 0]
+    assert steps["reference"] == [False, 0]
+    assert steps["dynamics"][0] is True and steps["dynamics"][1] > 0

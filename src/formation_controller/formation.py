@@ -56,11 +56,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from formation_controller import kernels
 from formation_controller.geometry import circle_intersection, rotate
 from formation_controller.graph import L_L, L_PSI, Formation
 from quad_controller.smc import SmcGains, saturation
+from swarm_interfaces.lazy import lazy_module
 from swarm_interfaces.state import Odometry, Setpoint, body_rates_to_euler_rates
+
+kernels = lazy_module("formation_controller.kernels")
+"""The compiled kernels, loaded on first use (:mod:`swarm_interfaces.lazy`)."""
 
 
 @dataclass(frozen=True)

@@ -39,10 +39,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ftcc_supervisor import kernels
 from quad_dynamics.model import rotor_forces_from_inputs
 from swarm_interfaces.airframe import Airframe, AirframeArrays
+from swarm_interfaces.lazy import lazy_module
 from swarm_interfaces.state import Odometry, body_rates_to_euler_rates, rotation_matrix
+
+kernels = lazy_module("ftcc_supervisor.kernels")
+"""The compiled kernels, loaded on first use (:mod:`swarm_interfaces.lazy`)."""
 
 
 @dataclass(frozen=True)

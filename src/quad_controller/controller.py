@@ -34,11 +34,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from quad_controller import kernels
 from quad_controller.lqr import LqrDesign, LqrWeights, design_axis_lqr
 from quad_controller.smc import SmcGains, sliding_acceleration, wrap_angle
 from swarm_interfaces.airframe import Airframe, AirframeArrays
+from swarm_interfaces.lazy import lazy_module
 from swarm_interfaces.state import Odometry, Setpoint, body_rates_to_euler_rates
+
+kernels = lazy_module("quad_controller.kernels")
+"""The compiled kernels, loaded on first use (:mod:`swarm_interfaces.lazy`)."""
 
 
 @dataclass(frozen=True)

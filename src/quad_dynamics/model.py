@@ -46,14 +46,17 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from quad_dynamics import kernels
 from swarm_interfaces.airframe import DEFAULT_AIRFRAME, Airframe, AirframeArrays
+from swarm_interfaces.lazy import lazy_module
 from swarm_interfaces.state import (
     Odometry,
     euler_rates_to_body_rates,
     euler_to_quaternion,
     rotation_matrix,
 )
+
+kernels = lazy_module("quad_dynamics.kernels")
+"""The compiled kernels, loaded on first use (:mod:`swarm_interfaces.lazy`)."""
 
 STATE_SIZE = 12
 POS, EUL, VEL, RATE = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)

@@ -21,7 +21,11 @@ def uav_metrics(track: UavTrack, transient_s: float, scored=None) -> dict:
     limits them to the samples that count (e.g. while the UAV leads)."""
     stamps, error = tracking_error(track)
     out = {"samples": int(len(stamps))}
-    if len(stamps) == 0:
+    if len(track.cmd_ns):  # realtime: command log time - the odometry stamp it answers
+        latency = (track.cmd_log_ns - track.cmd_ns) / 1e6
+        out["cmd_latency_ms_p50"] = float(np.percentile(latency, 50))
+        out["cmd_latency_ms_p99"] = float(np.percentile(latency, 99))
+    if len(stamps) == 0:  # realtime: setpoints and odometry are stamped by different timers
         return out
     err = np.linalg.norm(error, axis=1)
     alt_err = np.abs(error[:, 2])
@@ -34,10 +38,6 @@ def uav_metrics(track: UavTrack, transient_s: float, scored=None) -> dict:
         altitude_error_max_m=float(np.max(alt_err[settled])) if settled.any() else None,
         final_position_m=[float(v) for v in track.position[-1]],
     )
-    if len(track.cmd_ns):
-        latency = (track.cmd_log_ns - track.cmd_ns) / 1e6
-        out["cmd_latency_ms_p50"] = float(np.percentile(latency, 50))
-        out["cmd_latency_ms_p99"] = float(np.percentile(latency, 99))
     return out
 
 

@@ -56,6 +56,9 @@ class LockstepClockNode(SwarmNode):
                     raw=True,
                 )
             self.create_subscription(Header, topics.LOCKSTEP_ACK, self.on_ack, qos(topics.ACK_QOS))
+        # Not needed by the clock itself (it waits for the others), but a run that never starts
+        # then names the clock too when its process is the one that did not come up.
+        self.announce_ready()
 
     def on_ready(self, msg: String) -> None:
         self.ready.add(msg.data)

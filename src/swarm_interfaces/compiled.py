@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import sys
 
+from swarm_interfaces.lazy import is_loaded
+
 LATE_COMPILES = "kernels compiled after ready"
 """The diagnostics counter: specialisations a node compiled after it announced ready."""
 
@@ -22,8 +24,8 @@ def compiled_kernel_count() -> int:
     total = 0
     for package in PACKAGES:
         module = sys.modules.get(f"{package}.kernels")
-        if module is None:
-            continue
+        if module is None or not is_loaded(module):
+            continue  # never used here (swarm_interfaces.lazy)
         for value in vars(module).values():
             overloads = getattr(value, "overloads", None)
             if isinstance(overloads, dict):
