@@ -472,24 +472,19 @@ def main() -> int:
         runs = [r for r in runs if r[2] is not None]
         missed = [100.0 * i["deadlines"][0] / max(1, i["deadlines"][1]) for _, _, i in runs]
         add(
-            "ROS 2 realtime, 5 UAVs at 100 Hz: missed control deadlines",
+            "ROS 2 realtime, 5 UAVs at 100 Hz: odometry samples no command answered",
             missed,
             "%",
             0.1,
             at_least=False,
             fmt="{:.3f}",
         )
-        p99 = [
-            max(m.get("cmd_latency_ms_p99", float("inf")) for m in i["uavs"].values())
-            for _, _, i in runs
-        ]
-        add(
-            "ROS 2 realtime, 5 UAVs: odometry-to-command latency p99",
-            p99,
-            "ms",
-            5.0,
-            at_least=False,
-        )
+        # The recorder logs a stamped message at its stamp, so the bag cannot show when a
+        # command was sent; the source timestamp needs message-info callbacks, which rclpy's
+        # EventsExecutor fails on (SystemError). Not measured rather than a false 0 ms.
+        name = "ROS 2 realtime, 5 UAVs: odometry-to-command latency p99"
+        rows.append((name, "-", "-", "ms", "< 5", "not measured", "-"))
+        print(f"{name:62s} not measured", flush=True)
     add(
         "controller step (LQR + SMC, 1 UAV)", bench_controller_us(5000, repeats), "µs", fmt="{:.1f}"
     )
