@@ -150,6 +150,6 @@ def test_unknown_executor_is_refused_before_anything_starts(tmp_path, monkeypatc
     proc = swarm("run", "hover", "--out", str(out), check=False, timeout=60)
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [
-        "error: SWARM_EXECUTOR='fast': must be one of events, single"
+        "error: SWARM_EXECUTOR='fast': must be one of single, events"
     ]
     assert not out.exists()

@@ -28,15 +28,16 @@ STOP_POLL_S = 0.1
 TEARDOWN_S = 4.0
 """Longest a stopping process spends destroying its nodes once its files are closed [s]."""
 EXECUTOR_ENV = "SWARM_EXECUTOR"
-"""``events`` (default): rclpy's C++ ``EventsExecutor``; ``single``: ``SingleThreadedExecutor``.
-Measured here: a raw message costs its subscriber 148 µs of CPU with the first, 618 µs with the
-second (most of a lockstep step is such deliveries)."""
-EXECUTORS = ("events", "single")
+"""``single`` (default): ``SingleThreadedExecutor``; ``events``: rclpy's C++ ``EventsExecutor``.
+Measured here: a raw message costs its subscriber 618 µs of CPU with the first, 148 µs with the
+second (most of a lockstep step is such deliveries), but one EventsExecutor process in a
+fresh-clone suite hung on stop and had to be killed, so it is not the default yet."""
+EXECUTORS = ("single", "events")
 
 
 def executor_kind() -> str:
     """The executor the environment asks for (``SWARM_EXECUTOR``); ValueError if unknown."""
-    kind = os.environ.get(EXECUTOR_ENV, "events")
+    kind = os.environ.get(EXECUTOR_ENV, "single")
     if kind not in EXECUTORS:
         raise ValueError(f"{EXECUTOR_ENV}={kind!r}: must be one of {', '.join(EXECUTORS)}")
     return kind

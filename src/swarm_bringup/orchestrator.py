@@ -3,9 +3,10 @@
 Each role of :func:`~swarm_bringup.node_process.plan_roles` runs as its own process (or all in
 one with ``single_process``), on a DDS domain of its own with localhost-only discovery. The
 orchestrator watches the run from a small rclpy node of its own: readiness and start from
-``/swarm/ready`` and ``/swarm/events``, progress from ``/clock`` (lockstep) or the wall clock
-(realtime), the end from the clock's ``run.done`` event and the recorder's final acknowledgement.
-Nothing is synchronised with sleeps: every wait is on a condition with a deadline.
+``/swarm/ready`` and ``/swarm/events``, progress from the recorder's acknowledgements on
+``/swarm/lockstep_ack`` (lockstep) or the wall clock (realtime), the end from the clock's
+``run.done`` event and the recorder's final acknowledgement. Nothing is synchronised with
+sleeps: every wait is on a condition with a deadline.
 
 Stopping (at the end, on Ctrl-C, or when a process dies): SIGINT to every node process but the
 recorder, then to the recorder (it finalises the bag), SIGKILL for anything still alive after
@@ -84,7 +85,7 @@ def peak_rss_mb(pid: int) -> float | None:
     return None
 
 
-def _monitor_node(lockstep: bool, context):
+def _monitor_node(context):
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.node import Node
     from rosgraph_msgs.msg import Clock
@@ -285,7 +286,7 @@ class Orchestrator:
         started = time.monotonic()
         monitor = executor = None
         try:
-            monitor = _monitor_node(not self.realtime, context)
+            monitor = _monitor_node(context)
             executor = SingleThreadedExecutor(context=context)
             executor.add_node(monitor)
             if self.single_process:
