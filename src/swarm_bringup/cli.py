@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from datetime import datetime
@@ -143,13 +144,21 @@ def cmd_run(args) -> int:
     )
     if summary is not None:
         _print_result(out, summary)
+    code = EXIT_OK
     if outcome.interrupted:
         print("interrupted: every process stopped, bag finalised", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    if outcome.failure:
+        code = EXIT_INTERRUPTED
+    elif outcome.failure:
         print(f"error: {outcome.failure}", file=sys.stderr)
-        return EXIT_FAILED
-    return EXIT_OK
+        code = EXIT_FAILED
+    if orch.teardown_hung:
+        # Everything is written; a thread is stuck in Fast DDS's teardown and the interpreter's
+        # own teardown would wait on it.
+        print("note: the monitor's ROS teardown hung; exiting without it", file=sys.stderr)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
 
 
 def cmd_sim(args) -> int:

@@ -174,6 +174,29 @@ def _monitor_node(context):
     return Monitor()
 
 
+MONITOR_TEARDOWN_S = 5.0
+"""Longest the orchestrator waits for its monitor node's ROS teardown [s]: Fast DDS has hung in
+``Publisher.destroy`` after every child had exited (seen in a fresh-clone suite)."""
+
+
+def _teardown(rclpy, executor, monitor, context) -> None:
+    if executor is not None:
+        executor.shutdown()
+    if monitor is not None:
+        monitor.destroy_node()
+    rclpy.try_shutdown(context=context)
+
+
+def _bounded(work, timeout_s: float) -> bool:
+    """Run ``work`` in a daemon thread; False if it had not finished after ``timeout_s``."""
+    import threading
+
+    thread = threading.Thread(target=work, daemon=True)
+    thread.start()
+    thread.join(timeout_s)
+    return not thread.is_alive()
+
+
 class Orchestrator:
     """Runs one mission through the ROS 2 stack.
 
@@ -202,6 +225,9 @@ class Orchestrator:
         self.progress = progress
         self.children: list[ChildProcess] = []
         self._interrupted = False
+        self.teardown_hung = False
+        """True when the monitor's ROS teardown did not finish (the process should then end
+        without the interpreter's teardown, see ``cli.cmd_run``)."""
 
     # -- processes ------------------------------------------------------------------------------
     def _spawn(self, roles: list[str], env: dict[str, str]) -> ChildProcess:
@@ -313,11 +339,9 @@ class Orchestrator:
                 if code != 0 and outcome.failure is None:
                     how = "was killed" if code == -signal.SIGKILL else f"exited with code {code}"
                     outcome.failure = f"process {child.label} {how} on stop (log: {child.log_path})"
-            if executor is not None:
-                executor.shutdown()
-            if monitor is not None:
-                monitor.destroy_node()
-            rclpy.try_shutdown(context=context)
+            self.teardown_hung = not _bounded(
+                lambda: _teardown(rclpy, executor, monitor, context), MONITOR_TEARDOWN_S
+            )
             signal.signal(signal.SIGINT, previous)
             signal.signal(signal.SIGTERM, previous_term)
             outcome.wall_time_s = time.monotonic() - started
