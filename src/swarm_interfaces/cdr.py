@@ -40,17 +40,13 @@ def _header(data: bytes) -> tuple[int, int]:
 
 def odometry_pose(data: bytes) -> tuple[int, tuple, tuple]:
     """``nav_msgs/Odometry`` -> ``(stamp_ns, position (3), orientation (x, y, z, w))``."""
-    stamp, offset = _header(data)
-    offset = _align(_skip_string(data, offset), 8)  # child_frame_id, then the pose
-    values = _F64X7.unpack_from(data, offset)
-    return stamp, values[:3], values[3:]
+    stamp, pose, _ = read_odometry(data)
+    return stamp, pose[:3], pose[3:]
 
 
 def wrench(data: bytes) -> tuple[int, tuple]:
     """``geometry_msgs/WrenchStamped`` -> ``(stamp_ns, (U1, U2, U3, U4))``: force.z, torque."""
-    stamp, offset = _header(data)
-    offset = _align(offset, 8)
-    fx, fy, fz, tx, ty, tz = struct.unpack_from("<6d", data, offset)
+    stamp, (_fx, _fy, fz, tx, ty, tz) = read_wrench(data)
     return stamp, (fz, tx, ty, tz)
 
 
