@@ -243,6 +243,7 @@ def ros(mission, repeats: int, single_process: bool = False, realtime: bool = Fa
                 "bag_bytes": bag_bytes,
                 "uavs": {u: uav_metrics(t, 0.0) for u, t in data.uavs.items()},
                 "deadlines": missed_deadlines(data, mission.control_period_ns),
+                "latency_p99_ms": latency_p99_ms(data),
                 "dropped": dropped_samples(data, mission),
             }
             out.append((outcome.sim_time_s / outcome.stepping_wall_s, outcome, info))
@@ -250,17 +251,26 @@ def ros(mission, repeats: int, single_process: bool = False, realtime: bool = Fa
 
 
 def missed_deadlines(data, period_ns: int) -> tuple[int, int]:
-    """``(missed, due)``: control steps whose command came later than one control period after
-    the odometry it answers (command log time - odometry stamp), or never came."""
+    """``(missed, due)``: odometry samples whose command was sent more than one control period
+    after the odometry was (the bag's publish times: DDS source timestamps), or never."""
     missed = due = 0
     for track in data.uavs.values():
         due += len(track.odom_ns)
-        answered = dict(zip(track.cmd_ns.tolist(), track.cmd_log_ns.tolist(), strict=True))
-        for stamp in track.odom_ns.tolist():
-            log = answered.get(stamp)
-            if log is None or log - stamp > period_ns:
+        answered = dict(zip(track.cmd_ns.tolist(), track.cmd_sent_ns.tolist(), strict=True))
+        for stamp, sent in zip(track.odom_ns.tolist(), track.odom_sent_ns.tolist(), strict=True):
+            cmd_sent = answered.get(stamp)
+            if cmd_sent is None or cmd_sent - sent > period_ns:
                 missed += 1
     return missed, due
+
+
+def latency_p99_ms(data) -> float | None:
+    """p99 of the odometry-to-command latency over every UAV's answered samples [ms]."""
+    from swarm_analysis.metrics import command_latency_ms
+
+    parts = [command_latency_ms(t) for t in data.uavs.values()]
+    parts = [p for p in parts if p is not None]
+    return float(np.percentile(np.concatenate(parts), 99)) if parts else None
 
 
 def dropped_samples(data, mission) -> int:
@@ -479,12 +489,15 @@ def main() -> int:
             at_least=False,
             fmt="{:.3f}",
         )
-        # The recorder logs a stamped message at its stamp, so the bag cannot show when a
-        # command was sent; the source timestamp needs message-info callbacks, which rclpy's
-        # EventsExecutor fails on (SystemError). Not measured rather than a false 0 ms.
+        # From the DDS source timestamps the recorder keeps as publish times (not under
+        # SWARM_EXECUTOR=events: its message-info callbacks fail).
+        latencies = [i["latency_p99_ms"] for _, _, i in runs if i["latency_p99_ms"] is not None]
         name = "ROS 2 realtime, 5 UAVs: odometry-to-command latency p99"
-        rows.append((name, "-", "-", "ms", "< 5", "not measured", "-"))
-        print(f"{name:62s} not measured", flush=True)
+        if latencies:
+            add(name, latencies, "ms", 5.0, at_least=False, fmt="{:.2f}")
+        else:
+            rows.append((name, "-", "-", "ms", "< 5", "not measured", "-"))
+            print(f"{name:62s} not measured", flush=True)
     add(
         "controller step (LQR + SMC, 1 UAV)", bench_controller_us(5000, repeats), "µs", fmt="{:.1f}"
     )

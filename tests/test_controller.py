@@ -106,6 +106,36 @@ def test_hover_altitude_error_below_a_millimetre():
     assert alt_err.max() < 1e-3
 
 
+@pytest.mark.parametrize("condition", ["clamped", "natural", "start_velocity", "free_start"])
+def test_timed_path_samples_the_cubic_spline_and_its_derivatives(condition):
+    """TimedPath evaluates its spline's pieces by hand: equal to scipy's CubicSpline and its
+    first and second derivatives, at the knots, between them and at both ends (held)."""
+    from scipy.interpolate import CubicSpline
+
+    from quad_controller.references import TimedPath
+
+    rng = np.random.default_rng(7)
+    t = np.cumsum(rng.uniform(0.5, 3.0, 9))
+    points = rng.normal(scale=10.0, size=(9, 3))
+    start = np.array([1.0, -2.0, 0.5])
+    kwargs, bc = {}, condition
+    if condition == "start_velocity":
+        kwargs, bc = {"start_velocity": start}, ((1, start), (1, np.zeros(3)))
+    elif condition == "free_start":
+        kwargs, bc = {"free_start": True}, ((2, np.zeros(3)), (1, np.zeros(3)))
+    boundary = condition if condition in ("clamped", "natural") else "clamped"
+    path = TimedPath(t, points, boundary=boundary, **kwargs)
+    spline = CubicSpline(t, points, axis=0, bc_type=bc)
+    for when in np.concatenate([np.linspace(t[0] + 1e-9, t[-1] - 1e-9, 501), t[1:-1]]):
+        p, v, a = path.kinematics(float(when))
+        np.testing.assert_allclose(p, spline(when), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(v, spline(when, 1), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(a, spline(when, 2), rtol=1e-12, atol=1e-11)
+    for when, end in ((t[0] - 1.0, points[0]), (t[-1] + 1.0, points[-1])):
+        p, v, a = path.kinematics(float(when))
+        assert np.array_equal(p, end) and not v.any() and not a.any()
+
+
 def test_path_hand_over_keeps_position_velocity_and_acceleration_continuous():
     """continue_path: a new path taking over from a moving reference (offset by 1 m) leaves
     no step in position, velocity or acceleration at either end of the hand-over."""

@@ -135,6 +135,41 @@ def test_odometry_conversions_round_trip():
     np.testing.assert_allclose(odom.world_velocity(), state[:, 6:9], atol=1e-12)
 
 
+def test_quaternion_row_path_equals_the_vectorised_path_to_an_ulp_and_maps_garbage_alike():
+    """Up to ROW_PATH_MAX_ROWS vehicles the conversions compute row by row with math (the
+    same arithmetic as the numba kernels); above, with numpy. Same angles to an ulp either way,
+    per row independent of how many rows are converted together, and NaN out for NaN, inf or
+    zero quaternions in (never an exception)."""
+    from swarm_interfaces import state
+
+    rng = np.random.default_rng(5)
+    euler = rng.uniform([-3, -1.5, -7], [3, 1.5, 7], size=(600, 3))
+    many = state.ROW_PATH_MAX_ROWS + 1
+    q_rows = np.concatenate([euler_to_quaternion(euler[i : i + 3]) for i in range(0, 600, 3)])
+    q_many = np.concatenate([euler_to_quaternion(euler[i : i + many]) for i in range(0, 600, many)])
+    np.testing.assert_allclose(q_rows, q_many, rtol=0, atol=4.5e-16)
+    e_rows = np.concatenate([quaternion_to_euler(q_rows[i : i + 3]) for i in range(0, 600, 3)])
+    e_many = state._quaternion_to_euler_numpy(q_rows)
+    np.testing.assert_allclose(e_rows, e_many, rtol=0, atol=1e-15)
+    # A row's value does not depend on the rows converted with it.
+    np.testing.assert_array_equal(quaternion_to_euler(q_rows[:1])[0], e_rows[0])
+    np.testing.assert_array_equal(quaternion_to_euler(q_rows[0]), e_rows[0])
+    yaw = euler[:, 2]
+    y_rows = np.concatenate(
+        [state.yaw_through_quaternion(yaw[i : i + 2]) for i in range(0, 600, 2)]
+    )
+    np.testing.assert_allclose(y_rows, np.arctan2(np.sin(yaw), np.cos(yaw)), rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(state.yaw_to_quaternion(yaw[:4])[:, :2], 0.0)
+    assert state.quaternion_to_yaw(np.zeros(4)) == 0.0  # unset
+    bad = np.array([[np.nan, 0, 0, 1], [np.inf, 0, 0, 1], [0, 0, 0, 0], [1e-200, 0, 0, 1e-200]])
+    for rows in (bad, np.tile(bad, (10, 1))):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            assert np.isnan(quaternion_to_euler(rows)).all()
+            assert np.isnan(euler_to_quaternion(np.full((len(rows), 3), np.inf))).all()
+            assert np.isnan(state.yaw_to_quaternion(np.full(len(rows), np.nan))).all()
+            assert np.isnan(state.quaternion_to_yaw(rows[[0, 1, 3]])).all()
+
+
 def test_airframe_validation_names_the_field():
     problems = dict(Airframe(mass_kg=-1.0).validate())
     assert "mass_kg" in problems

@@ -211,15 +211,20 @@ class FaultTolerantController:
 
     def compensate(self, inputs: np.ndarray) -> np.ndarray:
         """Ask each flagged rotor for ``F_i / (1 - γ̂_i)`` (clipped to [0, F_max]) so that it
-        produces the force the cascade wants."""
-        if not self.fdd.faulty.any():
+        produces the force the cascade wants. Only vehicles with a flagged rotor are touched:
+        each vehicle's command is its own business, as in its own controller node."""
+        rows = np.flatnonzero(self.fdd.faulty.any(axis=1))
+        if not len(rows):
             return inputs
         p = self.params
-        forces = rotor_forces_from_inputs(inputs, p.arm_length_m, p.yaw_moment_per_thrust_m)
+        arm, yaw_moment = p.arm_length_m[rows], p.yaw_moment_per_thrust_m[rows]
+        forces = rotor_forces_from_inputs(inputs[rows], arm, yaw_moment)
         effectiveness = np.where(
-            self.fdd.faulty,
-            np.maximum(1.0 - self.fdd.gamma, self.settings.min_effectiveness),
+            self.fdd.faulty[rows],
+            np.maximum(1.0 - self.fdd.gamma[rows], self.settings.min_effectiveness),
             1.0,
         )
-        forces = np.clip(forces / effectiveness, 0.0, p.rotor_thrust_max_n[:, None])
-        return inputs_from_rotor_forces(forces, p.arm_length_m, p.yaw_moment_per_thrust_m)
+        forces = np.clip(forces / effectiveness, 0.0, p.rotor_thrust_max_n[rows, None])
+        inputs = inputs.copy()
+        inputs[rows] = inputs_from_rotor_forces(forces, arm, yaw_moment)
+        return inputs

@@ -20,6 +20,7 @@ Pure numpy; imports neither rclpy nor messages.
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 
 import numpy as np
@@ -280,9 +281,11 @@ class TimedPath(Reference):
             bc = ((1, np.asarray(start_velocity, dtype=float)), end)
         elif free_start:
             bc = ((2, np.zeros(3)), end)
-        self._spline = CubicSpline(t, pts, axis=0, bc_type=bc)
-        self._d1 = self._spline.derivative(1)
-        self._d2 = self._spline.derivative(2)
+        spline = CubicSpline(t, pts, axis=0, bc_type=bc)
+        # Piece k on [t_k, t_k+1): p = c0 s³ + c1 s² + c2 s + c3 with s = t - t_k, coefficients
+        # (K - 1, 4, 3). Evaluated by hand: scipy's PPoly call costs ~45 µs, three per sample.
+        self._coefficients = np.moveaxis(spline.c, 0, 1).tolist()
+        self._knots = t.tolist()
 
     def _held_yaw(self, t: float) -> float:
         # Before the path starts (or while it starts from rest) face its first leg; after it
@@ -304,11 +307,14 @@ class TimedPath(Reference):
             return self.points[0].copy(), np.zeros(3), np.zeros(3)
         if t >= self.times[-1]:
             return self.points[-1].copy(), np.zeros(3), np.zeros(3)
-        return (
-            np.asarray(self._spline(t), dtype=float),
-            np.asarray(self._d1(t), dtype=float),
-            np.asarray(self._d2(t), dtype=float),
-        )
+        piece = min(bisect.bisect_right(self._knots, t) - 1, len(self._knots) - 2)
+        s = t - self._knots[piece]
+        p, v, a = [], [], []
+        for c0, c1, c2, c3 in zip(*self._coefficients[piece], strict=True):  # x, y, z
+            p.append(((c0 * s + c1) * s + c2) * s + c3)
+            v.append((3.0 * c0 * s + 2.0 * c1) * s + c2)
+            a.append(6.0 * c0 * s + 2.0 * c1)
+        return np.array(p), np.array(v), np.array(a)
 
 
 class BlendedReference(Reference):

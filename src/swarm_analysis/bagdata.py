@@ -34,7 +34,17 @@ _DECODED = {
     topics.EVENTS,
     topics.DIAGNOSTICS,
 }
-_TRACK_KEYS = ("odom_ns", "pos", "quat", "sp_ns", "sp_pos", "cmd_ns", "cmd", "cmd_log")
+_TRACK_KEYS = (
+    "odom_ns",
+    "odom_sent",
+    "pos",
+    "quat",
+    "sp_ns",
+    "sp_pos",
+    "cmd_ns",
+    "cmd",
+    "cmd_sent",
+)
 
 
 @dataclass
@@ -48,7 +58,12 @@ class UavTrack:
     setpoint_position: np.ndarray
     cmd_ns: np.ndarray
     cmd: np.ndarray
-    cmd_log_ns: np.ndarray
+    odom_sent_ns: np.ndarray
+    """When each odometry sample was sent [ns, wall clock]: the bag's publish time, which a
+    realtime run's recorder takes from the DDS source timestamp; a lockstep bag (and an
+    in-process one) has the stamp there."""
+    cmd_sent_ns: np.ndarray
+    """When each command was sent [ns], as :attr:`odom_sent_ns`."""
 
 
 @dataclass(frozen=True)
@@ -149,10 +164,13 @@ class RunData:
 
 
 def _sorted(stamps: list[int], *arrays: list) -> tuple:
+    """``stamps`` sorted, and each array in the same order; lists of ints stay int64 (epoch
+    nanoseconds do not survive float64), everything else is float64."""
     order = np.argsort(np.asarray(stamps, dtype=np.int64), kind="stable")
     out = [np.asarray(stamps, dtype=np.int64)[order]]
     for arr in arrays:
-        a = np.asarray(arr, dtype=float)
+        exact = bool(arr) and isinstance(arr[0], int)
+        a = np.asarray(arr, dtype=np.int64 if exact else float)
         out.append(a[order] if len(a) else a)
     return tuple(out)
 
@@ -161,6 +179,7 @@ def _read_track_sample(rec: dict, kind: str, bm) -> None:
     if kind == "odom":
         stamp, p, q = cdr.odometry_pose(bm.data)
         rec["odom_ns"].append(stamp)
+        rec["odom_sent"].append(bm.publish_time_ns)
         rec["pos"].append(p)
         rec["quat"].append(q)
     elif kind == "setpoint":
@@ -172,7 +191,7 @@ def _read_track_sample(rec: dict, kind: str, bm) -> None:
         stamp, values = cdr.wrench(bm.data)
         rec["cmd_ns"].append(stamp)
         rec["cmd"].append(values)
-        rec["cmd_log"].append(bm.log_time_ns)
+        rec["cmd_sent"].append(bm.publish_time_ns)
 
 
 def load_run(bag_dir: Path | str) -> RunData:
@@ -244,11 +263,13 @@ def load_run(bag_dir: Path | str) -> RunData:
             if np.all(np.isfinite(p)) and np.all(np.isfinite(q))
         ]
         dropped += len(rec["pos"]) - len(keep)
-        for key in ("odom_ns", "pos", "quat"):
+        for key in ("odom_ns", "odom_sent", "pos", "quat"):
             rec[key] = [rec[key][i] for i in keep]
-        odom_ns, pos, quat = _sorted(rec["odom_ns"], rec["pos"], rec["quat"])
+        odom_ns, pos, quat, odom_sent = _sorted(
+            rec["odom_ns"], rec["pos"], rec["quat"], rec["odom_sent"]
+        )
         sp_ns, sp_pos = _sorted(rec["sp_ns"], rec["sp_pos"])
-        cmd_ns, cmd, cmd_log = _sorted(rec["cmd_ns"], rec["cmd"], rec["cmd_log"])
+        cmd_ns, cmd, cmd_sent = _sorted(rec["cmd_ns"], rec["cmd"], rec["cmd_sent"])
         uavs[uav] = UavTrack(
             odom_ns,
             pos.reshape(-1, 3),
@@ -257,7 +278,8 @@ def load_run(bag_dir: Path | str) -> RunData:
             sp_pos.reshape(-1, 3),
             cmd_ns,
             cmd.reshape(-1, 4),
-            cmd_log.astype(np.int64),
+            odom_sent.astype(np.int64),
+            cmd_sent.astype(np.int64),
         )
     faults = {}
     for uav, rows in fault_rows.items():

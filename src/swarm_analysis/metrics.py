@@ -16,15 +16,30 @@ def tracking_error(track: UavTrack) -> tuple[np.ndarray, np.ndarray]:
     return common, track.position[i_odom] - track.setpoint_position[i_sp]
 
 
+def command_latency_ms(track: UavTrack) -> np.ndarray | None:
+    """Odometry-to-command latency [ms] of every answered sample: when the command was sent
+    minus when the odometry it answers (same stamp) was sent, both DDS source timestamps
+    (wall clock) from the bag's publish times. None when the bag has no send times (lockstep
+    and in-process bags carry the stamps there)."""
+    common, i_odom, i_cmd = np.intersect1d(track.odom_ns, track.cmd_ns, return_indices=True)
+    if not len(common):
+        return None
+    odom_sent, cmd_sent = track.odom_sent_ns[i_odom], track.cmd_sent_ns[i_cmd]
+    if np.array_equal(odom_sent, common) and np.array_equal(cmd_sent, common):
+        return None
+    return (cmd_sent - odom_sent) / 1e6
+
+
 def uav_metrics(track: UavTrack, transient_s: float, scored=None) -> dict:
     """Tracking figures of one UAV after ``transient_s``; ``scored(stamps) -> bool mask``
     limits them to the samples that count (e.g. while the UAV leads)."""
     stamps, error = tracking_error(track)
     out = {"samples": int(len(stamps))}
-    if len(track.cmd_ns):  # realtime: command log time - the odometry stamp it answers
-        latency = (track.cmd_log_ns - track.cmd_ns) / 1e6
+    latency = command_latency_ms(track)
+    if latency is not None:  # realtime
         out["cmd_latency_ms_p50"] = float(np.percentile(latency, 50))
         out["cmd_latency_ms_p99"] = float(np.percentile(latency, 99))
+        out["cmd_latency_ms_max"] = float(np.max(latency))
     if len(stamps) == 0:  # realtime: setpoints and odometry are stamped by different timers
         return out
     err = np.linalg.norm(error, axis=1)

@@ -175,13 +175,14 @@ def cmd_sim(args) -> int:
         progress=lambda t, events, phase: bar.update(
             t, time.perf_counter() - started, events, phase
         ),
+        vehicle_by_vehicle=args.vehicle_by_vehicle,
     )
     bar.finish()
     out.mkdir(parents=True)
     (out / "mission.yaml").write_text(mission.to_yaml())
     write_run_bag(result, out / "bag")
     info = {
-        "runner": "in-process",
+        "runner": "in-process, vehicle by vehicle" if args.vehicle_by_vehicle else "in-process",
         "mode": "lockstep",
         "sim_time_s": float(result.time_s[-1]),
         "wall_time_s": result.wall_time_s,
@@ -427,6 +428,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("sim", help="run a mission in the in-process simulator (no ROS)")
     mission_args(p)
+    p.add_argument(
+        "--vehicle-by-vehicle",
+        action="store_true",
+        help="one single-vehicle core per UAV, as the ROS nodes hold them, instead of one"
+        " vectorised core per layer (slower; the reference the vectorised path equals)",
+    )
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser(

@@ -92,6 +92,8 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool):
             period,
             last_step=mission.step_count,
             lockstep=lockstep,
+            # rclpy's EventsExecutor fails on message-info callbacks (SystemError).
+            send_times=not lockstep and executor_kind() == "single",
             custom_data={"mission": mission.name, "mode": "lockstep" if lockstep else "realtime"},
             metadata_records=mission.bag_records(),
         )

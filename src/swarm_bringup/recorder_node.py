@@ -2,10 +2,15 @@
 
 Subscriptions are raw (the CDR bytes go to the bag untouched). The log time of a message whose
 first field is a stamp (Header or Clock) is that stamp, otherwise the latest clock time in
-lockstep or the wall clock in realtime. In lockstep the recorder acknowledges step k on
-``/swarm/lockstep_ack`` once it holds every per-step topic's sample of step k (every
-``RECORDER_ACK_PERIOD_STEPS`` steps, and the last step); the clock never runs more than
-``RECORDER_WINDOW_STEPS`` ahead of that, so nothing is ever dropped.
+lockstep or the wall clock in realtime. With ``send_times`` (realtime runs) the publish time is
+the DDS source timestamp, when the publisher sent the message: the odometry-to-command latency
+is measured from it (the recorder may lag behind the run, so its receive time would not do).
+Lockstep bags keep publish time = log time, so two runs give the same bag.
+
+In lockstep the recorder acknowledges step k on ``/swarm/lockstep_ack`` once it holds every
+per-step topic's sample of step k (every ``RECORDER_ACK_PERIOD_STEPS`` steps, and the last step);
+the clock never runs more than ``RECORDER_WINDOW_STEPS`` ahead of that, so nothing is ever
+dropped.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ class RecorderNode(SwarmNode):
         *,
         last_step: int | None = None,
         lockstep: bool = True,
+        send_times: bool = False,
         custom_data: dict[str, str] | None = None,
         metadata_records: dict[str, dict[str, str]] | None = None,
     ):
@@ -49,18 +55,21 @@ class RecorderNode(SwarmNode):
         self.ack_pub = self.create_publisher(Header, topics.LOCKSTEP_ACK, qos(topics.ACK_QOS))
         for spec in specs:
             self.bag.add_topic(spec.name, spec.msg_type, [spec.qos])
+            if send_times:
+                callback = lambda data, info, name=spec.name: self.on_message(  # noqa: E731
+                    name, data, info.get("source_timestamp") or None
+                )
+            else:
+                callback = lambda data, name=spec.name: self.on_message(name, data)  # noqa: E731
             self.create_subscription(
-                message_class(spec.msg_type),
-                spec.name,
-                lambda data, name=spec.name: self.on_message(name, data),
-                qos(spec.qos),
-                raw=True,
+                message_class(spec.msg_type), spec.name, callback, qos(spec.qos), raw=True
             )
         self.announce_ready()
 
-    def on_message(self, topic: str, data: bytes) -> None:
+    def on_message(self, topic: str, data: bytes, sent_ns: int | None = None) -> None:
+        """Record one message; ``sent_ns``: its DDS source timestamp (the bag's publish time)."""
         stamp = cdr_header_stamp_ns(data) if topic in self.stamped else None
-        self.bag.write(topic, data, stamp if stamp is not None else self._fallback_ns())
+        self.bag.write(topic, data, stamp if stamp is not None else self._fallback_ns(), sent_ns)
         if topic == topics.CLOCK and stamp is not None:
             self.latest_ns = max(self.latest_ns, stamp)
         if topic in self.per_step_latest and stamp is not None:

@@ -175,15 +175,23 @@ class Simulation:
     commands; planner tick at k; disturbance sampled at t_k; dynamics k -> k+1.
     """
 
-    def __init__(self, mission: Mission):
+    def __init__(self, mission: Mission, vehicle_by_vehicle: bool = False):
+        """``vehicle_by_vehicle``: one single-vehicle core per UAV instead of one vectorised core
+        per layer (:mod:`swarm_bringup.vehicle_by_vehicle`, the scalar reference path)."""
         self.mission = mission
         airframes = mission.airframes()
-        self.dynamics = QuadrotorDynamics(
-            airframes,
-            initial_state(mission.initial_positions(), mission.initial_yaws()),
-            physics_rate_hz=mission.physics_rate_hz,
-        )
-        self.controller = mission.make_fault_tolerant_controller(list(range(len(airframes))))
+        if vehicle_by_vehicle:
+            from swarm_bringup import vehicle_by_vehicle as scalar
+
+            self.dynamics = scalar.DynamicsByVehicle(mission)
+            self.controller = scalar.ControllerByVehicle(mission)
+        else:
+            self.dynamics = QuadrotorDynamics(
+                airframes,
+                initial_state(mission.initial_positions(), mission.initial_yaws()),
+                physics_rate_hz=mission.physics_rate_hz,
+            )
+            self.controller = mission.make_fault_tolerant_controller(list(range(len(airframes))))
         self.disturbances = mission.disturbances()
         self.faults = mission.faults()
         self.vehicles = list(range(len(airframes)))
@@ -201,7 +209,9 @@ class Simulation:
         ReferenceNode, a promoted follower's FormationNode)."""
         self.leader = 0
         self.formation = None
-        if mission.has_formation:
+        if mission.has_formation and vehicle_by_vehicle:
+            self.formation = scalar.FormationByVehicle(mission)
+        elif mission.has_formation:
             self.formation = FormationController(
                 mission.followers,
                 mission.initial_positions(),
@@ -427,8 +437,9 @@ def _record(t_s: float, source: str, kind: str, message: str, **values) -> dict:
     }
 
 
-def simulate(mission: Mission, progress=None) -> SimulationResult:
-    return Simulation(mission).run(progress)
+def simulate(mission: Mission, progress=None, vehicle_by_vehicle: bool = False) -> SimulationResult:
+    """Run ``mission`` in process (see :class:`Simulation`)."""
+    return Simulation(mission, vehicle_by_vehicle).run(progress)
 
 
 def write_run_bag(result: SimulationResult, bag_dir: Path) -> Path:

@@ -33,9 +33,53 @@ __all__ = [
 ]
 
 
+ROW_PATH_MAX_ROWS = 32
+"""Up to this many vehicles the quaternion conversions compute row by row with :mod:`math`.
+
+On a few rows numpy's per-call cost dominates (``quaternion_to_euler`` took 100 µs for 3 vehicles,
+the row path 10 µs). The row path does each vehicle's arithmetic in the same order as the numba
+kernels (``quad_controller.kernels``), with libm's transcendental functions, so one vehicle in a ROS
+node and the same vehicle among a few in the in-process simulator get the same bits. numpy's
+vectorised ``sin``/``arctan2`` (SVML on AVX-512 builds) may differ from libm in the last bit, so
+above this many rows the results agree with the row path to an ulp, not bitwise."""
+
+
+def _rows(a: np.ndarray, width: int) -> np.ndarray | None:
+    """``a`` as a list of rows ``(-1, width)`` when the row path applies, else None."""
+    if a.ndim == 0 or a.shape[-1] != width or a.size > ROW_PATH_MAX_ROWS * width:
+        return None
+    return a.reshape(-1, width)
+
+
 def euler_to_quaternion(euler: np.ndarray) -> np.ndarray:
     """Z-Y-X Euler angles ``(..., 3)`` [rad] -> unit quaternion ``(..., 4)`` ``(x, y, z, w)``."""
-    half = 0.5 * np.asarray(euler, dtype=float)
+    euler = np.asarray(euler, dtype=float)
+    rows = _rows(euler, 3)
+    if rows is None:
+        return _euler_to_quaternion_numpy(euler)
+    values = rows.tolist()
+    if not all(math.isfinite(v) for row in values for v in row):
+        return _euler_to_quaternion_numpy(euler)  # NaN, not math's ValueError, for inf
+    out = []
+    cos, sin = math.cos, math.sin
+    for roll, pitch, yaw in values:
+        hr, hp, hy = 0.5 * roll, 0.5 * pitch, 0.5 * yaw
+        cr, sr = cos(hr), sin(hr)
+        cp, sp = cos(hp), sin(hp)
+        cy, sy = cos(hy), sin(hy)
+        out.append(
+            (
+                sr * cp * cy - cr * sp * sy,
+                cr * sp * cy + sr * cp * sy,
+                cr * cp * sy - sr * sp * cy,
+                cr * cp * cy + sr * sp * sy,
+            )
+        )
+    return np.array(out, dtype=float).reshape(euler.shape[:-1] + (4,))
+
+
+def _euler_to_quaternion_numpy(euler: np.ndarray) -> np.ndarray:
+    half = 0.5 * euler
     cr, sr = np.cos(half[..., 0]), np.sin(half[..., 0])
     cp, sp = np.cos(half[..., 1]), np.sin(half[..., 1])
     cy, sy = np.cos(half[..., 2]), np.sin(half[..., 2])
@@ -54,6 +98,28 @@ def quaternion_to_euler(q: np.ndarray) -> np.ndarray:
     normalised first).
     """
     q = np.asarray(q, dtype=float)
+    rows = _rows(q, 4)
+    if rows is None:
+        return _quaternion_to_euler_numpy(q)
+    out = []
+    atan2, asin, sqrt = math.atan2, math.asin, math.sqrt
+    for qx, qy, qz, qw in rows.tolist():
+        norm = sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        if norm == 0.0:  # numpy's 0/0 (zero, or squares below the smallest double)
+            out.append((math.nan, math.nan, math.nan))
+            continue
+        x, y, z, w = qx / norm, qy / norm, qz / norm, qw / norm
+        out.append(
+            (
+                atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)),
+                asin(min(max(2.0 * (w * y - z * x), -1.0), 1.0)),  # NaN passes through
+                atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)),
+            )
+        )
+    return np.array(out, dtype=float).reshape(q.shape[:-1] + (3,))
+
+
+def _quaternion_to_euler_numpy(q: np.ndarray) -> np.ndarray:
     q = q / np.sqrt(np.sum(q * q, axis=-1, keepdims=True))
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     euler = np.empty(q.shape[:-1] + (3,))
@@ -113,17 +179,41 @@ def body_rates_to_euler_rates(euler: np.ndarray, body_rates: np.ndarray) -> np.n
 def yaw_to_quaternion(yaw: np.ndarray) -> np.ndarray:
     """Heading ψ [rad] ``(...)`` -> quaternion ``(..., 4)`` of a pure yaw rotation."""
     yaw = np.asarray(yaw, dtype=float)
-    euler = np.zeros(yaw.shape + (3,))
-    euler[..., 2] = yaw
-    return euler_to_quaternion(euler)
+    values = yaw.ravel().tolist()
+    if len(values) > ROW_PATH_MAX_ROWS or not all(map(math.isfinite, values)):
+        euler = np.zeros(yaw.shape + (3,))
+        euler[..., 2] = yaw
+        return _euler_to_quaternion_numpy(euler)  # NaN, not math's ValueError, for inf
+    out = []
+    cos, sin = math.cos, math.sin
+    for psi in values:
+        # euler_to_quaternion at zero roll and pitch (cos 0 = 1, sin 0 = 0), term for term, so
+        # the signs of the zero components are the same too.
+        cy, sy = cos(0.5 * psi), sin(0.5 * psi)
+        out.append((0.0 * cy - 0.0 * sy, 0.0 * cy + 0.0 * sy, sy - 0.0 * cy, cy + 0.0 * sy))
+    return np.array(out, dtype=float).reshape(yaw.shape + (4,))
 
 
 def quaternion_to_yaw(q: np.ndarray) -> np.ndarray:
     """Heading ψ [rad] of a quaternion ``(..., 4)``; the zero quaternion (unset) reads as 0."""
     q = np.asarray(q, dtype=float)
-    unset = np.all(q == 0.0, axis=-1)
-    safe = np.where(unset[..., None], np.array([0.0, 0.0, 0.0, 1.0]), q)
-    return quaternion_to_euler(safe)[..., 2]
+    rows = _rows(q, 4)
+    if rows is None:
+        unset = np.all(q == 0.0, axis=-1)
+        safe = np.where(unset[..., None], np.array([0.0, 0.0, 0.0, 1.0]), q)
+        return _quaternion_to_euler_numpy(safe)[..., 2]
+    out = []
+    atan2, sqrt = math.atan2, math.sqrt
+    for qx, qy, qz, qw in rows.tolist():
+        if qx == 0.0 and qy == 0.0 and qz == 0.0 and qw == 0.0:
+            qw = 1.0
+        norm = sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        if norm == 0.0:  # squares below the smallest double: numpy's 0/0
+            out.append(math.nan)
+            continue
+        x, y, z, w = qx / norm, qy / norm, qz / norm, qw / norm
+        out.append(atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+    return np.array(out, dtype=float).reshape(q.shape[:-1])
 
 
 def yaw_through_quaternion(yaw: np.ndarray) -> np.ndarray:
