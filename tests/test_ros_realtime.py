@@ -3,10 +3,12 @@ machine alone while it flies (``helpers.machine``) and runs first in the suite."
 
 import json
 
+import numpy as np
 import pytest
 
 from helpers import swarm
 from swarm_analysis.bagdata import load_run
+from swarm_analysis.metrics import command_latency_ms
 
 
 def test_realtime_hover_takes_off_and_holds(tmp_path):
@@ -30,3 +32,10 @@ def test_realtime_hover_takes_off_and_holds(tmp_path):
     summary = json.loads((tmp_path / "rt" / "summary.json").read_text())
     assert summary["failure"] is None and set(summary["exit_codes"].values()) == {0}
     assert summary["metrics"]["kernels_compiled_after_ready"] == {}
+    # The bag's publish times are the DDS source timestamps: each command was sent after the
+    # odometry it answers, and no later than the control period on most samples (the benchmark
+    # measures the tail).
+    latency = command_latency_ms(track)
+    assert latency is not None and len(latency) >= 0.5 * len(track.odom_ns)
+    assert latency.min() > 0.0 and np.median(latency) < 10.0
+    assert np.all(track.odom_sent_ns >= track.odom_ns)
