@@ -93,11 +93,17 @@ def _monitor_node(context):
 
     from swarm_interfaces import topics
     from swarm_interfaces.conversions import event_fields, time_ns
-    from swarm_interfaces.ros import RUN_DONE, RUN_START, cdr_header_stamp_ns, qos
+    from swarm_interfaces.ros import (
+        QUIET_NODE_OPTIONS,
+        RUN_DONE,
+        RUN_START,
+        cdr_header_stamp_ns,
+        qos,
+    )
 
     class Monitor(Node):
         def __init__(self):
-            super().__init__("swarm_orchestrator", context=context)
+            super().__init__("swarm_orchestrator", context=context, **QUIET_NODE_OPTIONS)
             self.ready: set[str] = set()
             self.started_wall: float | None = None
             self.done = False

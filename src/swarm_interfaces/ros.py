@@ -12,6 +12,7 @@ from collections import Counter
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
@@ -56,6 +57,18 @@ def cdr_header_stamp_ns(data: bytes) -> int | None:
     return sec * 1_000_000_000 + nanosec
 
 
+QUIET_NODE_OPTIONS = {
+    "start_parameter_services": False,
+    "parameter_overrides": [
+        Parameter("start_type_description_service", Parameter.Type.BOOL, False)
+    ],
+}
+"""``Node`` options of every node of the stack: no parameter services and no type-description
+service. Each rclpy node otherwise creates seven services (14 DDS endpoints) that nothing here
+uses (a node's configuration is the mission file), and every endpoint is announced to every other
+participant: with 62 processes (20 UAVs) start-up was stuck creating them."""
+
+
 class SwarmNode(Node):
     """Base class of the stack's nodes.
 
@@ -66,7 +79,7 @@ class SwarmNode(Node):
     """
 
     def __init__(self, name: str, *, lockstep: bool):
-        super().__init__(name)
+        super().__init__(name, **QUIET_NODE_OPTIONS)
         self.lockstep = lockstep
         self.counters: Counter[str] = Counter()
         self.started = False
