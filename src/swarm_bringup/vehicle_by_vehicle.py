@@ -11,6 +11,8 @@ vectorised fast path is checked against the path every ROS node takes, without R
 
 from __future__ import annotations
 
+from dataclasses import fields
+
 import numpy as np
 
 from formation_controller.formation import FormationController
@@ -19,27 +21,12 @@ from swarm_bringup.mission import Mission
 from swarm_interfaces.state import Odometry, Setpoint
 
 
-def stack_odometry(parts: list[Odometry]) -> Odometry:
-    """One-row odometries (same stamp) -> one ``N``-row odometry, rows in order."""
-    return Odometry(
-        parts[0].stamp,
-        np.concatenate([p.position for p in parts]),
-        np.concatenate([p.orientation for p in parts]),
-        np.concatenate([p.linear_velocity for p in parts]),
-        np.concatenate([p.angular_velocity for p in parts]),
-    )
-
-
-def stack_setpoints(parts: list[Setpoint]) -> Setpoint:
-    """Setpoints (same stamp) -> one setpoint with their rows in order."""
-    return Setpoint(
-        parts[0].stamp,
-        np.concatenate([p.position for p in parts]),
-        np.concatenate([p.velocity for p in parts]),
-        np.concatenate([p.acceleration for p in parts]),
-        np.concatenate([p.yaw for p in parts]),
-        np.concatenate([p.yaw_rate for p in parts]),
-    )
+def stack_rows(parts: list):
+    """One-vehicle :class:`Odometry` or :class:`Setpoint` images (same stamp) -> one image with
+    their rows in order."""
+    kind = type(parts[0])
+    arrays = [np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(kind)[1:]]
+    return kind(parts[0].stamp, *arrays)
 
 
 class _RowsOf:
@@ -78,7 +65,7 @@ class DynamicsByVehicle:
         return np.concatenate([m.state for m in self.models])
 
     def odometry(self, stamp: float) -> Odometry:
-        return stack_odometry([m.odometry(stamp) for m in self.models])
+        return stack_rows([m.odometry(stamp) for m in self.models])
 
     def step(self, inputs: np.ndarray, dt: float) -> None:
         for i, model in enumerate(self.models):
@@ -150,4 +137,4 @@ class FormationByVehicle:
             layer.set_formation(formation, stamp, odometry)
 
     def compute(self, stamp: float, odometry: Odometry) -> Setpoint:
-        return stack_setpoints([layer.compute(stamp, odometry) for layer in self.layers])
+        return stack_rows([layer.compute(stamp, odometry) for layer in self.layers])
