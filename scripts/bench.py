@@ -293,13 +293,33 @@ PEERS = {
 """The peers' figures measured on this machine (the issue's numbers; not installed here)."""
 
 
-def scaling_figure(in_proc: dict, ros_lockstep: dict, splits: dict, path: Path) -> None:
+STEP_PARTS = ("physics", "control", "formation", "planner", "recording")
+
+
+def ros_step_split(outcome, mission, in_process_split_ms: dict) -> dict:
+    """CPU per lockstep step [ms] of all a ROS run's processes, split into the step's own work
+    (physics, control, formation, planner, recording: what the same step costs in the in-process
+    simulator) and the rest, ``messaging`` (DDS, executors, serialisation); ``wall`` the wall time
+    per step [ms]."""
+    steps = outcome.sim_time_s * 1e9 / mission.control_period_ns
+    cpu_ms = sum(outcome.stepping_cpu_s.values()) / steps * 1e3
+    work = {k: in_process_split_ms.get(k, 0.0) for k in STEP_PARTS}
+    return {
+        **work,
+        "messaging": max(0.0, cpu_ms - sum(work.values())),
+        "wall": outcome.stepping_wall_s / steps * 1e3,
+    }
+
+
+def scaling_figure(
+    in_proc: dict, ros_lockstep: dict, splits: dict, ros_splits: dict, path: Path
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 5))
+    fig, (ax, bx, cx) = plt.subplots(1, 3, figsize=(18, 5))
     for label, series, style in (
         ("in-process simulator", in_proc, "o-"),
         ("ROS 2 lockstep, one process per node", ros_lockstep, "s-"),
@@ -315,18 +335,31 @@ def scaling_figure(in_proc: dict, ros_lockstep: dict, splits: dict, path: Path) 
     ax.set_title("Speed against team size (this machine)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
-    parts = ["physics", "control", "formation", "planner", "recording"]
-    ns = sorted(splits)
-    bottom = np.zeros(len(ns))
-    for part in parts:
-        values = np.array([splits[n].get(part, 0.0) for n in ns])
-        bx.bar([str(n) for n in ns], values, bottom=bottom, label=part)
-        bottom += values
+    cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colours = {part: cycle[i] for i, part in enumerate((*STEP_PARTS, "messaging"))}
+
+    def stacked(axes, split: dict, parts) -> None:
+        ns = sorted(split)
+        bottom = np.zeros(len(ns))
+        for part in parts:
+            values = np.array([split[n].get(part, 0.0) for n in ns])
+            axes.bar([str(n) for n in ns], values, bottom=bottom, label=part, color=colours[part])
+            bottom += values
+        axes.legend()
+        axes.grid(True, axis="y", alpha=0.3)
+
+    stacked(bx, splits, STEP_PARTS)
     bx.set_xlabel("UAVs in one formation N (in-process)")
     bx.set_ylabel("wall time per control step [ms]")
     bx.set_title("Where an in-process step goes")
-    bx.legend()
-    bx.grid(True, axis="y", alpha=0.3)
+    if ros_splits:
+        stacked(cx, ros_splits, (*STEP_PARTS, "messaging"))
+        ns = sorted(ros_splits)
+        cx.plot([str(n) for n in ns], [ros_splits[n]["wall"] for n in ns], "kD", label="wall time")
+        cx.legend()
+    cx.set_xlabel("UAVs in one formation N (ROS 2 lockstep, one process per node)")
+    cx.set_ylabel("CPU per control step, all processes [ms]")
+    cx.set_title("Where a ROS 2 lockstep step goes")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -416,7 +449,7 @@ def main() -> int:
         in_proc_curve[n] = r[0]
         steps = mission.step_count + 1
         splits[n] = {k: v * (mission.duration_s / r[0]) / steps * 1e3 for k, v in split.items()}
-    ros_curve = {}
+    ros_curve, ros_splits = {}, {}
     if not args.no_ros:
         fire_ros = load_mission("fire").with_duration(20.0 * scale * 2)
         runs = ros(fire_ros, repeats)
@@ -476,8 +509,11 @@ def main() -> int:
                 target,
             )
         for n in (1, 3, 10):
-            runs = ros(grid_mission(n, duration_s=10.0 * scale), 1)
+            mission = grid_mission(n, duration_s=10.0 * scale)
+            runs = ros(mission, 1)
             ros_curve[n] = runs[0][0]
+            if runs[0][0] is not None:
+                ros_splits[n] = ros_step_split(runs[0][1], mission, splits[n])
         runs = ros(grid_mission(5, duration_s=20.0 * scale), repeats, realtime=True)
         runs = [r for r in runs if r[2] is not None]
         missed = [100.0 * i["deadlines"][0] / max(1, i["deadlines"][1]) for _, _, i in runs]
@@ -507,7 +543,9 @@ def main() -> int:
         "µs",
         fmt="{:.1f}",
     )
-    scaling_figure(in_proc_curve, ros_curve, splits, args.out.parent / "img" / "scaling.png")
+    scaling_figure(
+        in_proc_curve, ros_curve, splits, ros_splits, args.out.parent / "img" / "scaling.png"
+    )
     comparison = [] if args.quick else controller_comparison(repeats)
     names = {"formation": "formation (the leaders' references and the formation layer)"}
     split_text = ", ".join(f"{names.get(k, k)} {100 * v:.0f} %" for k, v in fire_split.items())

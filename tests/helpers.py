@@ -71,6 +71,19 @@ def _swarm(args, cwd, timeout, check) -> subprocess.CompletedProcess:
     return proc
 
 
+def assert_stopped_cleanly(summary: dict) -> None:
+    """A run's summary says every process ended on its own: exit code 0, or its teardown
+    watchdog (``TEARDOWN_SIGNAL``, after its files were closed) with a note that says so."""
+    from swarm_bringup.node_process import TEARDOWN_SIGNAL
+
+    assert summary["failure"] is None, summary["failure"]
+    cut_short = [p for p, code in summary["exit_codes"].items() if code == -TEARDOWN_SIGNAL]
+    assert all(c in (0, -TEARDOWN_SIGNAL) for c in summary["exit_codes"].values()), summary
+    assert len(summary["notes"]) == len(cut_short), summary["notes"]
+    for process in cut_short:
+        assert any(f"process {process} " in note for note in summary["notes"])
+
+
 def wait_for(condition, timeout: float, what: str, interval: float = 0.02):
     """Poll ``condition()`` until it is truthy (returned) or ``timeout`` [s] passes (raise)."""
     deadline = time.monotonic() + timeout

@@ -150,6 +150,19 @@ def test_unknown_executor_is_refused_before_anything_starts(tmp_path, monkeypatc
     proc = swarm("run", "hover", "--out", str(out), check=False, timeout=60)
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [
-        "error: SWARM_EXECUTOR='fast': must be one of single, events"
+        "error: SWARM_EXECUTOR='fast': must be one of auto, single, events"
     ]
     assert not out.exists()
+
+
+def test_executor_choice_by_mode(monkeypatch):
+    from swarm_bringup.node_process import executor_kind
+
+    monkeypatch.delenv("SWARM_EXECUTOR", raising=False)
+    # auto: the EventsExecutor in lockstep; realtime keeps the SingleThreadedExecutor
+    assert executor_kind(realtime=False) == "events"
+    assert executor_kind(realtime=True) == "single"
+    monkeypatch.setenv("SWARM_EXECUTOR", "single")
+    assert executor_kind(realtime=False) == "single"
+    monkeypatch.setenv("SWARM_EXECUTOR", "events")
+    assert executor_kind(realtime=True) == "events"

@@ -38,8 +38,10 @@ PERIOD = 10_000_000
 
 
 @pytest.fixture
-def ros_context():
+def ros_context(monkeypatch):
     with allocate_domain() as lease:
+        for key, value in lease.env().items():
+            monkeypatch.setenv(key, value)  # this host only, as every run
         context = rclpy.Context()
         rclpy.init(context=context, domain_id=lease.domain_id)
         yield context

@@ -8,7 +8,7 @@ import json
 
 import numpy as np
 
-from helpers import max_position_difference, swarm
+from helpers import assert_stopped_cleanly, max_position_difference, swarm
 from swarm_analysis.bagdata import load_run
 
 # Search, detection (32.8 s), in-line reconfiguration, confirmation (34.4 s), the leader's rotor
@@ -78,4 +78,4 @@ def test_lockstep_fire_reproduces_in_process_run(tmp_path):
     assert all(v == 0 for v in summary["metrics"]["rejected_inputs"].values())
     # Every node built its kernels before it said ready: no step waited for the compiler.
     assert summary["metrics"]["kernels_compiled_after_ready"] == {}
-    assert summary["failure"] is None and set(summary["exit_codes"].values()) == {0}
+    assert_stopped_cleanly(summary)

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from helpers import swarm
+from helpers import assert_stopped_cleanly, swarm
 from swarm_analysis.bagdata import load_run
 from swarm_analysis.metrics import command_latency_ms
 
@@ -30,7 +30,7 @@ def test_realtime_hover_takes_off_and_holds(tmp_path):
     assert len(track.odom_ns) >= 0.5 * 100 * span
     assert abs(track.position[-1, 2] - 2.0) < 0.05
     summary = json.loads((tmp_path / "rt" / "summary.json").read_text())
-    assert summary["failure"] is None and set(summary["exit_codes"].values()) == {0}
+    assert_stopped_cleanly(summary)
     assert summary["metrics"]["kernels_compiled_after_ready"] == {}
     # The bag's publish times are the DDS source timestamps: each command was sent after the
     # odometry it answers, and no later than the control period on most samples (the benchmark

@@ -17,7 +17,14 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 
-from helpers import SWARM, max_position_difference, pid_alive, swarm, wait_for
+from helpers import (
+    SWARM,
+    assert_stopped_cleanly,
+    max_position_difference,
+    pid_alive,
+    swarm,
+    wait_for,
+)
 from swarm_analysis.bagdata import load_run
 from swarm_interfaces.bag import BagReader
 
@@ -56,7 +63,7 @@ def test_lockstep_ros_run_reproduces_in_process_run(ellipse_runs):
     assert len(ros_data.uavs["uav0"].odom_ns) == 3001  # 30 s at 100 Hz, steps 0..3000
     summary = json.loads((ros / "summary.json").read_text())
     assert summary["metrics"]["uavs"]["uav0"]["tracking_rms_m"] < 0.05
-    assert summary["failure"] is None and all(c == 0 for c in summary["exit_codes"].values())
+    assert_stopped_cleanly(summary)
     # `swarm run` writes the figures and the report of its run, and says so in the summary.
     assert "paths.png" in {Path(f).name for f in summary["figures"]}
     assert (ros / "figures" / "paths.png").stat().st_size > 20_000

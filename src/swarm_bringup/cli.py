@@ -138,12 +138,16 @@ def cmd_run(args) -> int:
         "failure": outcome.failure,
         "exit_codes": outcome.exit_codes,
         "peak_rss_mb": outcome.peak_rss_mb,
+        "stepping_cpu_s": outcome.stepping_cpu_s,
+        "notes": outcome.notes,
     }
     summary = (
         _write_summary(out, mission, info, not args.no_figures) if (out / "bag").exists() else None
     )
     if summary is not None:
         _print_result(out, summary)
+    for note in outcome.notes:
+        print(f"note: {note}", file=sys.stderr)
     code = EXIT_OK
     if outcome.interrupted:
         print("interrupted: every process stopped, bag finalised", file=sys.stderr)
@@ -338,12 +342,13 @@ def cmd_fault(args) -> int:
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64MultiArray
 
+    from swarm_bringup.domains import localhost_discovery_env
     from swarm_interfaces import topics
-    from swarm_interfaces.ros import qos
+    from swarm_interfaces.ros import INIT_ARGS, qos
 
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    localhost_discovery_env(os.environ)
     context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain)
+    rclpy.init(args=INIT_ARGS, context=context, domain_id=domain)
     try:
         node = rclpy.create_node("swarm_fault_injector", context=context)
         topic = topics.fault_injection(args.uav)

@@ -2,18 +2,104 @@
 
 A domain is held by an exclusive ``flock`` on ``<tmp>/firefly-swarm-domains/<id>.lock`` for as
 long as the holder lives; the kernel releases it when the process dies, so a crashed run never
-leaks its domain. Discovery is kept on this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``).
+leaks its domain.
+
+Discovery is kept on this host (:func:`localhost_discovery_env`) by a Fast DDS profile of the
+stack's, not by ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, which failed a 20-UAV mission (62
+processes) in two ways, each measured here:
+- it announces each participant to the discovery ports of participants 0..31 only
+  (``maxInitialPeersRange = 32``, no multicast): two processes whose participant ids are both 32
+  or more never discover each other (``tests/test_discovery.py``);
+- its shared-memory transport races when dozens of processes start at once (``Failed init_port
+  fastrtps_port70xx: open_and_lock_file failed``), and the participants that lose never match:
+  1-16 of 62 trivial processes stayed undiscovered for 150 s, with either peer range.
+The profile sends everything over UDP on the loopback interface only (no multicast, no shared
+memory; 127.0.0.1 the initial peer) with room for ``LOCALHOST_PARTICIPANTS`` participants: 62
+started at once were all discovered in 34-40 s, 4 times in 4. A message costs the same over UDP
+loopback as over shared memory on this machine (``docs/performance.md``), and a killed process
+leaves no ``/dev/shm`` segments behind.
 """
 
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import os
 import random
 import tempfile
 from pathlib import Path
 
 DOMAIN_RANGE = range(1, 102)  # 0 is everybody's default; Linux port mapping is safe to 101
+LOCALHOST_PARTICIPANTS = 100
+"""Participants (processes) per domain that discover each other on this host. Their discovery
+ports are 7410 + 250 d + 2 i for i below this, inside the 250 ports of domain d."""
+
+
+def localhost_profile(participant_id: int | None = None) -> str:
+    """The Fast DDS XML profile of :func:`localhost_discovery_env`; ``participant_id`` pins the
+    participant id (tests: ids of 32 and more are the ones ``LOCALHOST`` leaves undiscovered)."""
+    pinned = (
+        "" if participant_id is None else f"\n      <participantID>{participant_id}</participantID>"
+    )
+    return LOCALHOST_PROFILE.replace("<rtps>", "<rtps>" + pinned, 1)
+
+
+LOCALHOST_PROFILE = f"""<?xml version="1.0" encoding="UTF-8" ?>
+<!-- Written by firefly-swarm (swarm_bringup/domains.py): discovery and data on this host only. -->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>swarm_loopback_udp</transport_id>
+      <type>UDPv4</type>
+      <interfaceWhiteList><address>127.0.0.1</address></interfaceWhiteList>
+      <maxInitialPeersRange>{LOCALHOST_PARTICIPANTS}</maxInitialPeersRange>
+    </transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="swarm_localhost" is_default_profile="true">
+    <rtps>
+      <builtin>
+        <metatrafficUnicastLocatorList>
+          <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+        </metatrafficUnicastLocatorList>
+        <initialPeersList>
+          <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+        </initialPeersList>
+      </builtin>
+      <userTransports>
+        <transport_id>swarm_loopback_udp</transport_id>
+      </userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
+    </rtps>
+  </participant>
+</profiles>
+"""
+
+
+def localhost_profile_path() -> Path:
+    """The Fast DDS profile :data:`LOCALHOST_PROFILE`, written once (atomically) beside the
+    domain locks; its name carries a hash of its content."""
+    digest = hashlib.sha256(LOCALHOST_PROFILE.encode()).hexdigest()[:12]
+    path = lock_dir() / f"fastdds-localhost-{digest}.xml"
+    if not path.exists():
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(LOCALHOST_PROFILE)
+        tmp.rename(path)
+    return path
+
+
+def localhost_discovery_env(env) -> None:
+    """Set, in ``env`` (a dict or ``os.environ``), discovery on this host only: the Fast DDS
+    profile above, or ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` under another RMW."""
+    env.pop("ROS_STATIC_PEERS", None)
+    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    if env["RMW_IMPLEMENTATION"] != "rmw_fastrtps_cpp":
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        return
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"
+    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = env["FASTDDS_DEFAULT_PROFILES_FILE"] = str(
+        localhost_profile_path()
+    )
+    env.pop("RMW_FASTRTPS_USE_QOS_FROM_XML", None)
 
 
 class DomainLease:
@@ -27,9 +113,7 @@ class DomainLease:
         """Environment for a process of this run: domain, localhost-only discovery, Fast DDS."""
         env = dict(os.environ if base is None else base)
         env["ROS_DOMAIN_ID"] = str(self.domain_id)
-        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-        env.pop("ROS_STATIC_PEERS", None)
-        env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+        localhost_discovery_env(env)
         return env
 
     def release(self) -> None:

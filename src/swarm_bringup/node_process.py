@@ -12,10 +12,11 @@ SIGINT/SIGTERM stop the process cleanly (the recorder finalises the bag).
 from __future__ import annotations
 
 import argparse
+import faulthandler
+import math
 import os
 import signal
 import sys
-import threading
 from pathlib import Path
 
 from swarm_bringup.mission import Mission, load_mission
@@ -26,20 +27,37 @@ UAV_ROLES = ("dynamics", "controller", "reference")
 STOP_POLL_S = 0.1
 """Longest an idle process waits before it looks at a stop request [s]."""
 TEARDOWN_S = 4.0
-"""Longest a stopping process spends destroying its nodes once its files are closed [s]."""
+"""Longest a stopping process spends destroying its nodes once its files are closed [s]. Past it
+the kernel ends the process with SIGALRM (``TEARDOWN_SIGNAL``), which needs no Python thread and
+no GIL: a DDS teardown stuck in C++ holding the GIL is cut short all the same, and its stack is
+in the log (``faulthandler``)."""
+TEARDOWN_SIGNAL = signal.SIGALRM
+STACK_DUMP_SIGNAL = signal.SIGUSR1
+"""Makes a node process write every thread's Python stack to its log (the orchestrator sends it
+before it kills a process that did not stop)."""
 EXECUTOR_ENV = "SWARM_EXECUTOR"
-"""``single`` (default): ``SingleThreadedExecutor``; ``events``: rclpy's C++ ``EventsExecutor``.
-Measured here: a raw message costs its subscriber 618 µs of CPU with the first, 148 µs with the
-second (most of a lockstep step is such deliveries), but one EventsExecutor process in a
-fresh-clone suite hung on stop and had to be killed, so it is not the default yet."""
-EXECUTORS = ("single", "events")
+"""Which rclpy executor spins a node process's nodes:
+
+- ``auto`` (default): ``events`` in lockstep, ``single`` in realtime. In realtime the recorder
+  keeps each message's DDS send time (message-info callbacks; rclpy's ``EventsExecutor`` fails on
+  those with ``SystemError``), and with the ``EventsExecutor`` the controller answered its first
+  0.2-0.8 s of odometry late, in one burst (hover: latency p99 205 and 795 ms, against 4.8 ms).
+- ``events``: rclpy's C++ ``EventsExecutor``. A raw message costs its subscriber 148 µs of CPU
+  with it, 618 µs with ``single`` (most of a lockstep step is such deliveries).
+- ``single``: ``SingleThreadedExecutor``, which rebuilds its wait set in Python around each
+  callback.
+"""
+EXECUTORS = ("auto", "single", "events")
 
 
-def executor_kind() -> str:
-    """The executor the environment asks for (``SWARM_EXECUTOR``); ValueError if unknown."""
-    kind = os.environ.get(EXECUTOR_ENV, "single")
+def executor_kind(realtime: bool = False) -> str:
+    """``single`` or ``events``: the executor of a node process (``SWARM_EXECUTOR``, see
+    ``EXECUTOR_ENV``); ValueError if the environment names an unknown one."""
+    kind = os.environ.get(EXECUTOR_ENV, "auto")
     if kind not in EXECUTORS:
         raise ValueError(f"{EXECUTOR_ENV}={kind!r}: must be one of {', '.join(EXECUTORS)}")
+    if kind == "auto":
+        return "single" if realtime else "events"
     return kind
 
 
@@ -66,7 +84,7 @@ def node_name(role: str, mission: Mission | None = None) -> str:
     return f"{uav}_{kind}"
 
 
-def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool):
+def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool, executor: str):
     from formation_controller.node import FormationNode
     from quad_controller.node import ControllerNode
     from quad_dynamics.model import initial_state
@@ -93,7 +111,7 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool):
             last_step=mission.step_count,
             lockstep=lockstep,
             # rclpy's EventsExecutor fails on message-info callbacks (SystemError).
-            send_times=not lockstep and executor_kind() == "single",
+            send_times=not lockstep and executor == "single",
             custom_data={"mission": mission.name, "mode": "lockstep" if lockstep else "realtime"},
             metadata_records=mission.bag_records(),
         )
@@ -183,17 +201,22 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
+    from swarm_interfaces.ros import INIT_ARGS
+
     mission = load_mission(args.mission)
+    faulthandler.register(STACK_DUMP_SIGNAL, all_threads=True)
     # SIGINT/SIGTERM only set a flag, read between callbacks: a KeyboardInterrupt raised inside
     # rclpy's C++ (taking a message, compiling a kernel) would surface as an unrelated error.
     stop_signals: list[int] = []
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda signum, _frame: stop_signals.append(signum))
-    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=INIT_ARGS, signal_handler_options=SignalHandlerOptions.NO)
     nodes = []
     try:
-        nodes = [build_node(r, mission, args.run_dir, args.mode == "lockstep") for r in args.roles]
-        if executor_kind() == "single":
+        lockstep = args.mode == "lockstep"
+        kind = executor_kind(realtime=not lockstep)
+        nodes = [build_node(r, mission, args.run_dir, lockstep, kind) for r in args.roles]
+        if kind == "single":
             executor = SingleThreadedExecutor()
         else:
             from rclpy.experimental import EventsExecutor
@@ -222,25 +245,27 @@ def main(argv: list[str] | None = None) -> int:
             if close is not None:
                 close()
         # Every file is closed (the bag is final); DDS teardown has hung for more than the
-        # orchestrator's grace on a loaded machine, so it gets TEARDOWN_S, then the process ends.
-        watchdog = threading.Timer(TEARDOWN_S, _end_teardown)
-        watchdog.daemon = True
-        watchdog.start()
+        # orchestrator's grace on a loaded machine, so it gets TEARDOWN_S, then the kernel ends it.
+        arm_teardown_watchdog()
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
-        watchdog.cancel()
+        # The watchdog stays armed to the end: freeing the executor's rclpy objects once main()
+        # returns hung a dynamics process of a 20-UAV run (in an event handler's __exit__).
     return 0
 
 
-def _end_teardown() -> None:
-    print(f"note: ROS teardown took longer than {TEARDOWN_S:g} s; exiting", file=sys.stderr)
+def arm_teardown_watchdog(timeout_s: float = TEARDOWN_S) -> None:
+    """From now on the process has ``timeout_s`` to end: then its stacks go to stderr and the
+    kernel ends it with ``TEARDOWN_SIGNAL``. Call only once every file is closed."""
     sys.stderr.flush()
-    os._exit(0)
+    faulthandler.dump_traceback_later(timeout_s, exit=False)
+    signal.signal(TEARDOWN_SIGNAL, signal.SIG_DFL)
+    signal.alarm(math.ceil(timeout_s) + 1)
 
 
 if __name__ == "__main__":
-    code = main()
+    code = main()  # the teardown watchdog is armed from here on
     # Everything is closed (the bag is finalised in the recorder's close()); skip the
     # interpreter's teardown of numba, scipy and rclpy, which takes seconds on a loaded machine.
     sys.stdout.flush()

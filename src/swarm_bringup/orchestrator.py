@@ -25,9 +25,16 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from swarm_bringup.domains import DomainLease, allocate_domain
+from swarm_bringup.domains import DomainLease, allocate_domain, localhost_discovery_env
 from swarm_bringup.mission import Mission
-from swarm_bringup.node_process import RECORDER, node_name, plan_roles
+from swarm_bringup.node_process import (
+    RECORDER,
+    STACK_DUMP_SIGNAL,
+    TEARDOWN_S,
+    TEARDOWN_SIGNAL,
+    node_name,
+    plan_roles,
+)
 from swarm_bringup.progress import ProgressBar
 
 STOP_GRACE_S = 10.0
@@ -44,6 +51,32 @@ FIRST_STEP_S_PER_PROCESS = 4.0
 """Before the first step advances, every process loads its compiled kernels at once (numba's
 cache): the stall allowance grows by this much per process (64 processes for 20 UAVs)."""
 FINAL_ACK_TIMEOUT_S = 10.0
+
+
+STACK_DUMP_WAIT_S = 2.0
+"""Longest the orchestrator waits for a hung process to write its stacks before killing it."""
+
+
+def _dump_stacks(child: ChildProcess) -> None:
+    """Ask a process that did not stop to write its Python stacks to its log (faulthandler), so
+    the log says where it hung; returns once the log has grown (or after ``STACK_DUMP_WAIT_S``)."""
+    size = child.log_path.stat().st_size if child.log_path.exists() else 0
+    try:
+        child.popen.send_signal(STACK_DUMP_SIGNAL)
+    except ProcessLookupError:
+        return
+    deadline = time.monotonic() + STACK_DUMP_WAIT_S
+    grown = -1
+    while time.monotonic() < deadline:
+        now_size = child.log_path.stat().st_size
+        if now_size > size and now_size == grown:
+            return  # grew and stopped growing for one poll
+        grown = now_size if now_size > size else -1
+        try:
+            child.popen.wait(timeout=0.05)
+            return
+        except subprocess.TimeoutExpired:
+            pass
 
 
 @dataclass
@@ -72,6 +105,20 @@ class RunOutcome:
     exit_codes: dict[str, int | None] = field(default_factory=dict)
     peak_rss_mb: dict[str, float] = field(default_factory=dict)
     """Peak resident memory of each process (``VmHWM``, Linux), read before it is stopped."""
+    stepping_cpu_s: dict[str, float] = field(default_factory=dict)
+    """CPU time [s] (user + system) each process spent from the start event to the end."""
+    notes: list[str] = field(default_factory=list)
+    """What went wrong without costing the run anything (a teardown cut short)."""
+
+
+def cpu_time_s(pid: int) -> float | None:
+    """User plus system CPU time of a live process [s] (``/proc/PID/stat``; None elsewhere)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        fields = stat[stat.rindex(")") + 2 :].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def peak_rss_mb(pid: int) -> float | None:
@@ -278,7 +325,11 @@ class Orchestrator:
             try:
                 child.popen.wait(timeout=remaining)
             except subprocess.TimeoutExpired:
-                os.killpg(child.popen.pid, signal.SIGKILL)
+                _dump_stacks(child)
+                try:
+                    os.killpg(child.popen.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass  # it ended on its own in the meantime
                 child.popen.wait()
 
     def stop_all(self) -> None:
@@ -300,15 +351,18 @@ class Orchestrator:
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
 
+        from swarm_interfaces.ros import INIT_ARGS
+
         outcome = RunOutcome(self.out_dir, self.out_dir / "bag", lease.domain_id)
         env = lease.env()
         env["ROS_LOG_DIR"] = str(self.out_dir / "logs")
         env["PYTHONUNBUFFERED"] = "1"
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        localhost_discovery_env(os.environ)
         roles = plan_roles(self.mission)
         expected = {node_name(r, self.mission) for r in roles}
         context = rclpy.Context()
         rclpy.init(
+            args=INIT_ARGS,
             context=context,
             domain_id=lease.domain_id,
             signal_handler_options=SignalHandlerOptions.NO,
@@ -342,7 +396,12 @@ class Orchestrator:
             self.stop_all()
             for child in self.children:
                 code = outcome.exit_codes[child.label] = child.popen.returncode
-                if code != 0 and outcome.failure is None:
+                if code == -TEARDOWN_SIGNAL:
+                    outcome.notes.append(
+                        f"process {child.label} closed its files but its ROS teardown took over "
+                        f"{TEARDOWN_S:g} s and was cut short (stack in {child.log_path})"
+                    )
+                elif code != 0 and outcome.failure is None:
                     how = "was killed" if code == -signal.SIGKILL else f"exited with code {code}"
                     outcome.failure = f"process {child.label} {how} on stop (log: {child.log_path})"
             self.teardown_hung = not _bounded(
@@ -363,6 +422,7 @@ class Orchestrator:
         ready_s = READY_TIMEOUT_S + READY_S_PER_PROCESS * len(self.children)
         ready_deadline = time.monotonic() + ready_s
         last_progress_ns, last_progress_wall = -1, time.monotonic()
+        cpu_at_start: dict[str, float | None] = {}
 
         def stall_s(sim_ns: int) -> float:
             first = FIRST_STEP_S_PER_PROCESS * len(self.children) if sim_ns == 0 else 0.0
@@ -384,6 +444,8 @@ class Orchestrator:
                     outcome.failure = f"nodes not ready after {ready_s:.0f} s: {missing}"
                     break
                 continue
+            if not cpu_at_start:
+                cpu_at_start = {c.label: cpu_time_s(c.popen.pid) for c in self.children}
             if self.realtime:
                 monitor.sim_ns = int((now - monitor.started_wall) * 1e9)
             sim_s = min(monitor.sim_ns / 1e9, duration)
@@ -409,6 +471,10 @@ class Orchestrator:
                         break
                 outcome.sim_time_s = duration
                 outcome.stepping_wall_s = time.monotonic() - monitor.started_wall
+                for child in self.children:
+                    start, end = cpu_at_start.get(child.label), cpu_time_s(child.popen.pid)
+                    if start is not None and end is not None:
+                        outcome.stepping_cpu_s[child.label] = end - start
                 break
         bar.finish()
         if outcome.sim_time_s == 0.0:

@@ -68,6 +68,11 @@ service. Each rclpy node otherwise creates seven services (14 DDS endpoints) tha
 uses (a node's configuration is the mission file), and every endpoint is announced to every other
 participant: with 62 processes (20 UAVs) start-up was stuck creating them."""
 
+INIT_ARGS = ["swarm", "--ros-args", "--disable-external-lib-logs"]
+"""``rclpy.init`` arguments of every process of the stack: no spdlog log file per process. Those
+files stayed empty (the node logs go to each process's stdout, in the run's ``logs/``), and
+spdlog's shutdown in ``rclpy.try_shutdown`` hung a recorder for over 4 s once in 14 runs."""
+
 
 class SwarmNode(Node):
     """Base class of the stack's nodes.
