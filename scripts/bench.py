@@ -8,7 +8,8 @@ control deadlines, odometry-to-command latency from the bag's stamps), peak memo
 process, bag size per UAV-minute; the scaling curves (``docs/img/scaling.png``: simulated
 seconds per wall second against N, the in-process step split into physics, control, formation,
 planner and recording, and the CPU of a ROS 2 lockstep step split into the same parts plus
-messaging); the per-step cost of controller and dynamics; the controller comparison. Each figure is the median of ``--repeats`` runs with its spread (min..max).
+messaging); the per-step cost of controller and dynamics; the controller comparison. Each
+figure is the median of ``--repeats`` runs with its spread (min..max).
 Peers (RotorPy, crazyflow, gym-pybullet-drones, Crazyswarm2) are quoted from the issue's
 measurements on this machine unless installed (none is, by default).
 """

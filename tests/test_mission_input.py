@@ -155,14 +155,16 @@ def test_unknown_executor_is_refused_before_anything_starts(tmp_path, monkeypatc
     assert not out.exists()
 
 
-def test_executor_choice_by_mode(monkeypatch):
+def test_executor_choice_by_process(monkeypatch):
     from swarm_bringup.node_process import executor_kind
 
     monkeypatch.delenv("SWARM_EXECUTOR", raising=False)
-    # auto: the EventsExecutor in lockstep; realtime keeps the SingleThreadedExecutor
-    assert executor_kind(realtime=False) == "events"
-    assert executor_kind(realtime=True) == "single"
+    # auto: the EventsExecutor, but the realtime recorder keeps its message-info callbacks
+    assert executor_kind(["uav0/controller"], realtime=True) == "events"
+    assert executor_kind(["recorder"], realtime=False) == "events"
+    assert executor_kind(["recorder"], realtime=True) == "single"
+    assert executor_kind(["clock", "recorder", "uav0/dynamics"], realtime=True) == "single"
     monkeypatch.setenv("SWARM_EXECUTOR", "single")
-    assert executor_kind(realtime=False) == "single"
+    assert executor_kind(["uav0/dynamics"], realtime=False) == "single"
     monkeypatch.setenv("SWARM_EXECUTOR", "events")
-    assert executor_kind(realtime=True) == "events"
+    assert executor_kind(["recorder"], realtime=True) == "events"

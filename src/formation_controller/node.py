@@ -82,12 +82,13 @@ class FormationNode(SwarmNode):
         self.next_step = 0
         step = qos(topics.STEP_QOS)
         self.pub = self.create_publisher(MultiDOFJointTrajectory, topics.setpoint(self.uav), step)
+        inputs = step if lockstep else qos(topics.LATEST_QOS)
         for i, name in enumerate(self.uavs):
             self.create_subscription(  # raw: read as CDR bytes (swarm_interfaces.cdr)
                 OdometryMsg,
                 topics.odom(name),
                 lambda data, i=i: self.on_odom(i, data),
-                step,
+                inputs,
                 raw=True,
             )
         self.create_subscription(

@@ -64,9 +64,10 @@ class ControllerNode(SwarmNode):
             )
         self.reported_tick = -1
         # Per-step topics are read and written as CDR bytes (swarm_interfaces.cdr).
-        self.create_subscription(OdometryMsg, topics.odom(uav), self.on_odom, step, raw=True)
+        inputs = step if lockstep else qos(topics.LATEST_QOS)
+        self.create_subscription(OdometryMsg, topics.odom(uav), self.on_odom, inputs, raw=True)
         self.create_subscription(
-            MultiDOFJointTrajectory, topics.setpoint(uav), self.on_setpoint, step, raw=True
+            MultiDOFJointTrajectory, topics.setpoint(uav), self.on_setpoint, inputs, raw=True
         )
         self.announce_ready()
 

@@ -65,7 +65,8 @@ class DynamicsNode(SwarmNode):
         self.odom_pub = self.create_publisher(OdometryMsg, topics.odom(uav), step)
         # Per-step topics are read and written as CDR bytes (swarm_interfaces.cdr): 100 µs less
         # per message than rclpy's message objects.
-        self.create_subscription(WrenchStamped, topics.cmd(uav), self.on_cmd, step, raw=True)
+        inputs = step if lockstep else qos(topics.LATEST_QOS)
+        self.create_subscription(WrenchStamped, topics.cmd(uav), self.on_cmd, inputs, raw=True)
         self.create_subscription(
             Float64MultiArray, topics.fault_injection(uav), self.on_injection, step
         )

@@ -38,10 +38,9 @@ before it kills a process that did not stop)."""
 EXECUTOR_ENV = "SWARM_EXECUTOR"
 """Which rclpy executor spins a node process's nodes:
 
-- ``auto`` (default): ``events`` in lockstep, ``single`` in realtime. In realtime the recorder
-  keeps each message's DDS send time (message-info callbacks; rclpy's ``EventsExecutor`` fails on
-  those with ``SystemError``), and with the ``EventsExecutor`` the controller answered its first
-  0.2-0.8 s of odometry late, in one burst (hover: latency p99 205 and 795 ms, against 4.8 ms).
+- ``auto`` (default): ``events``, but ``single`` for a process holding the recorder in realtime,
+  which keeps each message's DDS send time (message-info callbacks; rclpy's ``EventsExecutor``
+  fails on those with ``SystemError``).
 - ``events``: rclpy's C++ ``EventsExecutor``. A raw message costs its subscriber 148 µs of CPU
   with it, 618 µs with ``single`` (most of a lockstep step is such deliveries).
 - ``single``: ``SingleThreadedExecutor``, which rebuilds its wait set in Python around each
@@ -50,14 +49,14 @@ EXECUTOR_ENV = "SWARM_EXECUTOR"
 EXECUTORS = ("auto", "single", "events")
 
 
-def executor_kind(realtime: bool = False) -> str:
-    """``single`` or ``events``: the executor of a node process (``SWARM_EXECUTOR``, see
-    ``EXECUTOR_ENV``); ValueError if the environment names an unknown one."""
+def executor_kind(roles: list[str] | None = None, realtime: bool = False) -> str:
+    """``single`` or ``events``: the executor of a node process of ``roles`` (``SWARM_EXECUTOR``,
+    see ``EXECUTOR_ENV``); ValueError if the environment names an unknown one."""
     kind = os.environ.get(EXECUTOR_ENV, "auto")
     if kind not in EXECUTORS:
         raise ValueError(f"{EXECUTOR_ENV}={kind!r}: must be one of {', '.join(EXECUTORS)}")
     if kind == "auto":
-        return "single" if realtime else "events"
+        return "single" if realtime and RECORDER in (roles or []) else "events"
     return kind
 
 
@@ -214,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
     nodes = []
     try:
         lockstep = args.mode == "lockstep"
-        kind = executor_kind(realtime=not lockstep)
+        kind = executor_kind(args.roles, realtime=not lockstep)
         nodes = [build_node(r, mission, args.run_dir, lockstep, kind) for r in args.roles]
         if kind == "single":
             executor = SingleThreadedExecutor()

@@ -87,6 +87,12 @@ def _profile(reliability: str, durability: str, depth: int) -> dict:
 
 STEP_QOS = _profile("reliable", "transient_local", STEP_HISTORY_DEPTH)
 """Per-step data: clock, odometry, setpoints, commands, faults."""
+LATEST_QOS = _profile("reliable", "volatile", 1)
+"""What the control loop's nodes read in realtime (odometry, setpoints, commands): the newest
+sample only. A node that falls behind answers the latest state instead of working through a
+queue of old ones (with ``STEP_QOS`` a 5-UAV realtime run on 2 cores fell seconds behind).
+Lockstep reads ``STEP_QOS``: there every sample is a step. Writers keep ``STEP_QOS``, so the
+recorder still gets every sample it can keep up with."""
 EVENT_QOS = _profile("reliable", "transient_local", 1000)
 """Sparse, must-not-lose records: readiness, events, diagnostics."""
 ACK_QOS = _profile("reliable", "volatile", 100)
