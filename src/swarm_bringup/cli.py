@@ -97,9 +97,11 @@ def _print_result(out: Path, summary: dict) -> None:
     for check in metrics["checks"]:
         verdict = "pass" if check["passed"] else "FAIL"
         op = check.get("kind", "<")
-        print(
-            f"check:    {check['name']}: {check['value']:.4g} ({op} {check['limit']:g}) {verdict}"
-        )
+        value, limit = check["value"], check["limit"]
+        # counts (integral value and limit) print whole: 20001, not 2e+04
+        whole = float(value).is_integer() and float(limit).is_integer()
+        shown = f"{int(value)}" if whole else f"{value:.4g}"
+        print(f"check:    {check['name']}: {shown} ({op} {limit:g}) {verdict}")
 
 
 def cmd_run(args) -> int:
