@@ -116,6 +116,30 @@ def test_suppression_slows_the_front_where_it_is_applied():
     assert np.max((fought.points - IGNITION) @ ey) < np.max((free.points - IGNITION) @ ey) - 3
 
 
+def test_suppression_factor_is_the_closed_form_and_runs_out():
+    front = FireFront.from_ignition(IGNITION, RATES, vertices=90, max_spacing_m=1e9)
+    front.advance(100.0, 1.0)
+    near = front.points[0]
+    front.suppress(near, 4.0, until_s=front.t + 10.0, factor=0.25)
+    front.suppress(near + [6.0, 0.0], 2.0, until_s=front.t + 20.0, factor=0.5)
+    a, b, c, _ = front.rates_at(front.t)
+    d1 = np.sum((front.points - near) ** 2, axis=1) / 4.0**2
+    d2 = np.sum((front.points - near - [6.0, 0.0]) ** 2, axis=1) / 2.0**2
+    factor = np.minimum(1 - 0.75 * np.exp(-d1), 1 - 0.5 * np.exp(-d2))
+    np.testing.assert_allclose(a, RATES.a * factor, rtol=1e-14)
+    np.testing.assert_allclose(b, RATES.b * factor, rtol=1e-14)
+    # The first release runs out after 10 s, the second after 20 s; then the rates are uniform.
+    _, b_15, _, _ = front.rates_at(front.t + 15.0)
+    assert len(front.suppression) == 1
+    np.testing.assert_allclose(b_15, RATES.b * (1 - 0.5 * np.exp(-d2)), rtol=1e-14)
+    _, b_25, _, _ = front.rates_at(front.t + 25.0)
+    assert front.suppression == [] and np.all(b_25 == RATES.b)
+    # A release added after the rates were computed counts from the next step on.
+    front.suppress(near, 4.0, until_s=front.t + 100.0, factor=0.25)
+    _, b_new, _, _ = front.rates_at(front.t + 26.0)
+    np.testing.assert_allclose(b_new, RATES.b * (1 - 0.75 * np.exp(-d1)), rtol=1e-14)
+
+
 def test_point_in_polygon():
     front = FireFront(ellipse_front(IGNITION, RATES, 100.0, 200), RATES)
     ex, ey = wind_axes(RATES.theta)

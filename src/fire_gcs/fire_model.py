@@ -197,8 +197,7 @@ class FireFront:
         self.max_spacing_m = float(max_spacing_m)
         self.max_spacing_ratio = float(max_spacing_ratio)
         self.t = float(t0)
-        self.suppression: list[tuple[np.ndarray, float, float]] = []
-        """(vertex mask source points, until time, factor): suppressed zones (fighting phase)."""
+        self.suppression = []
 
     @classmethod
     def from_ignition(
@@ -227,24 +226,47 @@ class FireFront:
                 np.broadcast_to(np.asarray(v, dtype=float), (len(self.points),)).copy()
                 for v in self.rates(self.points, t)
             )
-        factor = np.ones(len(self.points))
-        active = [(c, r, s) for c, r, until, s in self.suppression if t < until]
-        if active:
-            # Smooth in space (Gaussian of width ``radius``) so the front stays smooth; every
-            # active release at once, the slowest wins.
-            centres = np.array([c for c, _, _ in active])
-            radii = np.array([r for _, r, _ in active])
-            slows = np.array([s for _, _, s in active])
-            d2 = np.sum((self.points[:, None, :] - centres[None]) ** 2, axis=2) / radii**2
-            factor = np.minimum(factor, np.min(1.0 - (1.0 - slows) * np.exp(-d2), axis=1))
+        # Releases that have run out never come back (time only moves forward).
+        active = [entry for entry in self._suppression if t < entry[2]]
+        if len(active) != len(self._suppression):
+            self.suppression = active
+        if not active:
+            return a, b, c, theta
+        # Smooth in space (Gaussian of width ``radius``) so the front stays smooth; every
+        # active release at once, the slowest wins.
+        if self._suppression_arrays is None:
+            self._suppression_arrays = (
+                np.array([entry[0] for entry in active]),
+                np.array([entry[1] for entry in active]),
+                np.array([entry[3] for entry in active]),
+            )
+        centres, radii, slows = self._suppression_arrays
+        dx = self.points[:, 0, None] - centres[None, :, 0]
+        dy = self.points[:, 1, None] - centres[None, :, 1]
+        d2 = (dx * dx + dy * dy) / radii**2
+        factor = np.minimum(1.0, np.min(1.0 - (1.0 - slows) * np.exp(-d2), axis=1))
         return a * factor, b * factor, c * factor, theta
+
+    @property
+    def suppression(self) -> list[tuple[np.ndarray, float, float, float]]:
+        """(centre [m], radius [m], until [s], factor) of the releases still active: suppressed
+        zones (fighting phase). Assign a new list to replace them; :meth:`suppress` adds one."""
+        return self._suppression
+
+    @suppression.setter
+    def suppression(self, entries) -> None:
+        self._suppression = list(entries)
+        self._suppression_arrays = None  # rebuilt on the next step
 
     def suppress(self, centre, radius_m: float, until_s: float, factor: float) -> int:
         """Suppressant released around ``centre``: vertices spread at down to ``factor`` of
         their rate (smoothly: ``1 - (1 - factor) exp(-(d/radius)²)``) until ``until_s``;
         returns the number of vertices within ``radius_m`` now."""
         centre = np.asarray(centre, dtype=float)
-        self.suppression.append((centre, float(radius_m), float(until_s), float(factor)))
+        self.suppression = [
+            *self._suppression,
+            (centre, float(radius_m), float(until_s), float(factor)),
+        ]
         return int(np.sum(np.linalg.norm(self.points - centre, axis=1) <= radius_m))
 
     def step(self, dt: float) -> None:
