@@ -1,101 +1,11 @@
-"""Bad mission input: one line naming file, field and reason; exit 2; nothing started or written."""
-
-import math
+"""Bad input beyond the battery of ``test_bad_missions.py``: unknown missions, the output
+folder, ``--duration`` and ``SWARM_EXECUTOR``; one line, exit 2, nothing started or written."""
 
 import pytest
-import yaml
 
 from helpers import swarm
-from swarm_bringup.mission import builtin_missions, load_mission, parse_mission
+from swarm_bringup.mission import builtin_missions, load_mission
 from swarm_bringup.schema import MissionError
-
-BASE = yaml.safe_load(builtin_missions()["ellipse"].read_text())
-
-
-def mutate(path, value):
-    data = yaml.safe_load(yaml.safe_dump(BASE))
-    node = data
-    for key in path[:-1]:
-        node = node[key]
-    if value is KeyError:
-        del node[path[-1]]
-    else:
-        node[path[-1]] = value
-    return data
-
-
-CASES = [
-    ("unknown key", mutate(["speed"], 3.0), "speed: unknown key"),
-    ("wrong type", mutate(["duration_s"], "long"), "duration_s: must be a number"),
-    (
-        "negative mass",
-        mutate(["uavs", 0, "airframe"], {"mass_kg": -1.0}),
-        "uavs[0].airframe.mass_kg: must be > 0",
-    ),
-    ("nan", mutate(["reference", "period"], math.nan), "reference.period: must be a finite number"),
-    (
-        "inf",
-        mutate(["uavs", 0, "initial_position"], [0.0, math.inf, 0.0]),
-        "uavs[0].initial_position[1]: must be a finite number",
-    ),
-    ("missing", mutate(["uavs"], KeyError), "uavs: is required"),
-    ("duration <= 0", mutate(["duration_s"], 0.0), "duration_s: must be > 0"),
-    ("bool as number", mutate(["duration_s"], True), "duration_s: must be a number"),
-    ("reference type", mutate(["reference", "type"], "spiral"), "reference.type: must be one of"),
-    (
-        "below ground",
-        mutate(["uavs", 0, "initial_position"], [0, 0, -1]),
-        "uavs[0].initial_position[2]: must be >= 0",
-    ),
-    (
-        "weak rotors",
-        mutate(["uavs", 0, "airframe"], {"rotor_thrust_max_n": 2.0}),
-        "uavs[0].airframe.rotor_thrust_max_n: 4 x 2.0 N cannot lift",
-    ),
-    (
-        "duplicate names",
-        mutate(["uavs"], [BASE["uavs"][0], BASE["uavs"][0]]),
-        "uavs[1].name: duplicate UAV name 'uav0'",
-    ),
-    ("rates", mutate(["rates", "physics_hz"], 150.0), "rates.physics_hz: must be a whole multiple"),
-    (
-        "vector length",
-        mutate(["reference", "semi_axes"], [1.0]),
-        "reference.semi_axes: must be a list",
-    ),
-]
-
-
-@pytest.mark.parametrize("label,data,expected", CASES, ids=[c[0] for c in CASES])
-def test_parse_rejects_with_field_named(label, data, expected):
-    with pytest.raises(MissionError) as info:
-        parse_mission(data, "bad.yaml")
-    message = str(info.value)
-    assert message.startswith("bad.yaml: ")
-    assert expected in message
-    assert "\n" not in message
-
-
-@pytest.mark.parametrize("label,data,expected", CASES[:5], ids=[c[0] for c in CASES[:5]])
-def test_cli_exits_2_before_anything_starts(tmp_path, label, data, expected):
-    path = tmp_path / "bad.yaml"
-    path.write_text(yaml.safe_dump(data))
-    for command in ("run", "sim"):
-        proc = swarm(
-            command,
-            str(path),
-            "--out",
-            str(tmp_path / "out"),
-            cwd=tmp_path,
-            check=False,
-            timeout=60,
-        )
-        assert proc.returncode == 2
-        lines = proc.stderr.strip().splitlines()
-        assert len(lines) == 1, proc.stderr
-        assert lines[0].startswith("error: bad.yaml: ") and expected in lines[0]
-        assert not (tmp_path / "out").exists()
-        assert not (tmp_path / "runs").exists()
 
 
 def test_unreadable_yaml_and_unknown_mission(tmp_path):

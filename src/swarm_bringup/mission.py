@@ -35,6 +35,7 @@ from quad_controller.smc import SmcGains
 from quad_controller.variants import CONTROLLER_TYPES, make_controller
 from quad_dynamics.disturbance import DisturbanceSchedule, Gust
 from swarm_bringup.schema import (
+    WORLD_LIMIT_M,
     List,
     Map,
     MissionError,
@@ -104,18 +105,20 @@ def _increasing_times(ref: dict, path: str) -> None:
 
 REFERENCE = Variant(
     options={
-        "hover": Obj(fields={"position": Vec(required=True), "yaw": Num(default=0.0)}),
+        "hover": Obj(
+            fields={"position": Vec(limit=WORLD_LIMIT_M, required=True), "yaw": Num(default=0.0)}
+        ),
         "step": Obj(
             fields={
-                "initial": Vec(required=True),
-                "final": Vec(required=True),
+                "initial": Vec(limit=WORLD_LIMIT_M, required=True),
+                "final": Vec(limit=WORLD_LIMIT_M, required=True),
                 "t_step": Num(ge=0, required=True),
                 "yaw": Num(default=0.0),
             }
         ),
         "waypoints": Obj(
             fields={
-                "points": List(item=Vec(), min_len=1, required=True),
+                "points": List(item=Vec(limit=WORLD_LIMIT_M), min_len=1, required=True),
                 "cruise_speed": Num(gt=0, default=1.0),
                 "dwell": Num(ge=0, default=0.0),
                 "yaw": YAW,
@@ -123,7 +126,7 @@ REFERENCE = Variant(
         ),
         "figure8": Obj(
             fields={
-                "centre": Vec(default=[1.0, 0.0, 1.0]),
+                "centre": Vec(limit=WORLD_LIMIT_M, default=[1.0, 0.0, 1.0]),
                 "amplitude": Vec(length=2, default=[0.7, 0.7]),
                 "period": Num(gt=0, default=30.0),
                 "yaw": YAW,
@@ -131,7 +134,7 @@ REFERENCE = Variant(
         ),
         "ellipse": Obj(
             fields={
-                "centre": Vec(default=[0.0, 0.0, 2.0]),
+                "centre": Vec(limit=WORLD_LIMIT_M, default=[0.0, 0.0, 2.0]),
                 "semi_axes": Vec(length=2, default=[16.0, 32.0]),
                 "period": Num(gt=0, default=60.0),
                 "phase": Num(default=0.0),
@@ -141,7 +144,7 @@ REFERENCE = Variant(
         "timed_path": Obj(
             fields={
                 "times": List(item=Num(), min_len=2, required=True),
-                "points": List(item=Vec(), min_len=2, required=True),
+                "points": List(item=Vec(limit=WORLD_LIMIT_M), min_len=2, required=True),
                 "yaw": YAW,
             },
             checks=[_increasing_times],
@@ -198,11 +201,14 @@ FOLLOWERS = Map(value=FOLLOWER, key_pattern=r"[a-z][a-z0-9_]*", required=True)
 FIRE = Obj(
     fields={
         "area": Obj(
-            fields={"min": Vec(length=2, required=True), "max": Vec(length=2, required=True)}
+            fields={
+                "min": Vec(limit=WORLD_LIMIT_M, length=2, required=True),
+                "max": Vec(limit=WORLD_LIMIT_M, length=2, required=True),
+            }
         ),
         "ignition": Obj(
             fields={
-                "position": Vec(length=2, required=True),
+                "position": Vec(limit=WORLD_LIMIT_M, length=2, required=True),
                 # Negative: the fire was already burning this long before the mission started.
                 "time_s": Num(ge=-86400.0, required=True),
             }
@@ -320,7 +326,7 @@ NOISE = Obj(
 UAV = Obj(
     fields={
         "name": Str(required=True, pattern=r"[a-z][a-z0-9_]*"),
-        "initial_position": Vec(required=True),
+        "initial_position": Vec(limit=WORLD_LIMIT_M, required=True),
         "initial_yaw": Num(default=0.0),
         "airframe": _airframe_schema(),
     }
@@ -358,6 +364,28 @@ def _check_uavs(mission: dict, path: str) -> None:
         airframe = DEFAULT_AIRFRAME.with_overrides(**uav["airframe"])
         for fname, reason in airframe.validate():
             raise MissionError(f"uavs[{i}].airframe.{fname}: {reason}")
+    _check_start_spacing(mission)
+
+
+def _check_start_spacing(mission: dict) -> None:
+    """Two UAVs starting closer than ``tolerances.min_separation_m`` collide on take-off."""
+    separation = mission["tolerances"]["min_separation_m"]
+    starts = np.array([uav["initial_position"] for uav in mission["uavs"]])
+    if len(starts) < 2:
+        return
+    order = np.argsort(starts[:, 0], kind="stable")  # a sweep along x: fine at 1,000 UAVs
+    for k, i in enumerate(order):
+        for j in order[k + 1 :]:
+            if starts[j, 0] - starts[i, 0] >= separation:
+                break
+            gap = float(np.linalg.norm(starts[i] - starts[j]))
+            if gap < separation:
+                first, second = sorted((int(i), int(j)))
+                raise MissionError(
+                    f"uavs[{second}].initial_position: {gap:.3f} m from"
+                    f" {mission['uavs'][first]['name']} (uavs[{first}]), closer than"
+                    f" tolerances.min_separation_m = {separation:g} m"
+                )
 
 
 MISSION = Obj(

@@ -79,11 +79,25 @@ class Vec(Field):
     """A fixed-length list of finite numbers."""
 
     length: int = 3
+    limit: float | None = None
+    """Each entry's largest magnitude (positions: :data:`WORLD_LIMIT_M`)."""
 
     def check(self, value, path):
         if not isinstance(value, list | tuple) or len(value) != self.length:
             raise _fail(path, f"must be a list of {self.length} numbers (got {value!r})")
-        return [Num().check(v, f"{path}[{i}]") for i, v in enumerate(value)]
+        out = [Num().check(v, f"{path}[{i}]") for i, v in enumerate(value)]
+        for i, v in enumerate(out):
+            if self.limit is not None and abs(v) > self.limit:
+                raise _fail(
+                    f"{path}[{i}]",
+                    f"must lie within ±{self.limit:g} m of the mission's origin (got {v!r})",
+                )
+        return out
+
+
+WORLD_LIMIT_M = 1e6
+"""Positions are local metres around the mission's origin; beyond this float64 loses the
+millimetres the controllers work in (and the formation kernels' bounding-box pad assumes it)."""
 
 
 @dataclass
