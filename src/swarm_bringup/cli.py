@@ -276,6 +276,32 @@ def _load_bag(arg: str):
     return bag, data, mission
 
 
+def cmd_bag_recover(args) -> int:
+    from swarm_interfaces.bag_recovery import RecoveryError, recover_bag
+
+    bag = _bag_arg(args.bag)
+    out = None
+    if args.out is not None:
+        out = Path(args.out)
+        _check_out(out)
+    try:
+        result = recover_bag(bag, out)
+    except RecoveryError as exc:
+        raise MissionError(str(exc)) from None
+    if result.intact:
+        print(f"{result.bag_dir}: intact (indexed, with metadata.yaml): nothing to recover")
+        return EXIT_OK
+    span = (result.last_ns - result.first_ns) / 1e9
+    print(f"{result.bag_dir}: {result.problem}")
+    print(
+        f"recovered {result.message_count} messages over {span:.3f} s"
+        f" ({len(result.counts)} topics) into an indexed MCAP and metadata.yaml"
+    )
+    if result.torn_file is not None:
+        print(f"the torn original is kept as {result.torn_file}")
+    return EXIT_OK
+
+
 def cmd_inspect(args) -> int:
     from swarm_analysis.inspection import format_inspection, inspect_run
 
@@ -489,6 +515,21 @@ def build_parser() -> argparse.ArgumentParser:
         "--spawn", action="store_true", help="also open it in the rerun viewer (needs a display)"
     )
     p.set_defaults(func=cmd_view)
+
+    p = sub.add_parser("bag", help="bag maintenance: recover the bag of a recorder that died")
+    bag_sub = p.add_subparsers(dest="bag_command", metavar="ACTION", required=True)
+    p = bag_sub.add_parser(
+        "recover",
+        help="rewrite a truncated MCAP (no index, no metadata.yaml) into a valid indexed bag",
+        description="Rewrite every complete message of a bag whose writer died (SIGKILL, power"
+        " loss of the recorder's machine) into a valid, indexed MCAP and regenerate"
+        " metadata.yaml. In place by default; the torn original is kept as <file>.mcap.torn.",
+    )
+    p.add_argument("bag", metavar="BAG", help=bag_help)
+    p.add_argument(
+        "--out", metavar="DIR", help="write the recovered bag here, leave the original untouched"
+    )
+    p.set_defaults(func=cmd_bag_recover)
 
     p = sub.add_parser(
         "fault",

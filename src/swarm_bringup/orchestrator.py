@@ -404,6 +404,7 @@ class Orchestrator:
                 elif code != 0 and outcome.failure is None:
                     how = "was killed" if code == -signal.SIGKILL else f"exited with code {code}"
                     outcome.failure = f"process {child.label} {how} on stop (log: {child.log_path})"
+            self._recover_bag(outcome)
             self.teardown_hung = not _bounded(
                 lambda: _teardown(rclpy, executor, monitor, context), MONITOR_TEARDOWN_S
             )
@@ -412,6 +413,27 @@ class Orchestrator:
             outcome.wall_time_s = time.monotonic() - started
             outcome.interrupted = self._interrupted
         return outcome
+
+    @staticmethod
+    def _recover_bag(outcome: RunOutcome) -> None:
+        """A recorder that died leaves its MCAP without index and no ``metadata.yaml``:
+        rewrite what it flushed into a valid bag (``swarm bag recover``) and say so."""
+        from swarm_interfaces.bag import METADATA_FILE
+        from swarm_interfaces.bag_recovery import RecoveryError, recover_bag
+
+        bag = outcome.bag_dir
+        if not bag.is_dir() or (bag / METADATA_FILE).exists() or not any(bag.glob("*.mcap")):
+            return
+        try:
+            result = recover_bag(bag)
+        except RecoveryError as exc:
+            outcome.notes.append(f"the bag was left torn and could not be recovered: {exc}")
+            return
+        end = "" if result.last_ns is None else f", up to log time {result.last_ns / 1e9:.3f} s"
+        outcome.notes.append(
+            f"the recorder did not close the bag: {result.message_count} complete messages"
+            f" recovered into an indexed bag{end} (torn original: {result.torn_file.name})"
+        )
 
     def _on_sigint(self, signum, frame) -> None:
         self._interrupted = True

@@ -10,7 +10,7 @@ Lockstep bags keep publish time = log time, so two runs give the same bag.
 In lockstep the recorder acknowledges step k on ``/swarm/lockstep_ack`` once it holds every
 per-step topic's sample of step k (every ``RECORDER_ACK_PERIOD_STEPS`` steps, and the last step);
 the clock never runs more than ``RECORDER_WINDOW_STEPS`` ahead of that, so nothing is ever
-dropped.
+dropped. A recorder that dies leaves a bag the orchestrator recovers (``swarm bag recover``).
 """
 
 from __future__ import annotations
@@ -24,6 +24,11 @@ from swarm_interfaces import topics
 from swarm_interfaces.bag import BagWriter, message_class
 from swarm_interfaces.conversions import time_msg
 from swarm_interfaces.ros import SwarmNode, cdr_header_stamp_ns, qos
+
+FLUSH_PERIOD_NS = 1_000_000_000
+"""In lockstep the bag is also flushed at every whole second of simulated time (the writer
+flushes every 0.5 s of wall time as well): a killed recorder loses at most a second of the run,
+however fast the run goes."""
 
 
 class RecorderNode(SwarmNode):
@@ -71,6 +76,8 @@ class RecorderNode(SwarmNode):
         stamp = cdr_header_stamp_ns(data) if topic in self.stamped else None
         self.bag.write(topic, data, stamp if stamp is not None else self._fallback_ns(), sent_ns)
         if topic == topics.CLOCK and stamp is not None:
+            if self.lockstep and stamp // FLUSH_PERIOD_NS > self.latest_ns // FLUSH_PERIOD_NS:
+                self.bag.flush()  # a recorder killed now loses under a second of the run
             self.latest_ns = max(self.latest_ns, stamp)
         if topic in self.per_step_latest and stamp is not None:
             self.per_step_latest[topic] = max(self.per_step_latest[topic], stamp)

@@ -667,7 +667,15 @@ class BagWriter:
 
     # -- writing ----------------------------------------------------------------------
 
-    def add_topic(self, name: str, msg_type: str, qos_profiles: list[dict] | None = None) -> None:
+    def add_topic(
+        self,
+        name: str,
+        msg_type: str,
+        qos_profiles: list[dict] | None = None,
+        *,
+        definition: str | None = None,
+        type_hash: str | None = None,
+    ) -> None:
         """Register a topic (MCAP channel). Idempotent per topic name.
 
         Parameters
@@ -679,6 +687,9 @@ class BagWriter:
         qos_profiles : list of dict, optional
             Offered QoS profiles (dicts or ``rclpy.qos.QoSProfile``); defaults to
             ``[default_qos_profile()]``.
+        definition, type_hash : str, optional
+            The message definition and ``RIHS01_...`` hash to store, when they come from
+            elsewhere (a bag being recovered) rather than from the installed interfaces.
 
         Raises
         ------
@@ -703,13 +714,14 @@ class BagWriter:
             profiles = _normalize_profiles(
                 [default_qos_profile()] if qos_profiles is None else qos_profiles
             )
-            type_hash = type_description_hash(msg_type)
+            if type_hash is None:
+                type_hash = type_description_hash(msg_type)
             schema_id = self._schema_ids.get(msg_type)
             if schema_id is None:
+                if definition is None:
+                    definition = message_definition(msg_type)
                 schema_id = self._writer.register_schema(
-                    name=msg_type,
-                    encoding="ros2msg",
-                    data=message_definition(msg_type).encode("utf-8"),
+                    name=msg_type, encoding="ros2msg", data=definition.encode("utf-8")
                 )
                 self._schema_ids[msg_type] = schema_id
             channel_id = self._writer.register_channel(
