@@ -13,6 +13,7 @@ LONGEST_FIRST = (
     "test_fire_mission",
     "test_formation",
     "test_ros_fire",
+    "test_process_faults",
     "test_ros_formation",
     "test_ros_stack",
     "test_node_boundary",

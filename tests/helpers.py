@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import fcntl
+import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -121,3 +123,62 @@ def pid_alive(pid: int) -> bool:
             return f.read().split()[2] != "Z"
     except FileNotFoundError:
         return False
+
+
+# -- process faults (test_process_faults, test_ros_realtime) ------------------------------
+def start_run(out: Path, mission: str, *args: str) -> subprocess.Popen:
+    """``swarm run MISSION --out OUT --no-progress ARGS`` in the background (the test acts on it
+    while it flies; hold :func:`machine` around it)."""
+    return subprocess.Popen(
+        [*SWARM, "run", mission, "--out", str(out), "--no-progress", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def signal_when_recorded(
+    out: Path, role: str, recorded_bytes: int, proc: subprocess.Popen, signum=signal.SIGKILL
+):
+    """Send ``signum`` to ``role`` once the run's bag holds ``recorded_bytes`` (the recorder
+    flushes every simulated second in lockstep, every 0.5 s of wall time in realtime)."""
+    info = wait_for(
+        lambda: (
+            (out / "processes.json").exists() and json.loads((out / "processes.json").read_text())
+        ),
+        180,
+        "processes.json",
+    )
+    mcap = out / "bag" / "bag_0.mcap"
+    wait_for(
+        lambda: proc.poll() is not None or (mcap.exists() and mcap.stat().st_size > recorded_bytes),
+        300,
+        f"{recorded_bytes} bytes recorded",
+    )
+    assert proc.poll() is None, proc.communicate()
+    os.kill(info["processes"][role], signum)
+    return info
+
+
+def events_of(data, kind):
+    return [e for e in data.events if e["kind"] == kind]
+
+
+def assert_lost(out: Path, err: str, lost: dict[str, str | None], info: dict) -> dict:
+    """The run succeeded, lost exactly ``lost`` ({uav: the process killed, None: frozen}),
+    stopped every other process cleanly and passes every check of the team that is left."""
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["failure"] is None, err
+    assert {u: v["process"] for u, v in summary["lost_uavs"].items()} == lost
+    codes = summary["exit_codes"]
+    for uav, role in lost.items():
+        if role is not None:
+            assert summary["lost_uavs"][uav]["exit_code"] == -signal.SIGKILL
+            assert f"process {role} exited with code -9 at t = " in err and f"{uav} lost" in err
+            assert codes.pop(role) == -signal.SIGKILL
+    assert set(codes.values()) == {0}, codes  # the others were stopped cleanly
+    for pid in info["processes"].values():
+        wait_for(lambda pid=pid: not pid_alive(pid), 30, f"process {pid} to end")
+    failed = [c for c in summary["metrics"]["checks"] if not c["passed"]]
+    assert failed == [], failed
+    return summary

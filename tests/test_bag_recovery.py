@@ -2,7 +2,6 @@
 with a regenerated ``metadata.yaml``, readable by independent readers, losing under a second."""
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -13,7 +12,7 @@ from mcap.reader import make_reader
 from rclpy.serialization import deserialize_message
 from rosbags.highlevel import AnyReader
 
-from helpers import SWARM, machine, swarm, wait_for
+from helpers import machine, signal_when_recorded, start_run, swarm, wait_for
 from swarm_interfaces.bag import METADATA_FILE, BagReader, BagWriter
 from swarm_interfaces.bag_recovery import TORN_SUFFIX, RecoveryError, recover_bag
 
@@ -143,24 +142,9 @@ def test_a_killed_recorder_leaves_a_recovered_bag_and_a_named_failure(tmp_path):
     every other process is stopped, and the bag is recovered to within a second of the death."""
     out = tmp_path / "run"
     with machine():
-        proc = subprocess.Popen(
-            [*SWARM, "run", "hover", "--duration", "30", "--out", str(out), "--no-progress"],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        info = wait_for(
-            lambda: (
-                (out / "processes.json").exists()
-                and json.loads((out / "processes.json").read_text())
-            ),
-            120,
-            "processes.json",
-        )
-        mcap = out / "bag" / "bag_0.mcap"
+        proc = start_run(out, "hover", "--duration", "30")
         # Some seconds flown and flushed (a hover bag holds ~30 kB per simulated second).
-        wait_for(lambda: mcap.exists() and mcap.stat().st_size > 120_000, 300, "3 s recorded")
-        os.kill(info["processes"]["recorder"], signal.SIGKILL)
+        info = signal_when_recorded(out, "recorder", 120_000, proc)
         _, err = proc.communicate(timeout=300)
     assert proc.returncode == 1, err
     failure = [line for line in err.splitlines() if line.startswith("error: ")]

@@ -80,6 +80,12 @@ class FormationNode(SwarmNode):
         """Planner tick stamp -> (formation, stamp of the leader path it names)."""
         self.latest_plan: tuple[Formation, int] | None = None
         self.next_step = 0
+        self.lost: set[int] = set()
+        """UAVs declared lost: steps go on with their last known odometry (where they were
+        when they were lost) until the supervisor's next plan leaves them out."""
+        self.last_known: dict[int, Odometry] = {
+            i: Odometry.at_rest(0.0, p) for i, p in enumerate(np.asarray(initial_positions))
+        }
         step = qos(topics.STEP_QOS)
         self.pub = self.create_publisher(MultiDOFJointTrajectory, topics.setpoint(self.uav), step)
         inputs = step if lockstep else qos(topics.LATEST_QOS)
@@ -111,6 +117,7 @@ class FormationNode(SwarmNode):
         if not odom.is_finite().all():
             self.reject(topic, "non-finite")
             return
+        self.last_known[index] = odom
         if self.lockstep:
             if stamp % self.period_ns or stamp < self.next_step * self.period_ns:
                 self.reject(topic, "stale or off-grid stamp")
@@ -160,13 +167,26 @@ class FormationNode(SwarmNode):
         if self.lockstep:
             self._advance()
 
+    def on_uav_lost(self, uav: str, stamp_ns: int) -> None:
+        if uav not in self.uavs or self.uavs.index(uav) == self.follower:
+            return
+        index = self.uavs.index(uav)
+        self.lost.add(index)
+        if self.lockstep:
+            self._advance()
+        else:
+            self.latest.setdefault(index, self.last_known[index])
+
     def _advance(self) -> None:
+        n = len(self.uavs)
         while True:
             k = self.next_step
             stamp = k * self.period_ns
             samples = self.odom.get(stamp, {})
-            if len(samples) < len(self.uavs):
+            if any(i not in samples for i in range(n) if i not in self.lost):
                 return
+            for i in self.lost:
+                samples.setdefault(i, self.last_known[i])
             plan = None
             if k == 0:
                 plan = (self.initial_formation, -1)
@@ -177,8 +197,8 @@ class FormationNode(SwarmNode):
                 if self.planned is not None and not self.planned.has_path(self.plans[tick][1]):
                     return
                 plan = self.plans.pop(tick)
-            del self.odom[stamp]
-            self._publish(stamp, [samples[i] for i in range(len(self.uavs))], plan)
+            self.odom.pop(stamp, None)
+            self._publish(stamp, [samples[i] for i in range(n)], plan)
             self.next_step += 1
 
     def _publish(self, stamp_ns: int, samples: list[Odometry], plan: tuple | None) -> None:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 from nav_msgs.msg import Odometry as OdometryMsg
+from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 
 from ftcc_supervisor.supervisor import FtccSupervisor
@@ -39,6 +40,7 @@ class SupervisedPlannerNode(SwarmNode):
         plan_period_steps: int,
         *,
         lockstep: bool = True,
+        recover: bool = False,
     ):
         super().__init__(name, lockstep=lockstep)
         self.uavs = list(uavs)
@@ -51,6 +53,23 @@ class SupervisedPlannerNode(SwarmNode):
         self.faults: dict[int, dict[int, float]] = {}
         self.latest_odom: dict[int, tuple] = {}
         self.latest_fault: dict[int, float] = {}
+        self.lost: set[int] = set()
+        """UAVs declared lost (``topics.UAV_LOST``): ticks go on without their samples, with
+        their last known position and gamma = 1."""
+        self.last_known: dict[int, tuple] = {}
+        self.replaying = False
+        """True while a restarted planner runs ticks its predecessor already published
+        (:meth:`plan_tick` then updates the supervisor and publishes nothing)."""
+        self.recovering = bool(recover) and lockstep
+        self._first_odom: dict[int, int] = {}
+        self._clock_ns = -1
+        if self.recovering:
+            # The writers' histories (STEP_QOS: the last 200 steps) hold what a restart needs:
+            # each UAV's odometry and fault reports, and the clock's latest step.
+            self.next_tick = None
+            self._clock_sub = self.create_subscription(
+                Clock, topics.CLOCK, self._on_clock, qos(topics.STEP_QOS), raw=True
+            )
         step = qos(topics.STEP_QOS)
         for i, name_i in enumerate(self.uavs):
             self.create_subscription(
@@ -73,6 +92,8 @@ class SupervisedPlannerNode(SwarmNode):
             return False
         if stamp % self.tick_ns:
             return False
+        if self.next_tick is None:
+            return True  # a restart that has not found its first tick yet
         if stamp < self.next_tick * self.tick_ns:
             self.reject(topic, "stale stamp")
             return False
@@ -95,6 +116,9 @@ class SupervisedPlannerNode(SwarmNode):
             self.reject(topic, "non-finite")
             return
         sample = (odom.position[0], float(odom.euler()[0, 2]))
+        self.last_known[index] = sample
+        if self.recovering:
+            self._first_odom.setdefault(index, stamp)
         if not self.lockstep:
             self.latest_odom[index] = sample
             return
@@ -108,6 +132,8 @@ class SupervisedPlannerNode(SwarmNode):
         except cv.MalformedMessageError as exc:
             self.reject(topic, str(exc))
             return
+        if index in self.lost:
+            return  # gamma = 1 from the loss on, whatever arrives late
         if not self.lockstep:
             self.latest_fault[index] = gamma
             return
@@ -116,17 +142,66 @@ class SupervisedPlannerNode(SwarmNode):
         self.faults.setdefault(stamp, {})[index] = gamma
         self._advance()
 
+    def on_uav_lost(self, uav: str, stamp_ns: int) -> None:
+        index = self.uavs.index(uav) if uav in self.uavs else None
+        if index is None:
+            return
+        self.lost.add(index)
+        self.latest_fault[index] = 1.0
+        if index not in self.latest_odom and index in self.last_known:
+            self.latest_odom[index] = self.last_known[index]
+        if self.lockstep:
+            self._advance()
+
+    def _on_clock(self, data: bytes) -> None:
+        stamp = cdr_header_stamp_ns(data)
+        if stamp is not None:
+            self._clock_ns = max(self._clock_ns, stamp)
+
+    def _recovered_start(self) -> bool:
+        """A restart starts at the first tick every UAV's odometry history reaches back to
+        (histories arrive oldest first), once each has sent its first sample."""
+        if self.next_tick is not None:
+            return True
+        waited = [i for i in range(len(self.uavs)) if i not in self.lost]
+        if any(i not in self._first_odom for i in waited):
+            return False
+        oldest = max(self._first_odom[i] for i in waited)
+        self.next_tick = -(-oldest // self.tick_ns)
+        for table in (self.odom, self.faults):
+            for stamp in [s for s in table if s < self.next_tick * self.tick_ns]:
+                del table[stamp]
+        return True
+
     def _advance(self) -> None:
-        n = len(self.uavs)
+        if self.recovering and not self._recovered_start():
+            return
+        waited = [i for i in range(len(self.uavs)) if i not in self.lost]
         while True:
             stamp = self.next_tick * self.tick_ns
             samples, gammas = self.odom.get(stamp, {}), self.faults.get(stamp, {})
-            if len(samples) < n or len(gammas) < n:
+            if any(i not in samples or i not in gammas for i in waited):
                 return
-            del self.odom[stamp], self.faults[stamp]
+            self.odom.pop(stamp, None)
+            self.faults.pop(stamp, None)
+            for i in self.lost:
+                gammas[i] = 1.0
+                if i not in samples:
+                    samples[i] = self.last_known.get(i, (np.zeros(3), 0.0))
             self._run_tick(stamp, cv.ns_to_s(stamp), samples, gammas)
 
     def _run_tick(self, stamp: int, t: float, samples: dict, gammas: dict, offset_ns=0) -> None:
+        if self.recovering:
+            # The clock has published step S: the followers flew up to step S - 1 and so
+            # used every plan up to tick S - 2. From tick S - 1 on the restart publishes (an
+            # out-of-date S only makes it publish a plan twice, never skip one).
+            self.replaying = stamp < self._clock_ns - self.period_ns
+            if not self.replaying:
+                self.recovering = False
+                self.destroy_subscription(self._clock_sub)
+                self.publish_event(
+                    stamp, "plan.recovered", f"restarted planner publishes from tick {stamp}"
+                )
         n = len(self.uavs)
         positions = np.array([samples[i][0] for i in range(n)])
         yaws = np.array([samples[i][1] for i in range(n)])
@@ -150,8 +225,10 @@ class SupervisedPlannerNode(SwarmNode):
             self.create_step_timer(self.tick_ns / 1e9, self._realtime_tick)
 
     def _realtime_tick(self) -> None:
-        if len(self.latest_odom) < len(self.uavs):
+        if any(i not in self.latest_odom for i in range(len(self.uavs)) if i not in self.lost):
             return
+        for i in self.lost:
+            self.latest_odom.setdefault(i, (np.zeros(3), 0.0))
         now = self.now_ns()
         start = self.start_wall_ns or now
         self._run_tick(now, (now - start) / 1e9, self.latest_odom, self.latest_fault, start)

@@ -80,10 +80,12 @@ class Plan:
 
     @property
     def leader(self) -> int:
-        """The active UAV nobody is controlled relative to."""
+        """The active UAV nobody is controlled relative to (the first root when the team has
+        no active UAV left)."""
         sums = self.graph.sum(axis=0)
         active = np.ones(len(sums), bool) if self.active is None else self.active
-        return int(np.flatnonzero((sums == 0) & active)[0])
+        roots = np.flatnonzero((sums == 0) & active)
+        return int(roots[0] if len(roots) else np.flatnonzero(sums == 0)[0])
 
 
 @dataclass(frozen=True)

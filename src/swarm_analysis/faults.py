@@ -118,11 +118,13 @@ def team_changes(data: RunData, reform_error_m: float = 0.1, window_s: float = 6
     for e in _events(data, "ftcc.leader"):
         t_new = _t(data, e["stamp_ns"])
         old = e["values"].get("previous")
+        # A fault the UAV detects itself, or its processes' loss the clock declares.
         detected = [
             _t(data, d["stamp_ns"])
-            for d in _events(data, "fault.detected")
+            for d in _events(data, "fault.detected") + _events(data, "uav.lost")
             if d["values"].get("uav") == old and _t(data, d["stamp_ns"]) <= t_new
         ]
+        detected.sort()
         for item in out:
             if item["uav"] == old:
                 item["promoted"] = e["values"].get("uav")

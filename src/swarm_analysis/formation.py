@@ -40,25 +40,30 @@ def _aligned_positions(data: RunData) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
     Lockstep bags: the stamps every UAV has (samples exact). Realtime bags, where each
     dynamics node stamps its own wall-clock samples: the first UAV's stamps within the time
-    every UAV covers, the others interpolated linearly (yaw unwrapped) onto them."""
+    every UAV covers, the others interpolated linearly (yaw unwrapped) onto them.
+
+    A UAV lost with its processes (event ``uav.lost``) does not cut the others' time short: it
+    stays where it was last seen (as the stack keeps it for the safety layer)."""
     names = data.uav_names
     tracks = [data.uavs[n] for n in names]
     if not tracks or any(len(t.odom_ns) == 0 for t in tracks):
         return np.array([], dtype=np.int64), np.empty((0, len(names), 3)), np.empty((0, len(names)))
-    stamps = tracks[0].odom_ns
-    for t in tracks[1:]:
+    gone = {e["values"].get("uav") for e in data.events if e["kind"] == "uav.lost"}
+    flying = [t for n, t in zip(names, tracks, strict=True) if n not in gone] or tracks
+    stamps = flying[0].odom_ns
+    for t in flying[1:]:
         stamps = np.intersect1d(stamps, t.odom_ns)
-    if len(stamps) >= 0.5 * min(len(t.odom_ns) for t in tracks):
+    if len(stamps) >= 0.5 * min(len(t.odom_ns) for t in flying):
         pos = np.empty((len(stamps), len(names), 3))
         yaw = np.empty((len(stamps), len(names)))
         for i, track in enumerate(tracks):
-            idx = np.searchsorted(track.odom_ns, stamps)
+            idx = np.minimum(np.searchsorted(track.odom_ns, stamps), len(track.odom_ns) - 1)
             pos[:, i] = track.position[idx]
             yaw[:, i] = _yaw(track.orientation[idx])
         return stamps, pos, yaw
     lo = max(int(t.odom_ns[0]) for t in tracks)
-    hi = min(int(t.odom_ns[-1]) for t in tracks)
-    stamps = tracks[0].odom_ns[(tracks[0].odom_ns >= lo) & (tracks[0].odom_ns <= hi)]
+    hi = min(int(t.odom_ns[-1]) for t in flying)
+    stamps = flying[0].odom_ns[(flying[0].odom_ns >= lo) & (flying[0].odom_ns <= hi)]
     pos = np.empty((len(stamps), len(names), 3))
     yaw = np.empty((len(stamps), len(names)))
     for i, track in enumerate(tracks):
@@ -176,6 +181,18 @@ def _ll_distance_errors(data: RunData) -> tuple[np.ndarray, dict[str, dict[str, 
     return stamps, out
 
 
+def present(data: RunData, stamps: np.ndarray) -> np.ndarray:
+    """``(K, N)`` bool: False at the stamps after a UAV lost with its processes (event
+    ``uav.lost``) sent its last odometry. It left the simulation; :func:`aligned_positions`
+    holds its last position, which is not a vehicle to keep clear of."""
+    gone = {e["values"].get("uav") for e in data.events if e["kind"] == "uav.lost"}
+    out = np.ones((len(stamps), len(data.uav_names)), dtype=bool)
+    for i, name in enumerate(data.uav_names):
+        if name in gone and len(data.uavs[name].odom_ns):
+            out[:, i] = stamps <= data.uavs[name].odom_ns[-1]
+    return out
+
+
 def min_separation(data: RunData) -> dict:
     """Smallest distance between any two UAVs over the run, with when and who."""
     stamps, pos, _ = aligned_positions(data)
@@ -183,9 +200,11 @@ def min_separation(data: RunData) -> dict:
     best = {"distance_m": float("inf"), "t_s": None, "pair": None}
     if len(stamps) == 0:
         return best
+    here = present(data, stamps)
     for i in range(len(names)):
         for j in range(i + 1, len(names)):
             d = np.linalg.norm(pos[:, i] - pos[:, j], axis=1)
+            d[~(here[:, i] & here[:, j])] = np.inf
             k = int(np.argmin(d))
             if d[k] < best["distance_m"]:
                 best = {

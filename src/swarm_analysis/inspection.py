@@ -21,7 +21,7 @@ import numpy as np
 
 from swarm_analysis.bagdata import RunData
 from swarm_analysis.figures import phase_starts
-from swarm_analysis.formation import aligned_positions, formation_errors, plan_index
+from swarm_analysis.formation import aligned_positions, formation_errors, plan_index, present
 from swarm_analysis.metrics import mission_metrics, tracking_error
 from swarm_interfaces import topics
 
@@ -126,6 +126,7 @@ def phase_metrics(data: RunData) -> list[dict]:
     f_t = (f_stamps - first) / 1e9
     a_stamps, pos, _ = aligned_positions(data)
     a_t = (a_stamps - first) / 1e9
+    here = present(data, a_stamps)
     names = data.uav_names
     out = []
     intervals = phase_intervals(data)
@@ -163,14 +164,15 @@ def phase_metrics(data: RunData) -> list[dict]:
         best = None
         for i in range(len(names)):
             for j in range(i + 1, len(names)):
-                if not w.any():
+                both = w & here[:, i] & here[:, j]
+                if not both.any():
                     continue
-                d = np.linalg.norm(pos[w, i] - pos[w, j], axis=1)
+                d = np.linalg.norm(pos[both, i] - pos[both, j], axis=1)
                 k = int(np.argmin(d))
                 if best is None or d[k] < best["distance_m"]:
                     best = {
                         "distance_m": float(d[k]),
-                        "t_s": float(a_t[w][k]),
+                        "t_s": float(a_t[both][k]),
                         "pair": [names[i], names[j]],
                     }
         item["min_separation"] = best

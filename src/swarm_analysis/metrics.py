@@ -165,16 +165,36 @@ REALTIME_MIN_SAMPLES = 0.5
 ticks under load; lockstep and in-process runs record every one)."""
 
 
+def process_losses(data: RunData) -> dict[str, float]:
+    """UAVs lost with their processes (event ``uav.lost``): the time [s] of their last
+    odometry sample, when they died."""
+    out = {}
+    for e in data.events:
+        uav = e["values"].get("uav") if e["kind"] == "uav.lost" else None
+        track = data.uavs.get(uav) if uav else None
+        if track is not None and len(track.odom_ns):
+            out[uav] = (int(track.odom_ns[-1]) - data.start_ns) / 1e9
+    return out
+
+
 def odometry_checks(data: RunData, rate_hz: float, duration_s: float) -> list[dict]:
     """One check per UAV: it recorded every odometry sample of the run (steps 0..N on simulated
     time; at least :data:`REALTIME_MIN_SAMPLES` of them on wall-clock stamps)."""
     nominal = int(round(duration_s * rate_hz)) + 1
     wall_clock = data.start_ns > 10**17  # stamps since 1973, not simulated time from 0
-    need = int(REALTIME_MIN_SAMPLES * nominal) if wall_clock else nominal
-    return [
-        _check(f"{uav} odometry samples recorded", len(track.odom_ns), need, at_least=True)
-        for uav, track in data.uavs.items()
-    ]
+    share = REALTIME_MIN_SAMPLES if wall_clock else 1.0
+    lost = process_losses(data)
+    checks = []
+    for uav, track in data.uavs.items():
+        if uav in lost and len(track.odom_ns):
+            # A UAV whose processes died: every sample up to its last one, none missing.
+            since_start_s = (int(track.odom_ns[-1]) - (data.start_ns if wall_clock else 0)) / 1e9
+            need = int(share * (int(round(since_start_s * rate_hz)) + 1))
+            name = f"{uav} odometry samples recorded until it was lost"
+        else:
+            need, name = int(share * nominal), f"{uav} odometry samples recorded"
+        checks.append(_check(name, len(track.odom_ns), need, at_least=True))
+    return checks
 
 
 def mission_metrics(
@@ -191,8 +211,11 @@ def mission_metrics(
     faults = injected_faults(data)
     changes = team_changes(data, float(tolerances.get("reform_error_m", 0.1)))
     lost = []
+    died = process_losses(data)
     for change in changes:
         onsets = [f["injected_s"] for f in faults if f["uav"] == change["uav"]]
+        if change["uav"] in died:
+            onsets.append(died[change["uav"]])
         lost.append((change["uav"], min(onsets, default=change["lost_s"]), change["lost_s"]))
     names = data.uav_names
     scorers = {uav: _leading(data, names.index(uav), transient, lost) for uav in names}
@@ -304,7 +327,7 @@ def fault_checks(data: RunData, tolerances: dict, faults: list, changes: list) -
         if "promoted" in c:
             checks.append(
                 _check(
-                    f"{c['promoted']} leads within [s] of {c['uav']}'s fault detection",
+                    f"{c['promoted']} leads within [s] of {c['uav']}'s fault detection or loss",
                     c["promoted_after_detection_s"]
                     if c["promoted_after_detection_s"] is not None
                     else float("inf"),

@@ -142,6 +142,8 @@ def cmd_run(args) -> int:
         "peak_rss_mb": outcome.peak_rss_mb,
         "stepping_cpu_s": outcome.stepping_cpu_s,
         "notes": outcome.notes,
+        "lost_uavs": outcome.lost_uavs,
+        "respawns": outcome.respawns,
     }
     summary = (
         _write_summary(out, mission, info, not args.no_figures) if (out / "bag").exists() else None

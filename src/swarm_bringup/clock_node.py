@@ -4,13 +4,22 @@ Lockstep: publishes ``/clock`` (rosgraph_msgs/Clock, simulation time) for step k
 :class:`~swarm_bringup.lockstep.LockstepBarrier` allows, listening to every ``/uavN/cmd`` (raw,
 only the stamp is read) and to the recorder's acknowledgements. Realtime: publishes the start
 event with the wall-clock start time and the done event after the mission's duration.
+
+Both modes: the clock watches the DDS liveliness of every UAV's processes (``/uavN/alive``).
+When one stops asserting it for the mission's ``reliability.lease_s``, is still not back a lease
+later and the UAV's commands have stopped, the clock declares the UAV lost (event ``uav.lost``),
+stops waiting for its commands, and the run goes on without it. (The orchestrator declares a UAV
+whose process exits at once; this watch finds the ones that freeze or that it cannot see.)
 """
 
 from __future__ import annotations
 
+import time
+
 from geometry_msgs.msg import WrenchStamped
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Header, String
+from std_msgs.msg import Empty, Header, String
 
 from swarm_bringup.lockstep import LockstepBarrier
 from swarm_interfaces import topics
@@ -31,6 +40,7 @@ class LockstepClockNode(SwarmNode):
         *,
         lockstep: bool = True,
         recorder: bool = True,
+        lease_s: float = 0.5,
     ):
         super().__init__("lockstep_clock", lockstep=lockstep)
         self.expected = set(expected_nodes)
@@ -46,19 +56,94 @@ class LockstepClockNode(SwarmNode):
         self.finished = False
         self.clock_pub = self.create_publisher(Clock, topics.CLOCK, qos(topics.STEP_QOS))
         self.create_subscription(String, topics.READY, self.on_ready, qos(topics.EVENT_QOS))
+        self.last_cmd_wall_ns: dict[str, int] = {}
+        """When each UAV's latest command arrived [ns, wall clock]."""
+        for uav in uavs:
+            self.create_subscription(
+                WrenchStamped,
+                topics.cmd(uav),
+                lambda data, uav=uav: self.on_cmd(uav, data),
+                qos(topics.STEP_QOS if lockstep else topics.LATEST_QOS),
+                raw=True,
+            )
         if lockstep:
-            for uav in uavs:
-                self.create_subscription(
-                    WrenchStamped,
-                    topics.cmd(uav),
-                    lambda data, uav=uav: self.on_cmd(uav, data),
-                    qos(topics.STEP_QOS),
-                    raw=True,
-                )
             self.create_subscription(Header, topics.LOCKSTEP_ACK, self.on_ack, qos(topics.ACK_QOS))
+        self.lease_s = float(lease_s)
+        self.not_alive: dict[str, int] = {}
+        self._suspects: dict[str, object] = {}
+        """UAVs whose liveliness lapsed, with the timer that confirms the loss."""
+        self._alive_subs = [
+            self.create_subscription(
+                Empty,
+                topics.alive(uav),
+                lambda _msg: None,
+                qos(topics.alive_qos(self.lease_s)),
+                event_callbacks=SubscriptionEventCallbacks(
+                    liveliness=lambda info, uav=uav: self.on_liveliness(uav, info)
+                ),
+            )
+            for uav in uavs
+        ]
         # Not needed by the clock itself (it waits for the others), but a run that never starts
         # then names the clock too when its process is the one that did not come up.
         self.announce_ready()
+
+    def on_liveliness(self, uav: str, info) -> None:
+        """The liveliness of the writers on ``/<uav>/alive`` changed. A writer that stops
+        asserting it (not a clean close: that unmatches it without a not-alive count) makes the
+        UAV a suspect; if it is still not alive ``lease_s`` later and its commands stopped too
+        (:meth:`_silent`), one of the UAV's processes died or froze, and the UAV is lost. (On a
+        loaded machine a writer's liveliness can lapse for a moment and come back: measured up
+        to 0.17 s with a 0.5 s lease, 4 UAVs in realtime on 2 cores.) A process that exits is
+        declared by the orchestrator at once; this catches the ones that freeze or that it
+        cannot see (on another host)."""
+        self.not_alive[uav] = info.not_alive_count
+        if info.not_alive_count_change <= 0 or uav in self.lost_uavs or self.finished:
+            return
+        if uav not in self._suspects:
+            self._suspects[uav] = self.create_timer(
+                self.lease_s, lambda uav=uav: self._confirm_lost(uav)
+            )
+
+    def _silent(self, uav: str) -> bool:
+        """The UAV's commands stopped too: in lockstep it is behind the barrier (every other
+        UAV has answered the step), in realtime none came for a lease. A writer whose
+        liveliness lapsed while its commands flow is alive: seen in realtime on 2 cores, when
+        another UAV's process died, for 0.7 s."""
+        if self.lockstep:
+            return self.barrier.command_step.get(uav, self.barrier.step) < self.barrier.step
+        last = self.last_cmd_wall_ns.get(uav)
+        return last is None or time.monotonic_ns() - last > self.lease_s * 1e9
+
+    def _confirm_lost(self, uav: str) -> None:
+        self.destroy_timer(self._suspects.pop(uav))
+        if uav in self.lost_uavs or self.finished:
+            return
+        if self.not_alive.get(uav, 0) <= 0:
+            return  # it came back
+        if not self.started or not self._silent(uav):
+            self._suspects[uav] = self.create_timer(
+                self.lease_s, lambda uav=uav: self._confirm_lost(uav)
+            )  # look again while its liveliness stays lapsed
+            return
+        self.lost_uavs.add(uav)
+        self.barrier.remove_uav(uav)
+        stamp = max(self.barrier.step, 0) * self.period_ns if self.lockstep else self.now_ns()
+        self.publish_event(
+            stamp,
+            topics.UAV_LOST,
+            f"{uav} lost: a process of it stopped asserting liveliness"
+            f" (lease {self.lease_s:g} s) and did not come back within {self.lease_s:g} s",
+            level="error",
+            uav=uav,
+            lease_s=self.lease_s,
+        )
+        self._advance()
+
+    def on_uav_lost(self, uav: str, stamp_ns: int) -> None:
+        """Someone else declared it (the orchestrator, which saw its process exit)."""
+        self.barrier.remove_uav(uav)
+        self._advance()
 
     def on_ready(self, msg: String) -> None:
         self.ready.add(msg.data)
@@ -78,6 +163,9 @@ class LockstepClockNode(SwarmNode):
                 self.create_timer(self.last_step * self.period_ns / 1e9, self._realtime_done)
 
     def on_cmd(self, uav: str, data: bytes) -> None:
+        self.last_cmd_wall_ns[uav] = time.monotonic_ns()
+        if not self.lockstep:
+            return
         stamp = cdr_header_stamp_ns(data)
         if stamp is None:
             self.reject(topics.cmd(uav), "unreadable")

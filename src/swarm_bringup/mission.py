@@ -323,6 +323,17 @@ NOISE = Obj(
 )
 """Random wind and sensor noise (``quad_dynamics.noise``), reproducible per ``seed``."""
 
+RELIABILITY = Obj(
+    fields={
+        "lease_s": Num(gt=0, le=60.0, default=0.5),
+        "respawn_planner": Num(ge=0, le=100, integer=True, default=3),
+    }
+)
+"""Software faults (``docs/reliability.md``): a UAV whose processes stop asserting their DDS
+liveliness for ``lease_s`` is lost (gamma = 1) and the run goes on without it; a formation
+planner that dies is started again up to ``respawn_planner`` times (0: never), and recovers its
+state from the topics."""
+
 UAV = Obj(
     fields={
         "name": Str(required=True, pattern=r"[a-z][a-z0-9_]*"),
@@ -409,6 +420,7 @@ MISSION = Obj(
         "faults": List(item=FAULT, default=[]),
         "ftcc": FTCC,
         "noise": NOISE,
+        "reliability": RELIABILITY,
         "tolerances": Obj(
             fields={
                 "transient_s": Num(ge=0, default=10.0),
@@ -697,6 +709,17 @@ class Mission:
             min_separation_m=g["min_separation_m"],
             separation_margin_m=g["separation_margin_m"],
         )
+
+    @property
+    def planner_respawns(self) -> int:
+        """How often the orchestrator starts a formation planner again that died (a fire
+        mission's ground station is not restarted: its fire model and phases live only in it)."""
+        return 0 if self.has_fire else int(self.data["reliability"]["respawn_planner"])
+
+    @property
+    def lease_s(self) -> float:
+        """Liveliness lease [s] of a UAV's processes: silent longer, the UAV is lost."""
+        return float(self.data["reliability"]["lease_s"])
 
     @property
     def planner_period_steps(self) -> int:

@@ -83,7 +83,9 @@ def node_name(role: str, mission: Mission | None = None) -> str:
     return f"{uav}_{kind}"
 
 
-def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool, executor: str):
+def build_node(
+    role: str, mission: Mission, run_dir: Path, lockstep: bool, executor: str, recover=False
+):
     from formation_controller.node import FormationNode
     from quad_controller.node import ControllerNode
     from quad_dynamics.model import initial_state
@@ -98,7 +100,12 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool, execu
     if role == CLOCK:
         expected = [node_name(r, mission) for r in roles if r != CLOCK]
         return LockstepClockNode(
-            mission.uav_names, period, mission.step_count, expected, lockstep=lockstep
+            mission.uav_names,
+            period,
+            mission.step_count,
+            expected,
+            lockstep=lockstep,
+            lease_s=mission.lease_s,
         )
     if role == RECORDER:
         reporters = [node_name(r, mission) for r in roles]
@@ -134,6 +141,7 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool, execu
             period,
             mission.planner_period_steps,
             lockstep=lockstep,
+            recover=recover,
         )
     uav, kind = role.split("/")
     index = mission.uav_names.index(uav)
@@ -193,6 +201,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--mission", required=True)
     parser.add_argument("--run-dir", required=True, type=Path)
     parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument(
+        "--recover", action="store_true", help="a restart: recover the run's state from the topics"
+    )
     parser.add_argument("roles", nargs="+")
     args = parser.parse_args(argv)
 
@@ -214,7 +225,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         lockstep = args.mode == "lockstep"
         kind = executor_kind(args.roles, realtime=not lockstep)
-        nodes = [build_node(r, mission, args.run_dir, lockstep, kind) for r in args.roles]
+        nodes = [
+            build_node(r, mission, args.run_dir, lockstep, kind, recover=args.recover)
+            for r in args.roles
+        ]
+        for role, node in zip(args.roles, nodes, strict=True):
+            if "/" in role:  # a UAV's process: the clock watches its liveliness
+                node.keep_alive(role.split("/")[0], mission.lease_s)
         if kind == "single":
             executor = SingleThreadedExecutor()
         else:

@@ -12,6 +12,13 @@ Stopping (at the end, on Ctrl-C, or when a process dies): SIGINT to every node p
 recorder, then to the recorder (it finalises the bag), SIGKILL for anything still alive after
 ``STOP_GRACE_S`` (plus ``STOP_S_PER_PROCESS`` each); a process killed or exiting non-zero fails
 the run.
+
+A UAV's process that dies mid-run does not fail it: the UAV is lost (the orchestrator publishes
+``uav.lost``; the clock does for a process that freezes, from its DDS liveliness), the supervisor
+re-forms the team without it, the UAV's other processes are stopped, and
+``RunOutcome.lost_uavs`` says which process died and when. A formation planner that dies is
+started again (``--recover``, ``RunOutcome.respawns``). The clock, the recorder or a fire
+mission's ground station dying ends the run; a recorder's torn bag is recovered.
 """
 
 from __future__ import annotations
@@ -28,6 +35,7 @@ from pathlib import Path
 from swarm_bringup.domains import DomainLease, allocate_domain, localhost_discovery_env
 from swarm_bringup.mission import Mission
 from swarm_bringup.node_process import (
+    PLANNER,
     RECORDER,
     STACK_DUMP_SIGNAL,
     TEARDOWN_S,
@@ -109,6 +117,11 @@ class RunOutcome:
     """CPU time [s] (user + system) each process spent from the start event to the end."""
     notes: list[str] = field(default_factory=list)
     """What went wrong without costing the run anything (a teardown cut short)."""
+    respawns: list[dict] = field(default_factory=list)
+    """Processes started again after they died: which, exit code, when, the new log."""
+    lost_uavs: dict[str, dict] = field(default_factory=dict)
+    """UAVs whose process died during the run: which process, its exit code, when (simulated
+    time [s] of the last step the recorder acknowledged) and the wall time since the start."""
 
 
 def cpu_time_s(pid: int) -> float | None:
@@ -163,6 +176,11 @@ def _monitor_node(context):
                 DiagnosticArray, topics.EVENTS, self._event, qos(topics.EVENT_QOS)
             )
             self.create_subscription(Header, topics.LOCKSTEP_ACK, self._ack, qos(topics.ACK_QOS))
+            self._events_pub = self.create_publisher(
+                DiagnosticArray, topics.EVENTS, qos(topics.EVENT_QOS)
+            )
+            self.lost: dict[str, str] = {}
+            """UAV -> who declared it lost (``topics.UAV_LOST`` events, the clock's or ours)."""
             self.last_stamp: dict[str, int] = {}
             """Per-step topic -> latest stamp seen [ns], once :meth:`watch_steps` is called."""
 
@@ -204,6 +222,25 @@ def _monitor_node(context):
             ]
             return ", ".join(late[:8]) + (f" and {len(late) - 8} more" if len(late) > 8 else "")
 
+        def declare_lost(self, uav: str, stamp_ns: int, message: str, **values) -> None:
+            """Publish ``uav.lost`` for a UAV whose process this orchestrator saw exit: every
+            node stops waiting for it at once (the clock's liveliness watch would take up to
+            two leases)."""
+            from swarm_interfaces.conversions import event_msg
+
+            self.lost.setdefault(uav, "swarm_orchestrator")
+            self._events_pub.publish(
+                event_msg(
+                    stamp_ns,
+                    "swarm_orchestrator",
+                    topics.UAV_LOST,
+                    message,
+                    "error",
+                    uav=uav,
+                    **values,
+                )
+            )
+
         def _ready(self, msg):
             self.ready.add(msg.data)
 
@@ -216,6 +253,8 @@ def _monitor_node(context):
                     self.started_wall = time.monotonic()
                 elif ev["kind"] == RUN_DONE:
                     self.done = True
+                elif ev["kind"] == topics.UAV_LOST:
+                    self.lost.setdefault(ev["values"].get("uav", ""), ev["source"])
 
         def _ack(self, msg):
             # Progress is the recorder's: every step it acknowledges is flown and recorded.
@@ -277,15 +316,21 @@ class Orchestrator:
         self.single_process = single_process
         self.progress = progress
         self.children: list[ChildProcess] = []
+        self._lost_processes: set[str] = set()
+        """Processes of lost UAVs (died, or stopped because a sibling died or froze)."""
+        self._env: dict[str, str] = {}
+        """The environment of the run's processes (a restart gets the same)."""
+        self._domain_id: int | None = None
         self._interrupted = False
         self.teardown_hung = False
         """True when the monitor's ROS teardown did not finish (the process should then end
         without the interpreter's teardown, see ``cli.cmd_run``)."""
 
     # -- processes ------------------------------------------------------------------------------
-    def _spawn(self, roles: list[str], env: dict[str, str]) -> ChildProcess:
+    def _spawn(self, roles: list[str], env: dict[str, str], restart: int = 0) -> ChildProcess:
         logs = self.out_dir / "logs"
-        log_path = logs / (("stack" if len(roles) > 1 else roles[0].replace("/", "_")) + ".log")
+        name = "stack" if len(roles) > 1 else roles[0].replace("/", "_")
+        log_path = logs / (f"{name}.{restart}.log" if restart else f"{name}.log")
         cmd = [
             sys.executable,
             "-m",
@@ -296,6 +341,7 @@ class Orchestrator:
             str(self.out_dir),
             "--mode",
             "realtime" if self.realtime else "lockstep",
+            *(["--recover"] if restart else []),
             *roles,
         ]
         with open(log_path, "w") as log:
@@ -311,9 +357,104 @@ class Orchestrator:
 
     def _dead_child(self) -> ChildProcess | None:
         for child in self.children:
-            if child.popen.poll() is not None:
+            if child.popen.poll() is not None and child.label not in self._lost_processes:
                 return child
         return None
+
+    @staticmethod
+    def _uav_of(child: ChildProcess) -> str | None:
+        """The UAV all of a process's roles belong to, or None (the clock, recorder, planner,
+        or a single process holding several UAVs)."""
+        owners = {role.split("/")[0] if "/" in role else None for role in child.roles}
+        return owners.pop() if len(owners) == 1 else None
+
+    def _lose_uav(self, dead: ChildProcess, monitor, outcome: RunOutcome) -> None:
+        """A UAV's process died mid-run: the UAV is lost (``uav.lost``, and the team re-forms
+        without it); its other processes are stopped, the run goes on."""
+        uav = self._uav_of(dead)
+        t_s = monitor.sim_ns / 1e9
+        message = f"{uav} lost: process {dead.label} exited with code {dead.popen.returncode}"
+        if uav not in monitor.lost:
+            # Stamped as the nodes stamp events: wall time in realtime, else the last step
+            # the recorder acknowledged.
+            stamp = time.time_ns() if self.realtime else monitor.sim_ns
+            monitor.declare_lost(uav, stamp, message, process=dead.label)
+        outcome.lost_uavs[uav] = {
+            "process": dead.label,
+            "exit_code": dead.popen.returncode,
+            "t_s": t_s,
+            "wall_s": time.monotonic() - monitor.started_wall,
+            "declared_by": monitor.lost[uav],
+        }
+        outcome.notes.append(
+            f"process {dead.label} exited with code {dead.popen.returncode} at t = {t_s:.2f} s:"
+            f" {uav} lost, the run went on without it (log: {dead.log_path})"
+        )
+        self._retire(uav, [dead])
+
+    def _write_processes(self) -> None:
+        """``processes.json``: the run's domain and each process's pid (what ``swarm fault``
+        and the tests read), replaced atomically."""
+        run_info = {
+            "domain_id": self._domain_id,
+            "processes": {c.label: c.popen.pid for c in self.children},
+        }
+        tmp = self.out_dir / "processes.json.tmp"
+        tmp.write_text(json.dumps(run_info, indent=2) + "\n")
+        tmp.rename(self.out_dir / "processes.json")
+
+    def _respawn(self, dead: ChildProcess, monitor, outcome: RunOutcome) -> None:
+        """The planner died: start it again; it recovers its state from the topics (the
+        followers hold their last plan meanwhile, and lockstep waits for the next one)."""
+        restart = len(outcome.respawns) + 1
+        child = self._spawn(dead.roles, self._env, restart)
+        self.children[self.children.index(dead)] = child  # its exit no longer counts
+        self._write_processes()
+        outcome.respawns.append(
+            {
+                "process": dead.label,
+                "exit_code": dead.popen.returncode,
+                "t_s": monitor.sim_ns / 1e9,
+                "wall_s": time.monotonic() - monitor.started_wall,
+                "log": str(child.log_path),
+            }
+        )
+        outcome.notes.append(
+            f"process {dead.label} exited with code {dead.popen.returncode} at"
+            f" t = {monitor.sim_ns / 1e9:.2f} s: started again ({restart} of"
+            f" {self.mission.planner_respawns}), log {child.log_path}"
+        )
+
+    def _retire(self, uav: str, dead: list[ChildProcess]) -> None:
+        """Stop the processes of a lost UAV (a frozen one is killed after the grace)."""
+        rest = [c for c in self.children if c not in dead and self._uav_of(c) == uav]
+        for child in [*dead, *rest]:
+            self._lost_processes.add(child.label)
+            if child.popen.poll() is None:
+                child.popen.send_signal(signal.SIGCONT)  # a stopped one (SIGSTOP) can then quit
+        self._stop(rest)
+
+    def _lost_by_liveliness(self, monitor, outcome: RunOutcome) -> None:
+        """The clock declared a UAV lost whose processes are all still there (one froze, or
+        is cut off): stop them (SIGCONT first), and say so."""
+        for uav, source in monitor.lost.items():
+            if uav in outcome.lost_uavs or source == "swarm_orchestrator":
+                continue
+            mine = [c for c in self.children if self._uav_of(c) == uav]
+            if not mine or any(c.popen.poll() is not None for c in mine):
+                continue  # a process of it exited: _lose_uav reports it
+            outcome.lost_uavs[uav] = {
+                "process": None,
+                "exit_code": None,
+                "t_s": monitor.sim_ns / 1e9,
+                "wall_s": time.monotonic() - monitor.started_wall,
+                "declared_by": source,
+            }
+            outcome.notes.append(
+                f"{uav} declared lost by {source} (liveliness) at t = {monitor.sim_ns / 1e9:.2f} s"
+                f" with its processes still running: stopped them"
+            )
+            self._retire(uav, [])
 
     def _stop(self, children: list[ChildProcess]) -> None:
         for child in children:
@@ -357,6 +498,7 @@ class Orchestrator:
         env = lease.env()
         env["ROS_LOG_DIR"] = str(self.out_dir / "logs")
         env["PYTHONUNBUFFERED"] = "1"
+        self._env = env
         localhost_discovery_env(os.environ)
         roles = plan_roles(self.mission)
         expected = {node_name(r, self.mission) for r in roles}
@@ -380,13 +522,8 @@ class Orchestrator:
             else:
                 self.children = [self._spawn([r], env) for r in roles]
             outcome.processes = len(self.children)
-            run_info = {
-                "domain_id": lease.domain_id,
-                "processes": {c.label: c.popen.pid for c in self.children},
-            }
-            tmp = self.out_dir / "processes.json.tmp"
-            tmp.write_text(json.dumps(run_info, indent=2) + "\n")
-            tmp.rename(self.out_dir / "processes.json")
+            self._domain_id = lease.domain_id
+            self._write_processes()
             self._supervise(monitor, executor, expected, outcome)
         finally:
             for child in self.children:
@@ -394,6 +531,7 @@ class Orchestrator:
                 if rss is not None:
                     outcome.peak_rss_mb[child.label] = rss
             self.stop_all()
+            lost = self._lost_processes
             for child in self.children:
                 code = outcome.exit_codes[child.label] = child.popen.returncode
                 if code == -TEARDOWN_SIGNAL:
@@ -401,7 +539,7 @@ class Orchestrator:
                         f"process {child.label} closed its files but its ROS teardown took over "
                         f"{TEARDOWN_S:g} s and was cut short (stack in {child.log_path})"
                     )
-                elif code != 0 and outcome.failure is None:
+                elif code != 0 and outcome.failure is None and child.label not in lost:
                     how = "was killed" if code == -signal.SIGKILL else f"exited with code {code}"
                     outcome.failure = f"process {child.label} {how} on stop (log: {child.log_path})"
             self._recover_bag(outcome)
@@ -453,6 +591,25 @@ class Orchestrator:
         while not self._interrupted:
             executor.spin_once(timeout_sec=0.05)
             dead = self._dead_child()
+            if (
+                dead is not None
+                and not monitor.done
+                and monitor.started_wall is not None
+                and self._uav_of(dead) is not None
+            ):
+                self._lose_uav(dead, monitor, outcome)
+                continue
+            if (
+                dead is not None
+                and not monitor.done
+                and monitor.started_wall is not None
+                and dead.roles == [PLANNER]
+                and len(outcome.respawns) < self.mission.planner_respawns
+            ):
+                self._respawn(dead, monitor, outcome)
+                continue
+            if monitor.lost.keys() - outcome.lost_uavs.keys() and not monitor.done:
+                self._lost_by_liveliness(monitor, outcome)
             if dead is not None and not monitor.done:
                 outcome.failure = (
                     f"process {dead.label} exited with code {dead.popen.returncode} at "

@@ -30,6 +30,7 @@ class FormationPlannerNode(SupervisedPlannerNode):
         plan_period_steps: int,
         *,
         lockstep: bool = True,
+        recover: bool = False,
     ):
         super().__init__(
             "formation_planner",
@@ -38,6 +39,7 @@ class FormationPlannerNode(SupervisedPlannerNode):
             control_period_ns,
             plan_period_steps,
             lockstep=lockstep,
+            recover=recover,
         )
         self.schedule = schedule
         self.pub = self.create_publisher(Float64MultiArray, topics.FORMATION, qos(topics.PLAN_QOS))
@@ -47,5 +49,7 @@ class FormationPlannerNode(SupervisedPlannerNode):
         intended = self.schedule.at(t)
         events = self.supervisor.update_team(t, fault_factors, intended)
         formation, reform = self.supervisor.adapt(t, intended, positions, yaws)
+        if self.replaying:
+            return  # a restart catching up on ticks its predecessor published
         self.publish_events(stamp_ns, events + reform, SUPERVISOR)
         self.pub.publish(plan_to_msg(formation, stamp_ns, self.uavs))

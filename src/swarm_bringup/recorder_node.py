@@ -100,6 +100,15 @@ class RecorderNode(SwarmNode):
             self.acked_step = step
             self.ack_pub.publish(Header(stamp=time_msg(complete), frame_id=RECORDER_NODE))
 
+    def on_uav_lost(self, uav: str, stamp_ns: int) -> None:
+        """A lost UAV's per-step topics no longer gate the acknowledgements, and its nodes are
+        not waited for at the end."""
+        for topic in (topics.odom(uav), topics.setpoint(uav), topics.cmd(uav)):
+            self.per_step_latest.pop(topic, None)
+        self.final_reporters = {n for n in self.final_reporters if not n.startswith(f"{uav}_")}
+        self._maybe_ack()
+        self._maybe_final()
+
     def _note_final(self, data: bytes) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.serialization import deserialize_message
@@ -109,6 +118,9 @@ class RecorderNode(SwarmNode):
             values = {kv.key: kv.value for kv in status.values}
             if values.get("final") == "1":
                 self.finals.add(status.hardware_id)
+        self._maybe_final()
+
+    def _maybe_final(self) -> None:
         if self.final_reporters and self.final_reporters <= self.finals:
             self.ack_pub.publish(
                 Header(stamp=time_msg(self.latest_ns), frame_id=f"{RECORDER_NODE}/final")

@@ -11,9 +11,16 @@ import struct
 from collections import Counter
 
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    LivelinessPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
 from std_msgs.msg import String
 
 from swarm_interfaces import topics
@@ -36,12 +43,16 @@ RUN_DONE = "run.done"
 
 def qos(profile: dict) -> QoSProfile:
     """``rclpy.qos.QoSProfile`` of one of the profiles in :mod:`swarm_interfaces.topics`."""
-    return QoSProfile(
+    out = QoSProfile(
         history=_HISTORY[profile["history"]],
         depth=profile["depth"],
         reliability=_RELIABILITY[profile["reliability"]],
         durability=_DURABILITY[profile["durability"]],
     )
+    if "liveliness_lease_s" in profile:
+        out.liveliness = LivelinessPolicy.AUTOMATIC
+        out.liveliness_lease_duration = Duration(seconds=profile["liveliness_lease_s"])
+    return out
 
 
 _STAMP = struct.Struct("<iI")
@@ -102,6 +113,18 @@ class SwarmNode(Node):
         self.last_stamp_ns = 0
         self._kernels_at_ready = compiled_kernel_count()
         self._step_timers: list = []
+        self.lost_uavs: set[str] = set()
+        """UAVs the clock declared lost (``topics.UAV_LOST``): no sample of theirs is awaited."""
+        self._alive_pubs: list = []
+
+    def keep_alive(self, uav: str, lease_s: float) -> None:
+        """Hold a writer on ``/<uav>/alive`` whose DDS liveliness tells the clock this process
+        of the UAV is running (asserted by Fast DDS's own thread: a busy node stays alive, a
+        killed or frozen one is lost within ``lease_s``)."""
+        from std_msgs.msg import Empty
+
+        pub = self.create_publisher(Empty, topics.alive(uav), qos(topics.alive_qos(lease_s)))
+        self._alive_pubs.append(pub)
 
     # -- lifecycle ------------------------------------------------------------------------------
     def announce_ready(self) -> None:
@@ -124,9 +147,18 @@ class SwarmNode(Node):
                 self.on_start()
             elif event["kind"] == RUN_DONE:
                 self.on_done(event["stamp_ns"])
+            elif event["kind"] == topics.UAV_LOST:
+                uav = event["values"].get("uav", "")
+                if uav and uav not in self.lost_uavs:
+                    self.lost_uavs.add(uav)
+                    self.on_uav_lost(uav, event["stamp_ns"])
 
     def on_start(self) -> None:
         """Called once when the run starts (realtime nodes start their timers here)."""
+
+    def on_uav_lost(self, uav: str, stamp_ns: int) -> None:
+        """Called once per UAV the clock declares lost (nodes that wait for its samples stop
+        waiting; the supervisor counts it as gamma = 1)."""
 
     def on_done(self, stamp_ns: int) -> None:
         """Called when the run is over: stop the step timers, publish the final counters."""

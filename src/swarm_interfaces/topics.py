@@ -139,6 +139,25 @@ def fault_injection(uav: str) -> str:
     return f"/{uav}/fault_injection"
 
 
+def alive(uav: str) -> str:
+    """No message is ever sent here: every process of a UAV holds a writer with
+    ``alive_qos(lease)`` whose DDS liveliness the lockstep clock watches (a process that dies or
+    freezes stops asserting it within the lease)."""
+    return f"/{uav}/alive"
+
+
+def alive_qos(lease_s: float) -> dict:
+    """QoS of :func:`alive`: automatic liveliness with a ``lease_s`` lease."""
+    return {**_profile("reliable", "volatile", 1), "liveliness_lease_s": float(lease_s)}
+
+
+ALIVE_TYPE = "std_msgs/msg/Empty"
+UAV_LOST = "uav.lost"
+"""Event (``/swarm/events``, source ``lockstep_clock``) naming a UAV whose processes stopped
+asserting liveliness; every node stops waiting for its samples, the supervisor counts it as
+gamma = 1."""
+
+
 def base_link(uav: str) -> str:
     return f"{uav}/base_link"
 

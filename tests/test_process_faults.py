@@ -1,0 +1,60 @@
+"""Software faults of a running mission: a UAV's process SIGKILLed or frozen (SIGSTOP), in
+lockstep (the realtime case is in ``test_ros_realtime.py``, which holds the machine alone).
+
+The UAV is lost (gamma = 1): declared by the orchestrator when it sees the process exit, by the
+clock from the processes' DDS liveliness when it does not; the supervisor re-forms the team
+without it, lockstep goes on to the end (no deadlock), the orchestrator says which process died
+and when, and the bag holds every sample the UAV sent.
+"""
+
+import signal
+
+from helpers import assert_lost, events_of, machine, signal_when_recorded, start_run
+from swarm_analysis.bagdata import load_run
+
+
+def test_lockstep_goes_on_without_a_killed_leader_and_a_frozen_follower(tmp_path):
+    """SIGKILL the leader's dynamics at ~4 s: the orchestrator sees the exit and declares it
+    lost, uav1 leads. SIGSTOP uav3's formation node at ~7 s: it does not exit, so only its DDS
+    liveliness tells; the clock declares it lost and the orchestrator stops its processes.
+    Lockstep runs to the end with the two that are left."""
+    out = tmp_path / "run"
+    with machine():
+        proc = start_run(out, "diamond", "--duration", "10")
+        # A diamond bag grows ~80 kB per simulated second (less with fewer UAVs).
+        info = signal_when_recorded(out, "uav0/dynamics", 320_000, proc)
+        signal_when_recorded(out, "uav3/formation", 500_000, proc, signal.SIGSTOP)
+        _, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err
+    summary = assert_lost(out, err, {"uav0": "uav0/dynamics", "uav3": None}, info)
+    assert summary["lost_uavs"]["uav0"]["declared_by"] == "swarm_orchestrator"
+    assert summary["lost_uavs"]["uav3"]["declared_by"] == "lockstep_clock"
+    assert "uav3 declared lost by lockstep_clock (liveliness)" in err
+
+    data = load_run(out / "bag")
+    assert data.counts["/clock"] == 1001  # lockstep ran to the end without them
+    for uav in ("uav1", "uav2"):
+        assert len(data.uavs[uav].odom_ns) == 1001
+    leader = data.uavs["uav0"]
+    died_s = leader.odom_ns[-1] / 1e9
+    assert 2.0 < died_s < 9.0
+    # Every sample it sent is in the bag: steps 0 .. its last, none missing.
+    assert len(leader.odom_ns) == round(died_s * 100) + 1
+    lost = {e["values"]["uav"]: e for e in events_of(data, "uav.lost")}
+    assert set(lost) == {"uav0", "uav3"} and len(events_of(data, "uav.lost")) == 2
+    assert lost["uav0"]["source"] == "swarm_orchestrator"
+    assert lost["uav3"]["source"] == "lockstep_clock"
+    # Stamped with the last step the recorder acknowledged, at most RECORDER_WINDOW_STEPS
+    # (0.5 s) behind the clock.
+    assert -0.5 <= lost["uav0"]["stamp_ns"] / 1e9 - died_s <= 0.0
+    promoted = events_of(data, "ftcc.leader")
+    assert [e["values"]["uav"] for e in promoted] == ["uav1"]
+    # The barrier waited for it (simulated time stood still): the supervisor acted at the
+    # first planner tick after its last step.
+    assert 0.0 < promoted[0]["stamp_ns"] / 1e9 - died_s <= 0.1
+    # The frozen one: the clock stamps the loss with the step it waited at. (Its last setpoint
+    # may come later: SIGCONT lets it answer what queued up before it sees the stop.)
+    frozen_s = data.uavs["uav3"].setpoint_ns[-1] / 1e9
+    assert died_s < lost["uav3"]["stamp_ns"] / 1e9 <= frozen_s + 0.02
+    assert [e["values"]["uav"] for e in events_of(data, "ftcc.lost")] == ["uav0", "uav3"]
+    assert data.plans[-1].active.tolist() == [False, True, True, False]
