@@ -31,7 +31,7 @@ from swarm_bringup.domains import allocate_domain
 from swarm_interfaces import topics
 from swarm_interfaces.airframe import DEFAULT_AIRFRAME
 from swarm_interfaces.conversions import odometry_to_msg, setpoint_to_msg, time_msg, time_ns
-from swarm_interfaces.ros import qos
+from swarm_interfaces.ros import cdr_header_stamp_ns, qos
 from swarm_interfaces.state import Setpoint
 
 PERIOD = 10_000_000
@@ -123,6 +123,34 @@ def test_dynamics_rejects_non_finite_and_off_step_commands(ros_context, monkeypa
     node.destroy_node()
 
 
+def test_dynamics_flies_only_the_next_step_of_the_clock(ros_context, monkeypatch):
+    """The clock sends step k + 1 only once step k is answered: a clock message off the step
+    grid, for a step already flown or for one further ahead (another publisher on ``/clock``)
+    is rejected and counted, and never moves the vehicle or its timeline."""
+    monkeypatch.setattr(rclpy.node.Node, "__init__", _with_context(ros_context))
+    node = DynamicsNode(
+        "uav0", DEFAULT_AIRFRAME, initial_state(np.array([[0, 0, 1.0]]))[0], 1000.0, PERIOD
+    )
+    published = []
+    node.odom_pub.publish = lambda data: published.append(cdr_header_stamp_ns(data))
+
+    def clock(stamp_ns):
+        node.on_clock(serialize_message(Clock(clock=time_msg(stamp_ns))))
+
+    clock(0)
+    hover = np.array([[DEFAULT_AIRFRAME.hover_thrust_n, 0.0, 0.0, 0.0]])
+    node.pending_cmd[0] = hover
+    for bad in (PERIOD // 2, 1000 * PERIOD, 0, 2 * PERIOD):  # off-grid, far ahead, stale, ahead
+        clock(bad)
+    assert published == [0] and node.counters["rejected"] == 4
+    assert node.counters["rejected /clock future stamp"] == 2
+    clock(PERIOD)
+    node.pending_cmd[PERIOD] = hover
+    clock(2 * PERIOD)
+    assert published == [0, PERIOD, 2 * PERIOD] and node.counters["rejected"] == 4
+    node.destroy_node()
+
+
 def _with_context(context):
     original = rclpy.node.Node.__init__
 
@@ -162,11 +190,13 @@ def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path):
         odom_pub = node.create_publisher(OdometryMsg, topics.odom("uav0"), step)
         sp_pub = node.create_publisher(MultiDOFJointTrajectory, topics.setpoint("uav0"), step)
         cmd_pub = node.create_publisher(WrenchStamped, topics.cmd("uav0"), step)
+        clock_pub = node.create_publisher(Clock, topics.CLOCK, step)
         wait_for(
             lambda: (
                 odom_pub.get_subscription_count() >= 2
                 and sp_pub.get_subscription_count() >= 2
                 and cmd_pub.get_subscription_count() >= 2
+                and clock_pub.get_subscription_count() >= 3  # dynamics, reference, recorder
             ),
             60,
             "fuzzer matched",
@@ -188,7 +218,10 @@ def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path):
         nan_cmd.header.stamp = time_msg(0)
         nan_cmd.wrench.torque.x = math.nan
         cmd_pub.publish(nan_cmd)
-        for pub in (odom_pub, sp_pub, cmd_pub):  # delivered to every reader before we leave
+        # A second clock: a stamp off the step grid, and a step 1,000 s ahead.
+        clock_pub.publish(Clock(clock=time_msg(sim_ns[0] + PERIOD // 2)))
+        clock_pub.publish(Clock(clock=time_msg(1000 * 10**9)))
+        for pub in (odom_pub, sp_pub, cmd_pub, clock_pub):  # every reader has them before we go
             assert pub.wait_for_all_acked(Duration(seconds=30))
         node.destroy_node()
     finally:
@@ -199,7 +232,9 @@ def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path):
     assert max_position_difference(out / "bag", tmp_path / "sim" / "bag") < 1e-9
     rejected = rejected_inputs(load_run(out / "bag"))
     assert rejected["uav0_controller"] >= 2  # NaN odometry, empty setpoint
-    assert rejected["uav0_dynamics"] >= 1  # NaN command
+    assert rejected["uav0_dynamics"] >= 3  # NaN command, the off-grid and the future clock
+    assert rejected["uav0_reference"] >= 1  # the off-grid clock (a step ahead waits, unused)
+    assert rejected["recorder"] >= 2  # both clocks are recorded, neither moves its time
     summary = json.loads((out / "summary.json").read_text())
     assert summary["metrics"]["rejected_inputs"] == rejected
 

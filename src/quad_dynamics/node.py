@@ -109,9 +109,24 @@ class DynamicsNode(SwarmNode):
         self.injected = gamma
 
     def on_clock(self, data: bytes) -> None:
+        """A lockstep step. The clock publishes step k + 1 only once this node's odometry of
+        step k is answered, so the one step it can send is the next: anything else (off the
+        step grid, a step already flown, a step further ahead) comes from someone else and is
+        rejected, never flown."""
         stamp = cdr_header_stamp_ns(data)
         if stamp is None:
             self.reject(topics.CLOCK, "unreadable")
+            return
+        if stamp % self.period_ns:
+            self.reject(topics.CLOCK, "off-grid stamp")
+            return
+        expected = 0 if self.published_ns is None else self.published_ns + self.period_ns
+        queued = self.next_tick_ns[-1] + self.period_ns if self.next_tick_ns else expected
+        if stamp < queued:
+            self.reject(topics.CLOCK, "stale stamp")
+            return
+        if stamp > queued:
+            self.reject(topics.CLOCK, "future stamp")
             return
         self.next_tick_ns.append(stamp)
         self._advance()

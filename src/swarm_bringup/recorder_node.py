@@ -75,15 +75,25 @@ class RecorderNode(SwarmNode):
         """Record one message; ``sent_ns``: its DDS source timestamp (the bag's publish time)."""
         stamp = cdr_header_stamp_ns(data) if topic in self.stamped else None
         self.bag.write(topic, data, stamp if stamp is not None else self._fallback_ns(), sent_ns)
-        if topic == topics.CLOCK and stamp is not None:
+        if topic == topics.CLOCK and stamp is not None and self._next_step(stamp):
             if self.lockstep and stamp // FLUSH_PERIOD_NS > self.latest_ns // FLUSH_PERIOD_NS:
                 self.bag.flush()  # a recorder killed now loses under a second of the run
-            self.latest_ns = max(self.latest_ns, stamp)
+            self.latest_ns = stamp
         if topic in self.per_step_latest and stamp is not None:
             self.per_step_latest[topic] = max(self.per_step_latest[topic], stamp)
             self._maybe_ack()
         if topic == topics.DIAGNOSTICS:
             self._note_final(data)
+
+    def _next_step(self, stamp: int) -> bool:
+        """The clock's steps come one period apart, in order: only those move the time the
+        recorder logs unstamped messages at (a stray ``/clock`` message is recorded as it
+        came, and counted, but moves nothing)."""
+        if stamp == self.latest_ns + self.period_ns or (stamp == 0 and self.latest_ns == 0):
+            return True
+        if stamp != self.latest_ns:
+            self.reject(topics.CLOCK, "not the clock's next step")
+        return False
 
     def _fallback_ns(self) -> int:
         return self.latest_ns if self.lockstep else self.now_ns()

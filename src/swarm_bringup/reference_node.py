@@ -92,6 +92,14 @@ class ReferenceNode(SwarmNode):
         if stamp is None:
             self.reject(topics.CLOCK, "unreadable")
             return
+        if stamp % self.period_ns:
+            self.reject(topics.CLOCK, "off-grid stamp")
+            return
+        if stamp // self.period_ns < self.next_step:
+            self.reject(topics.CLOCK, "stale stamp")
+            return
+        # (A step further ahead waits in the set until the clock gets there: a reference
+        # setpoint depends on the step alone.)
         self.clock_steps.add(stamp // self.period_ns)
         self._advance()
 
