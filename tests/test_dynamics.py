@@ -209,3 +209,47 @@ def test_images_are_finite_exactly_when_every_value_is_and_the_quaternion_is_uni
             assert bool(sp.is_finite()[i]) is all(math.isfinite(v) for v in sp_values)
         assert odom.is_finite().shape == (n,) and sp.is_finite().shape == (n,)
     assert min(seen.values()) > 500
+
+
+def test_samples_beyond_physical_limits_are_told_apart_from_finite_ones():
+    """A finite sample can still be garbage (1e300 m): ``within_limits`` holds exactly up to
+    each limit, on each field, for one vehicle as every node receives it."""
+    from swarm_interfaces.state import (
+        ACCEL_LIMIT_M_S2,
+        POSITION_LIMIT_M,
+        RATE_LIMIT_RAD_S,
+        SPEED_LIMIT_M_S,
+        WRENCH_LIMIT,
+        Odometry,
+        Setpoint,
+        Wrench,
+    )
+
+    def odom(field, value):
+        o = Odometry.at_rest(0.0, np.zeros((1, 3)))
+        getattr(o, field)[0, 1] = value
+        return o
+
+    for field, limit in (
+        ("position", POSITION_LIMIT_M),
+        ("linear_velocity", SPEED_LIMIT_M_S),
+        ("angular_velocity", RATE_LIMIT_RAD_S),
+    ):
+        assert odom(field, limit).within_limits() and odom(field, -limit).within_limits()
+        assert not odom(field, np.nextafter(limit, np.inf)).within_limits()
+        assert not odom(field, -1e300).within_limits() and odom(field, 1e300).is_finite()[0]
+    for field, limit in (
+        ("position", POSITION_LIMIT_M),
+        ("velocity", SPEED_LIMIT_M_S),
+        ("acceleration", ACCEL_LIMIT_M_S2),
+    ):
+        sp = Setpoint.hold(0.0, np.zeros((1, 3)), np.zeros(1))
+        getattr(sp, field)[0, 2] = limit
+        assert sp.within_limits()
+        getattr(sp, field)[0, 2] = 2 * limit
+        assert not sp.within_limits() and sp.is_finite()[0]
+    sp = Setpoint.hold(0.0, np.zeros((1, 3)), np.zeros(1))
+    sp.yaw_rate[0] = 2 * RATE_LIMIT_RAD_S
+    assert not sp.within_limits()
+    assert Wrench(0.0, np.array([[WRENCH_LIMIT, 0.0, 0.0, -WRENCH_LIMIT]])).within_limits()
+    assert not Wrench(0.0, np.array([[1e300, 0.0, 0.0, 0.0]])).within_limits()

@@ -218,6 +218,17 @@ def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path):
         nan_cmd.header.stamp = time_msg(0)
         nan_cmd.wrench.torque.x = math.nan
         cmd_pub.publish(nan_cmd)
+        # Finite but impossible: 1e300 m, m/s² and N (stale stamps: only the limits speak).
+        huge = _odom_msg(0)
+        huge.pose.pose.position.x = 1e300
+        odom_pub.publish(huge)
+        sp = Setpoint.hold(0.0, np.array([[0.0, 0.0, 2.0]]), np.zeros(1))
+        sp.acceleration[0, 2] = 1e300
+        sp_pub.publish(setpoint_to_msg(sp, 0, "uav0", 0))
+        huge_cmd = WrenchStamped()
+        huge_cmd.header.stamp = time_msg(0)
+        huge_cmd.wrench.force.z = 1e300
+        cmd_pub.publish(huge_cmd)
         # A second clock: a stamp off the step grid, and a step 1,000 s ahead.
         clock_pub.publish(Clock(clock=time_msg(sim_ns[0] + PERIOD // 2)))
         clock_pub.publish(Clock(clock=time_msg(1000 * 10**9)))
@@ -231,8 +242,8 @@ def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path):
     swarm("sim", "hover", "--duration", "10", "--out", str(tmp_path / "sim"), "--no-figures")
     assert max_position_difference(out / "bag", tmp_path / "sim" / "bag") < 1e-9
     rejected = rejected_inputs(load_run(out / "bag"))
-    assert rejected["uav0_controller"] >= 2  # NaN odometry, empty setpoint
-    assert rejected["uav0_dynamics"] >= 3  # NaN command, the off-grid and the future clock
+    assert rejected["uav0_controller"] >= 4  # NaN odometry, empty setpoint, two huge ones
+    assert rejected["uav0_dynamics"] >= 4  # NaN and huge commands, off-grid and future clocks
     assert rejected["uav0_reference"] >= 1  # the off-grid clock (a step ahead waits, unused)
     assert rejected["recorder"] >= 2  # both clocks are recorded, neither moves its time
     summary = json.loads((out / "summary.json").read_text())

@@ -117,6 +117,9 @@ class FormationNode(SwarmNode):
         if not odom.is_finite().all():
             self.reject(topic, "non-finite")
             return
+        if not odom.within_limits():
+            self.reject(topic, "beyond physical limits")
+            return
         self.last_known[index] = odom
         if self.lockstep:
             if stamp % self.period_ns or stamp < self.next_step * self.period_ns:

@@ -115,6 +115,9 @@ class SupervisedPlannerNode(SwarmNode):
         if not odom.is_finite().all():
             self.reject(topic, "non-finite")
             return
+        if not odom.within_limits():
+            self.reject(topic, "beyond physical limits")
+            return
         sample = (odom.position[0], float(odom.euler()[0, 2]))
         self.last_known[index] = sample
         if self.recovering:

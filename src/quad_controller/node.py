@@ -93,6 +93,9 @@ class ControllerNode(SwarmNode):
         if not odom.is_finite().all():
             self.reject(topic, "non-finite")
             return
+        if not odom.within_limits():
+            self.reject(topic, "beyond physical limits")
+            return
         if not self._stamp_ok(topic, stamp):
             return
         if self.lockstep:
@@ -112,6 +115,9 @@ class ControllerNode(SwarmNode):
             return
         if not sp.is_finite().all():
             self.reject(topic, "non-finite")
+            return
+        if not sp.within_limits():
+            self.reject(topic, "beyond physical limits")
             return
         if self.lockstep:
             if not self._stamp_ok(topic, stamp):

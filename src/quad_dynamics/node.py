@@ -86,6 +86,9 @@ class DynamicsNode(SwarmNode):
         if not cmd.is_finite().all():
             self.reject(topics.cmd(self.uav), "non-finite")
             return
+        if not cmd.within_limits():
+            self.reject(topics.cmd(self.uav), "beyond physical limits")
+            return
         if self.lockstep:
             if self.published_ns is None or stamp > self.published_ns or stamp % self.period_ns:
                 self.reject(topics.cmd(self.uav), "unexpected stamp")

@@ -23,6 +23,7 @@ from swarm_interfaces.conversions import (
     msg_to_path,
     msg_to_polygon,
 )
+from swarm_interfaces.state import POSITION_LIMIT_M
 
 _UAV_TOPIC = re.compile(r"^/([a-z][a-z0-9_]*)/(odom|setpoint|cmd)$")
 _FAULT_TOPIC = re.compile(r"^/([a-z][a-z0-9_]*)/fault$")
@@ -129,7 +130,8 @@ class RunData:
     truncated: bool = False
     warning: str | None = None
     non_finite_odometry: int = 0
-    """Odometry samples on the wire with NaN/inf values (left out of ``uavs``)."""
+    """Odometry samples on the wire with NaN/inf values or positions beyond physical limits
+    (left out of ``uavs``)."""
     unreadable_messages: int = 0
     """Per-step messages whose bytes could not be read (left out)."""
     cache: dict = field(default_factory=dict, repr=False, compare=False)
@@ -257,12 +259,14 @@ def load_run(bag_dir: Path | str) -> RunData:
     uavs = {}
     dropped = 0
     for uav, rec in raw.items():
-        # A sample the stack would reject (non-finite) is on the wire and in the bag, but not
-        # in the vehicle's history.
+        # A sample the stack would reject (non-finite, or beyond physical limits) is on the
+        # wire and in the bag, but not in the vehicle's history.
         keep = [
             i
             for i, (p, q) in enumerate(zip(rec["pos"], rec["quat"], strict=True))
-            if np.all(np.isfinite(p)) and np.all(np.isfinite(q))
+            if np.all(np.isfinite(p))
+            and np.all(np.isfinite(q))
+            and np.all(np.abs(p) <= POSITION_LIMIT_M)
         ]
         dropped += len(rec["pos"]) - len(keep)
         for key in ("odom_ns", "odom_sent", "pos", "quat"):

@@ -13,6 +13,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from swarm_interfaces.state import POSITION_LIMIT_M
+
 
 class MissionError(ValueError):
     """A mission that cannot be run; ``str()`` is the one-line message for the user."""
@@ -95,9 +97,10 @@ class Vec(Field):
         return out
 
 
-WORLD_LIMIT_M = 1e6
+WORLD_LIMIT_M = POSITION_LIMIT_M
 """Positions are local metres around the mission's origin; beyond this float64 loses the
-millimetres the controllers work in (and the formation kernels' bounding-box pad assumes it)."""
+millimetres the controllers work in (and the formation kernels' bounding-box pad assumes it).
+Every node rejects samples beyond it at run time too."""
 
 
 @dataclass

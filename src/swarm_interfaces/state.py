@@ -33,6 +33,23 @@ __all__ = [
 ]
 
 
+POSITION_LIMIT_M = 1e6
+"""Largest coordinate a sample may carry [m]: positions are local metres around the mission's
+origin (mission files are held to the same bound)."""
+SPEED_LIMIT_M_S = 1e3
+"""Largest velocity component [m/s] a sample may carry (a quadrotor does not reach 100)."""
+RATE_LIMIT_RAD_S = 1e3
+"""Largest body rate or yaw rate [rad/s]."""
+ACCEL_LIMIT_M_S2 = 1e4
+"""Largest feed-forward acceleration component [m/s²]."""
+WRENCH_LIMIT = 1e6
+"""Largest thrust [N] or torque [N m] a command may ask for (the rotors saturate far below)."""
+
+
+def _within(values, limit: float) -> bool:
+    return all(-limit <= v <= limit for v in values)
+
+
 ROW_PATH_MAX_ROWS = 32
 """Up to this many vehicles the quaternion conversions compute row by row with :mod:`math`.
 
@@ -287,6 +304,16 @@ class Odometry:
             self.angular_velocity[idx],
         )
 
+    def within_limits(self) -> bool:
+        """One vehicle's finite sample is physically possible: coordinates within
+        :data:`POSITION_LIMIT_M`, velocities within :data:`SPEED_LIMIT_M_S`, body rates within
+        :data:`RATE_LIMIT_RAD_S` (a finite 1e300 is garbage all the same)."""
+        return (
+            _within(self.position[0].tolist(), POSITION_LIMIT_M)
+            and _within(self.linear_velocity[0].tolist(), SPEED_LIMIT_M_S)
+            and _within(self.angular_velocity[0].tolist(), RATE_LIMIT_RAD_S)
+        )
+
     def is_finite(self) -> np.ndarray:
         """``(N,)`` bool: every field of the row is finite and the quaternion has a norm near 1."""
         fields = (self.position, self.orientation, self.linear_velocity, self.angular_velocity)
@@ -368,6 +395,16 @@ class Setpoint:
             self.yaw_rate[idx],
         )
 
+    def within_limits(self) -> bool:
+        """One vehicle's finite setpoint is physically possible (the limits of
+        :meth:`Odometry.within_limits`, accelerations within :data:`ACCEL_LIMIT_M_S2`)."""
+        return (
+            _within(self.position[0].tolist(), POSITION_LIMIT_M)
+            and _within(self.velocity[0].tolist(), SPEED_LIMIT_M_S)
+            and _within(self.acceleration[0].tolist(), ACCEL_LIMIT_M_S2)
+            and _within(np.ravel(self.yaw_rate).tolist(), RATE_LIMIT_RAD_S)
+        )
+
     def is_finite(self) -> np.ndarray:
         fields = (self.position, self.velocity, self.acceleration)
         if self.position.shape[0] == 1:  # one vehicle (every node's input): plain floats
@@ -398,6 +435,10 @@ class Wrench:
     @property
     def count(self) -> int:
         return self.inputs.shape[0]
+
+    def within_limits(self) -> bool:
+        """One vehicle's finite command asks for at most :data:`WRENCH_LIMIT`."""
+        return _within(self.inputs[0].tolist(), WRENCH_LIMIT)
 
     def is_finite(self) -> np.ndarray:
         return np.all(np.isfinite(self.inputs), axis=1)
