@@ -114,7 +114,8 @@ class SwarmNode(Node):
         self._kernels_at_ready = compiled_kernel_count()
         self._step_timers: list = []
         self.lost_uavs: set[str] = set()
-        """UAVs the clock declared lost (``topics.UAV_LOST``): no sample of theirs is awaited."""
+        """UAVs declared lost (``topics.UAV_LOST``, by the orchestrator or the clock): no sample
+        of theirs is awaited."""
         self._alive_pubs: list = []
 
     def keep_alive(self, uav: str, lease_s: float) -> None:
@@ -157,8 +158,8 @@ class SwarmNode(Node):
         """Called once when the run starts (realtime nodes start their timers here)."""
 
     def on_uav_lost(self, uav: str, stamp_ns: int) -> None:
-        """Called once per UAV the clock declares lost (nodes that wait for its samples stop
-        waiting; the supervisor counts it as gamma = 1)."""
+        """Called once per UAV declared lost (nodes that wait for its samples stop waiting; the
+        supervisor counts it as gamma = 1)."""
 
     def on_done(self, stamp_ns: int) -> None:
         """Called when the run is over: stop the step timers, publish the final counters."""
