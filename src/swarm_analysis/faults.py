@@ -12,6 +12,7 @@ import numpy as np
 
 from swarm_analysis.bagdata import RunData
 from swarm_analysis.formation import formation_errors
+from swarm_interfaces import topics
 
 
 def _t(data: RunData, stamp_ns: int) -> float:
@@ -121,7 +122,7 @@ def team_changes(data: RunData, reform_error_m: float = 0.1, window_s: float = 6
         # A fault the UAV detects itself, or its processes' loss the clock declares.
         detected = [
             _t(data, d["stamp_ns"])
-            for d in _events(data, "fault.detected") + _events(data, "uav.lost")
+            for d in _events(data, "fault.detected") + _events(data, topics.UAV_LOST)
             if d["values"].get("uav") == old and _t(data, d["stamp_ns"]) <= t_new
         ]
         detected.sort()

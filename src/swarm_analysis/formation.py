@@ -19,11 +19,18 @@ from __future__ import annotations
 import numpy as np
 
 from swarm_analysis.bagdata import Plan, RunData
+from swarm_interfaces import topics
 
 
 def _yaw(q: np.ndarray) -> np.ndarray:
     x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
     return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def lost_with_processes(data: RunData) -> set[str]:
+    """UAVs whose processes died or froze (event ``topics.UAV_LOST``): they left the
+    simulation, where a UAV lost to a rotor fault lands or falls and is still recorded."""
+    return {e["values"].get("uav") for e in data.events if e["kind"] == topics.UAV_LOST}
 
 
 def aligned_positions(data: RunData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -48,7 +55,7 @@ def _aligned_positions(data: RunData) -> tuple[np.ndarray, np.ndarray, np.ndarra
     tracks = [data.uavs[n] for n in names]
     if not tracks or any(len(t.odom_ns) == 0 for t in tracks):
         return np.array([], dtype=np.int64), np.empty((0, len(names), 3)), np.empty((0, len(names)))
-    gone = {e["values"].get("uav") for e in data.events if e["kind"] == "uav.lost"}
+    gone = lost_with_processes(data)
     flying = [t for n, t in zip(names, tracks, strict=True) if n not in gone] or tracks
     stamps = flying[0].odom_ns
     for t in flying[1:]:
@@ -185,7 +192,7 @@ def present(data: RunData, stamps: np.ndarray) -> np.ndarray:
     """``(K, N)`` bool: False at the stamps after a UAV lost with its processes (event
     ``uav.lost``) sent its last odometry. It left the simulation; :func:`aligned_positions`
     holds its last position, which is not a vehicle to keep clear of."""
-    gone = {e["values"].get("uav") for e in data.events if e["kind"] == "uav.lost"}
+    gone = lost_with_processes(data)
     out = np.ones((len(stamps), len(data.uav_names)), dtype=bool)
     for i, name in enumerate(data.uav_names):
         if name in gone and len(data.uavs[name].odom_ns):

@@ -6,7 +6,12 @@ import numpy as np
 
 from swarm_analysis.bagdata import RunData, UavTrack
 from swarm_analysis.faults import injected_faults, team_changes
-from swarm_analysis.formation import formation_errors, min_separation, plan_index
+from swarm_analysis.formation import (
+    formation_errors,
+    lost_with_processes,
+    min_separation,
+    plan_index,
+)
 from swarm_interfaces.compiled import LATE_COMPILES
 
 
@@ -166,12 +171,11 @@ ticks under load; lockstep and in-process runs record every one)."""
 
 
 def process_losses(data: RunData) -> dict[str, float]:
-    """UAVs lost with their processes (event ``uav.lost``): the time [s] of their last
-    odometry sample, when they died."""
+    """UAVs lost with their processes: the time [s] of their last odometry sample, when they
+    died."""
     out = {}
-    for e in data.events:
-        uav = e["values"].get("uav") if e["kind"] == "uav.lost" else None
-        track = data.uavs.get(uav) if uav else None
+    for uav in lost_with_processes(data):
+        track = data.uavs.get(uav)
         if track is not None and len(track.odom_ns):
             out[uav] = (int(track.odom_ns[-1]) - data.start_ns) / 1e9
     return out
