@@ -97,6 +97,16 @@ def wait_for(condition, timeout: float, what: str, interval: float = 0.02):
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
+def matched_readers(node, publisher, topic: str, readers: set[str]) -> bool:
+    """True once every node in ``readers`` has a reader on ``topic`` in the graph and
+    ``publisher`` is matched with every reader the graph shows there. A bare match count can be
+    met by other readers while a named one is still undiscovered (then it never gets what is
+    published: the publisher is gone before the reader matches)."""
+    found = {info.node_name for info in node.get_subscriptions_info_by_topic(topic)}
+    graph_readers = len(node.get_subscriptions_info_by_topic(topic))
+    return readers <= found and publisher.get_subscription_count() >= graph_readers
+
+
 def positions_by_stamp(bag_dir: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     data = load_run(bag_dir)
     return {uav: (t.odom_ns, t.position) for uav, t in data.uavs.items()}

@@ -7,6 +7,7 @@ that the outcome is unchanged and the rejections are in the bag.
 
 import json
 import math
+import os
 import subprocess
 
 import numpy as np
@@ -15,19 +16,18 @@ import rclpy
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry as OdometryMsg
 from rclpy.duration import Duration
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from helpers import SWARM, max_position_difference, swarm, wait_for
+from helpers import SWARM, matched_readers, max_position_difference, swarm, wait_for
 from quad_controller.controller import LqrSmcController
 from quad_controller.node import ControllerNode
 from quad_dynamics.model import initial_state
 from quad_dynamics.node import DynamicsNode
 from swarm_analysis.bagdata import load_run
 from swarm_analysis.metrics import rejected_inputs
-from swarm_bringup.domains import allocate_domain
+from swarm_bringup.domains import allocate_domain, localhost_discovery_env
 from swarm_interfaces import topics
 from swarm_interfaces.airframe import DEFAULT_AIRFRAME
 from swarm_interfaces.conversions import odometry_to_msg, setpoint_to_msg, time_msg, time_ns
@@ -172,7 +172,15 @@ def _start_hover(out, duration_s: int) -> subprocess.Popen:
 
 
 @pytest.mark.usefixtures("shared_machine")
-def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path):
+def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path, monkeypatch):
+    # The fuzzer discovers as the stack does (UDP loopback peers). With Fast DDS's defaults
+    # (multicast) the stack's nodes found it only seconds later, in 3 runs of 4 after the end.
+    env = dict(os.environ)
+    localhost_discovery_env(env)
+    for key in os.environ.keys() - env.keys():
+        monkeypatch.delenv(key)
+    for key, value in env.items():
+        monkeypatch.setenv(key, value)
     out = tmp_path / "ros"
     proc = _start_hover(out, 10)
     info = wait_for(
@@ -191,25 +199,8 @@ def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path):
         sp_pub = node.create_publisher(MultiDOFJointTrajectory, topics.setpoint("uav0"), step)
         cmd_pub = node.create_publisher(WrenchStamped, topics.cmd("uav0"), step)
         clock_pub = node.create_publisher(Clock, topics.CLOCK, step)
-        wait_for(
-            lambda: (
-                odom_pub.get_subscription_count() >= 2
-                and sp_pub.get_subscription_count() >= 2
-                and cmd_pub.get_subscription_count() >= 2
-                and clock_pub.get_subscription_count() >= 3  # dynamics, reference, recorder
-            ),
-            60,
-            "fuzzer matched",
-        )
-        # Inject mid-run: once the mission clock has passed 1 s of its 10 s.
-        sim_ns = [0]
-        node.create_subscription(
-            Clock, topics.CLOCK, lambda m: sim_ns.__setitem__(0, time_ns(m.clock)), step
-        )
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        wait_for(lambda: executor.spin_once(timeout_sec=0.01) or sim_ns[0] > 1e9, 120, "t > 1 s")
-        assert sim_ns[0] < 8e9
+        # Published at once, into the writers' history (transient local): each reader of the
+        # stack gets it when it discovers the fuzzer, during the run, as an intruder's would.
         bad = _odom_msg(0)
         bad.pose.pose.position.z = math.nan
         odom_pub.publish(bad)
@@ -230,8 +221,21 @@ def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path):
         huge_cmd.wrench.force.z = 1e300
         cmd_pub.publish(huge_cmd)
         # A second clock: a stamp off the step grid, and a step 1,000 s ahead.
-        clock_pub.publish(Clock(clock=time_msg(sim_ns[0] + PERIOD // 2)))
+        clock_pub.publish(Clock(clock=time_msg(10**9 + PERIOD // 2)))
         clock_pub.publish(Clock(clock=time_msg(1000 * 10**9)))
+        readers = {
+            topics.odom("uav0"): (odom_pub, {"uav0_controller", "recorder"}),
+            topics.setpoint("uav0"): (sp_pub, {"uav0_controller", "recorder"}),
+            topics.cmd("uav0"): (cmd_pub, {"uav0_dynamics", "recorder"}),
+            topics.CLOCK: (clock_pub, {"uav0_dynamics", "uav0_reference", "recorder"}),
+        }
+        wait_for(
+            lambda: all(
+                matched_readers(node, pub, topic, names) for topic, (pub, names) in readers.items()
+            ),
+            60,
+            "fuzzer matched with every reader",
+        )
         for pub in (odom_pub, sp_pub, cmd_pub, clock_pub):  # every reader has them before we go
             assert pub.wait_for_all_acked(Duration(seconds=30))
         node.destroy_node()
