@@ -18,7 +18,7 @@ demo: $(STAMP)
 	$(VENV)/bin/swarm run fire-fault
 
 test: $(STAMP)
-	$(PY) -m pytest -q -n auto --dist loadscope
+	$(PY) -m pytest -q -n auto --dist loadscope --no-loadscope-reorder
 
 bench: $(STAMP)
 	$(PY) scripts/bench.py

@@ -7,14 +7,17 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 # The longest modules first: `make test` runs the suite on all cores (pytest-xdist, one module
 # per worker at a time), and a long module started last would leave the other cores idle.
+# `make test` passes --no-loadscope-reorder: pytest-xdist's loadscope otherwise starts the
+# modules with the most tests first, which put the one-test ROS reproductions (2-4 minutes
+# each) last, on both workers at once.
 LONGEST_FIRST = (
-    "test_ros_realtime",  # first: it holds the machine alone, before the ROS modules start
-    "test_ftcc",
+    "test_ros_fire",  # the two long poles first, one per worker
+    "test_ros_formation",
+    "test_ftcc",  # in-process only: the realtime tests next to it need not wait
+    "test_ros_realtime",  # holds the machine alone (it waited 100 s behind test_ros_fire)
+    "test_process_faults",
     "test_fire_mission",
     "test_formation",
-    "test_ros_fire",
-    "test_process_faults",
-    "test_ros_formation",
     "test_ros_stack",
     "test_node_boundary",
     "test_figures",

@@ -23,6 +23,20 @@ SWARM = [sys.executable, "-m", "swarm_bringup.cli"]
 _MACHINE_LOCKS = Path(tempfile.gettempdir()) / f"firefly-swarm-tests-{os.getuid()}"
 
 
+# The fire mission losing its leader early in observation: fire lit nearer the first search
+# lane (detection 22.3 s, confirmation 23.9 s), the leader's rotor failing at 34 s with the
+# in-line formation settled, uav1 taking over the ground station's path at 34.3 s and the
+# re-formation (promotion, re-parenting, a follower's FormationNode leading).
+FIRE_LEADER_FAULT_EARLY = """extends: fire-leader-fault
+name: fire-leader-fault-early
+fire:
+  ignition: {position: [12.0, 14.0], time_s: -300.0}
+faults:
+  - {uav: uav0, rotor: 1, gamma: 1.0, start_s: 34.0}
+"""
+FIRE_LEADER_FAULT_EARLY_S = 40.0
+
+
 @contextmanager
 def machine(exclusive: bool = False, timeout: float = 1800.0):
     """Hold the machine for a ROS run: shared by lockstep runs (they only share the CPU), alone

@@ -167,7 +167,17 @@ def test_diamond_gust_recovers_within_10_s_and_reports_peak(tmp_path):
     summary = json.loads((tmp_path / "diamond-gust" / "summary.json").read_text())
     gust = summary["metrics"]["formation"]["uav1"]["gusts"][0]
     assert gust["peak_m"] == pytest.approx(np.max(errors["uav1"][(t >= 20) & (t < 32)]))
+    last_above = t[np.flatnonzero((t >= 22.0) & (errors["uav1"] >= 0.05))[-1]]
+    assert gust["recovered_after_s"] == pytest.approx(last_above - 22.0) and last_above < 32.0
     assert min_separation(data)["distance_m"] >= 0.5
+    # Cut 2 s after the gust, still outside 5 cm: not recovered, and the check says so.
+    swarm("sim", "diamond-gust", "--duration", "24", "--out", str(tmp_path / "cut"), "--no-figures")
+    cut = json.loads((tmp_path / "cut" / "summary.json").read_text())["metrics"]
+    assert errors["uav1"][np.searchsorted(t, 24.0)] >= 0.05
+    assert cut["formation"]["uav1"]["gusts"][0]["recovered_after_s"] is None
+    (gust_check,) = [c for c in cut["checks"] if c["name"].startswith("uav1 back under")]
+    assert not gust_check["passed"] and "not by the run's end" in gust_check["name"]
+    assert not cut["passed"]
 
 
 def test_l_l_follower_holds_both_distances_on_its_side(tmp_path):

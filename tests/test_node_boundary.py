@@ -8,6 +8,7 @@ that the outcome is unchanged and the rejections are in the bag.
 import json
 import math
 import os
+import re
 import subprocess
 
 import numpy as np
@@ -76,6 +77,16 @@ def test_controller_rejects_garbage_and_still_answers_good_input(ros_context, mo
     node.on_odom(serialize_message(off_grid))
     node.on_odom(serialize_message(_odom_msg(0))[:40])  # cut short
     node.on_setpoint(b"\x00\x01\x00\x00" + b"\xff" * 30)  # garbled lengths
+    # Right numbers in the wrong frames: a map frame, another UAV's body, a NED setpoint.
+    in_map = _odom_msg(0)
+    in_map.header.frame_id = "map"
+    node.on_odom(serialize_message(in_map))
+    other_body = _odom_msg(0)
+    other_body.child_frame_id = "uav1/base_link"
+    node.on_odom(serialize_message(other_body))
+    ned = setpoint_to_msg(Setpoint.hold(0.0, [[0, 0, 1.0]]), 0, "uav0", 0)
+    ned.header.frame_id = "world_ned"
+    node.on_setpoint(serialize_message(ned))
     assert sent == []
     node.on_odom(serialize_message(_odom_msg(0)))
     good = setpoint_to_msg(Setpoint.hold(0.0, [[0, 0, 1.0]]), 0, "uav0", 0)
@@ -86,7 +97,14 @@ def test_controller_rejects_garbage_and_still_answers_good_input(ros_context, mo
     assert all(math.isfinite(v) for v in (cmd.wrench.force.z, cmd.wrench.torque.x))
     stale = _odom_msg(0)
     node.on_odom(serialize_message(stale))
-    assert node.counters["rejected"] == 8
+    assert node.counters["rejected"] == 11
+    odom, sp = topics.odom("uav0"), topics.setpoint("uav0")
+    assert node.counters[f"rejected {odom} frame_id 'map', expected 'world'"] == 1
+    assert (
+        node.counters[f"rejected {odom} child_frame_id 'uav1/base_link', expected 'uav0/base_link'"]
+        == 1
+    )
+    assert node.counters[f"rejected {sp} frame_id 'world_ned', expected 'world'"] == 1
     assert node.counters[f"rejected {topics.odom('uav0')} non-finite"] == 2
     unreadable = [k for k in node.counters if "unreadable CDR" in k]
     assert sum(node.counters[k] for k in unreadable) == 2, unreadable
@@ -111,6 +129,7 @@ def test_dynamics_rejects_non_finite_and_off_step_commands(ros_context, monkeypa
     state_before = node.model.state.copy()
     for value, stamp in ((math.nan, 0), (1.0, PERIOD), (1.0, -PERIOD)):
         msg = WrenchStamped()
+        msg.header.frame_id = "uav0/base_link"
         msg.header.stamp = time_msg(stamp) if stamp >= 0 else time_msg(0)
         msg.wrench.force.z = value
         if stamp < 0:
@@ -118,8 +137,14 @@ def test_dynamics_rejects_non_finite_and_off_step_commands(ros_context, monkeypa
         node.on_cmd(serialize_message(msg))
         node.published_ns = 0
     node.on_cmd(serialize_message(WrenchStamped())[:20])  # cut short
+    other = WrenchStamped()
+    other.header.frame_id = "uav1/base_link"  # another UAV's command
+    other.wrench.force.z = DEFAULT_AIRFRAME.hover_thrust_n
+    node.on_cmd(serialize_message(other))
     np.testing.assert_array_equal(node.model.state, state_before)
-    assert node.counters["rejected"] == 4
+    assert node.counters["rejected"] == 5
+    expected = "frame_id 'uav1/base_link', expected 'uav0/base_link'"
+    assert node.counters[f"rejected {topics.cmd('uav0')} {expected}"] == 1
     node.destroy_node()
 
 
@@ -206,6 +231,7 @@ def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path, 
         odom_pub.publish(bad)
         sp_pub.publish(MultiDOFJointTrajectory())
         nan_cmd = WrenchStamped()
+        nan_cmd.header.frame_id = "uav0/base_link"
         nan_cmd.header.stamp = time_msg(0)
         nan_cmd.wrench.torque.x = math.nan
         cmd_pub.publish(nan_cmd)
@@ -213,10 +239,14 @@ def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path, 
         huge = _odom_msg(0)
         huge.pose.pose.position.x = 1e300
         odom_pub.publish(huge)
+        in_map = _odom_msg(0)
+        in_map.header.frame_id = "map"
+        odom_pub.publish(in_map)
         sp = Setpoint.hold(0.0, np.array([[0.0, 0.0, 2.0]]), np.zeros(1))
         sp.acceleration[0, 2] = 1e300
         sp_pub.publish(setpoint_to_msg(sp, 0, "uav0", 0))
         huge_cmd = WrenchStamped()
+        huge_cmd.header.frame_id = "uav0/base_link"
         huge_cmd.header.stamp = time_msg(0)
         huge_cmd.wrench.force.z = 1e300
         cmd_pub.publish(huge_cmd)
@@ -245,8 +275,10 @@ def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path, 
     assert proc.returncode == 0, err
     swarm("sim", "hover", "--duration", "10", "--out", str(tmp_path / "sim"), "--no-figures")
     assert max_position_difference(out / "bag", tmp_path / "sim" / "bag") < 1e-9
-    rejected = rejected_inputs(load_run(out / "bag"))
-    assert rejected["uav0_controller"] >= 4  # NaN odometry, empty setpoint, two huge ones
+    ros = load_run(out / "bag")
+    assert ros.foreign_frame_odometry == 1 and ros.non_finite_odometry == 2
+    rejected = rejected_inputs(ros)
+    assert rejected["uav0_controller"] >= 5  # NaN, map-frame and huge odometry, two setpoints
     assert rejected["uav0_dynamics"] >= 4  # NaN and huge commands, off-grid and future clocks
     assert rejected["uav0_reference"] >= 1  # the off-grid clock (a step ahead waits, unused)
     assert rejected["recorder"] >= 2  # both clocks are recorded, neither moves its time
@@ -304,3 +336,84 @@ def test_swarm_fault_fails_a_rotor_of_a_running_mission(tmp_path):
     latency = (detected[0]["stamp_ns"] - injected[0]["stamp_ns"]) / 1e9
     assert 0.0 < latency < 1.0
     assert any(e["kind"] == "fault.degraded" for e in data.events)
+
+
+def _plan_msg():
+    from formation_controller.graph import Formation
+    from swarm_interfaces.conversions import plan_to_msg
+
+    graph = np.array([[0, 1], [0, 0]])
+    slots = np.array([[0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
+    return plan_to_msg(Formation(graph, slots, 1, np.array([True, True]), 1.0), 0, ["uav0", "uav1"])
+
+
+@pytest.mark.parametrize(
+    ("change", "reason"),
+    [
+        (lambda m: m.data.pop(), "formation: 16 values do not fit 2 UAVs"),
+        (lambda m: m.data.__setitem__(7, math.nan), "values do not fit 2 UAVs"),
+        (lambda m: m.data.__setitem__(2, 1e9), "values do not fit 1000000000 UAVs"),
+        (lambda m: m.data.__setitem__(4, 0.0), "speed factor 0.0 outside (0, 1]"),
+        (lambda m: m.data.__setitem__(4, 1.5), "speed factor 1.5 outside (0, 1]"),
+        (lambda m: m.data.__setitem__(5 + 5, 0.5), "active flags must be 0 or 1"),
+        (lambda m: setattr(m.layout, "data_offset", 0), "formation: unexpected layout"),
+    ],
+)
+def test_a_malformed_plan_is_refused_with_its_reason(change, reason):
+    """What ``/swarm/formation`` readers (formation nodes, the leader's reference) reject and
+    count: the good plan parses, each broken copy names what is wrong."""
+    from swarm_interfaces.conversions import MalformedMessageError, msg_to_formation
+
+    assert msg_to_formation(_plan_msg()).uavs == ["uav0", "uav1"]
+    msg = _plan_msg()
+    change(msg)
+    with pytest.raises(MalformedMessageError) as err:
+        msg_to_formation(msg)
+    assert reason in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("data", "reason"),
+    [
+        ([0.0, 0.0, 0.0, 0.0, 0.0], "fault: expected 6 finite values"),
+        ([0.0, math.nan, 0.0, 0.0, 0.0, 0.0], "fault: expected 6 finite values"),
+        ([0.0, 1.5, 0.0, 0.0, 0.0, 0.0], "fault: fault factors must lie in [0, 1]"),
+        ([0.0, 0.0, 0.0, -0.1, 0.0, 0.0], "fault: fault factors must lie in [0, 1]"),
+    ],
+)
+def test_a_malformed_fault_report_is_refused_with_its_reason(data, reason):
+    """What the supervisor reads on ``/uavN/fault``."""
+    from swarm_interfaces.conversions import MalformedMessageError, fault_msg, msg_to_fault
+
+    stamp, gamma, estimates = msg_to_fault(fault_msg(10_000_000, 0.3, [0.0, 0.0, 0.3, 0.0]))
+    assert (stamp, gamma, estimates.tolist()) == (10_000_000, 0.3, [0.0, 0.0, 0.3, 0.0])
+    msg = fault_msg(0, 0.0, [0.0] * 4)
+    msg.data = data
+    with pytest.raises(MalformedMessageError, match=re.escape(reason)):
+        msg_to_fault(msg)
+
+
+def test_a_malformed_leader_path_is_refused_with_its_reason():
+    """What the leader's reference and the formation nodes read on ``/swarm/leader_path``."""
+    from swarm_interfaces.conversions import MalformedMessageError, msg_to_path, path_to_msg
+
+    points = [[0.0, 0.0, 6.0], [1.0, 0.0, 6.0], [2.0, 0.0, 6.0]]
+    stamp, times, back = msg_to_path(path_to_msg([0.0, 1.0, 2.0], points, 5))
+    assert stamp == 5 and times.tolist() == [0.0, 1.0, 2.0] and back.tolist() == points
+
+    def broken(change):
+        msg = path_to_msg([0.0, 1.0, 2.0], points, 5)
+        change(msg)
+        with pytest.raises(MalformedMessageError) as err:
+            msg_to_path(msg)
+        return str(err.value)
+
+    assert broken(lambda m: setattr(m, "poses", m.poses[:1])) == (
+        "leader path: 1 poses (need >= 2)"
+    )
+    nan = broken(lambda m: setattr(m.poses[1].pose.position, "y", math.nan))
+    assert nan == "leader path: non-finite points or times not increasing"
+    back_in_time = broken(lambda m: setattr(m.poses[2].header, "stamp", time_msg(500_000_000)))
+    assert back_in_time == nan
+    in_map = broken(lambda m: setattr(m.header, "frame_id", "map"))
+    assert in_map == "leader path: frame_id 'map', expected 'world'"

@@ -8,23 +8,21 @@ import json
 
 import numpy as np
 
-from helpers import assert_stopped_cleanly, max_position_difference, swarm
+from helpers import (
+    FIRE_LEADER_FAULT_EARLY,
+    FIRE_LEADER_FAULT_EARLY_S,
+    assert_stopped_cleanly,
+    max_position_difference,
+    swarm,
+)
 from swarm_analysis.bagdata import load_run
 
-# Search, detection (32.8 s), in-line reconfiguration, confirmation (34.4 s), the leader's rotor
-# failing at 42 s (the in-line formation has settled), uav1 taking over at 42.3 s and the
-# re-formation.
-DURATION_S = "50"
-MISSION = """extends: fire-leader-fault
-name: fire-leader-fault-early
-faults:
-  - {uav: uav0, rotor: 1, gamma: 1.0, start_s: 42.0}
-"""
+DURATION_S = str(FIRE_LEADER_FAULT_EARLY_S)
 
 
 def test_lockstep_fire_reproduces_in_process_run(tmp_path):
     mission = tmp_path / "fire-leader-fault-early.yaml"
-    mission.write_text(MISSION)
+    mission.write_text(FIRE_LEADER_FAULT_EARLY)
     common = ("--duration", DURATION_S, "--no-progress", "--no-figures")
     swarm("run", str(mission), "--out", str(tmp_path / "ros"), *common)
     swarm("sim", str(mission), "--out", str(tmp_path / "sim"), *common)
@@ -34,8 +32,8 @@ def test_lockstep_fire_reproduces_in_process_run(tmp_path):
     # Every topic carries the same number of messages (diagnostics exist only in ROS runs).
     counts = {k: v for k, v in ros.counts.items() if k != "/diagnostics"}
     assert counts == {k: v for k, v in sim.counts.items() if k != "/diagnostics"}
-    assert counts["/swarm/formation"] == 501 and counts["/fire/front"] == 51
-    assert counts["/uav1/fault"] == counts["/uav1/health"] == 501
+    assert counts["/swarm/formation"] == 401 and counts["/fire/front"] == 41  # 10 Hz, 1 Hz
+    assert counts["/uav1/fault"] == counts["/uav1/health"] == 401
 
     def stack_events(data):
         return sorted(
@@ -59,7 +57,7 @@ def test_lockstep_fire_reproduces_in_process_run(tmp_path):
     ):
         assert kind in kinds
     # The plans after the take-over name uav1 the leader and uav0 out of the team.
-    late = [p for p in ros.plans if p.stamp_ns > 42_300_000_000]
+    late = [p for p in ros.plans if p.stamp_ns > 34_300_000_000]
     assert late and all(p.leader == 1 and not p.active[0] for p in late)
     np.testing.assert_array_equal(ros.faults["uav0"].gamma, sim.faults["uav0"].gamma)
     # The leader's paths and the fire fronts are the same messages.

@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from helpers import FIRE_LEADER_FAULT_EARLY, FIRE_LEADER_FAULT_EARLY_S
 from swarm_bringup.mission import load_mission
 from swarm_bringup.scale import grid_mission
 from swarm_bringup.simulator import Simulation
@@ -27,11 +28,7 @@ MISSIONS = {
     ),
     # More vehicles than the quaternion conversions' row path takes (numpy's vectorised path).
     "grid-40": (None, 4.0),
-    "fire-leader-fault-early": (
-        "extends: fire-leader-fault\nname: fire-leader-fault-early\n"
-        "faults:\n  - {uav: uav0, rotor: 1, gamma: 1.0, start_s: 42.0}\n",
-        50.0,
-    ),
+    "fire-leader-fault-early": (FIRE_LEADER_FAULT_EARLY, FIRE_LEADER_FAULT_EARLY_S),
 }
 
 ARRAYS = (

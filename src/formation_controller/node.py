@@ -110,7 +110,7 @@ class FormationNode(SwarmNode):
     def on_odom(self, index: int, data: bytes) -> None:
         topic = topics.odom(self.uavs[index])
         try:
-            stamp, odom = cdr_to_odometry(data)
+            stamp, odom = cdr_to_odometry(data, self.uavs[index])
         except MalformedMessageError as exc:
             self.reject(topic, str(exc))
             return
@@ -157,6 +157,8 @@ class FormationNode(SwarmNode):
             return
         plan = (formation, got.leader_path_stamp_ns)
         if self.lockstep:
+            if got.stamp_ns < (self.next_step - 1) * self.period_ns:
+                return  # a restarted planner repeating a plan this node has used
             self.plans[got.stamp_ns] = plan
             self._advance()
         else:

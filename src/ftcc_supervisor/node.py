@@ -30,6 +30,11 @@ SUPERVISOR = "ftcc_supervisor"
 """Source of the supervisor's events."""
 
 
+REPEAT_NS = 1_000_000_000
+"""How far back a restarted planner publishes its predecessor's plans again [ns]: a SIGKILLed
+planner's last plans (0.4 s of them in one run) reached the followers but not the recorder."""
+
+
 class SupervisedPlannerNode(SwarmNode):
     def __init__(
         self,
@@ -59,7 +64,11 @@ class SupervisedPlannerNode(SwarmNode):
         self.last_known: dict[int, tuple] = {}
         self.replaying = False
         """True while a restarted planner runs ticks its predecessor already published
-        (:meth:`plan_tick` then updates the supervisor and publishes nothing)."""
+        (:meth:`plan_tick` then updates the supervisor and publishes no events)."""
+        self.repeating = False
+        """True for the replayed ticks of the last ``REPEAT_NS`` before the first new one:
+        their plans are published again (a reader that had not yet got them from the dead
+        predecessor, such as the recorder, gets them now; the followers drop repeats)."""
         self.recovering = bool(recover) and lockstep
         self._first_odom: dict[int, int] = {}
         self._clock_ns = -1
@@ -95,7 +104,8 @@ class SupervisedPlannerNode(SwarmNode):
         if self.next_tick is None:
             return True  # a restart that has not found its first tick yet
         if stamp < self.next_tick * self.tick_ns:
-            self.reject(topic, "stale stamp")
+            if not self.recovering:  # a restart reads the writers' older history: not garbage
+                self.reject(topic, "stale stamp")
             return False
         return True
 
@@ -108,7 +118,7 @@ class SupervisedPlannerNode(SwarmNode):
         if self.lockstep and not self._tick_stamp_ok(topic, stamp):
             return
         try:
-            _, odom = cv.cdr_to_odometry(data)
+            _, odom = cv.cdr_to_odometry(data, self.uavs[index])
         except cv.MalformedMessageError as exc:
             self.reject(topic, str(exc))
             return
@@ -198,7 +208,9 @@ class SupervisedPlannerNode(SwarmNode):
             # The clock has published step S: the followers flew up to step S - 1 and so
             # used every plan up to tick S - 2. From tick S - 1 on the restart publishes (an
             # out-of-date S only makes it publish a plan twice, never skip one).
-            self.replaying = stamp < self._clock_ns - self.period_ns
+            first_needed = self._clock_ns - self.period_ns
+            self.replaying = stamp < first_needed
+            self.repeating = first_needed - REPEAT_NS <= stamp < first_needed
             if not self.replaying:
                 self.recovering = False
                 self.destroy_subscription(self._clock_sub)

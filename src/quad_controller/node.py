@@ -86,7 +86,7 @@ class ControllerNode(SwarmNode):
     def on_odom(self, data: bytes) -> None:
         topic = topics.odom(self.uav)
         try:
-            stamp, odom = cdr_to_odometry(data)
+            stamp, odom = cdr_to_odometry(data, self.uav)
         except MalformedMessageError as exc:
             self.reject(topic, str(exc))
             return
@@ -109,7 +109,7 @@ class ControllerNode(SwarmNode):
     def on_setpoint(self, data: bytes) -> None:
         topic = topics.setpoint(self.uav)
         try:
-            stamp, sp = cdr_to_setpoint(data)
+            stamp, sp = cdr_to_setpoint(data, check_frame=True)
         except MalformedMessageError as exc:
             self.reject(topic, str(exc))
             return

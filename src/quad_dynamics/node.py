@@ -79,7 +79,7 @@ class DynamicsNode(SwarmNode):
 
     def on_cmd(self, data: bytes) -> None:
         try:
-            stamp, cmd = cdr_to_wrench(data)
+            stamp, cmd = cdr_to_wrench(data, self.uav)
         except MalformedMessageError as exc:
             self.reject(topics.cmd(self.uav), str(exc))
             return

@@ -132,6 +132,9 @@ class RunData:
     non_finite_odometry: int = 0
     """Odometry samples on the wire with NaN/inf values or positions beyond physical limits
     (left out of ``uavs``)."""
+    foreign_frame_odometry: int = 0
+    """Odometry samples on ``/uavN/odom`` in frames other than ``world`` / ``uavN/base_link``
+    (another publisher's; the stack's nodes reject them; left out of ``uavs``)."""
     unreadable_messages: int = 0
     """Per-step messages whose bytes could not be read (left out)."""
     cache: dict = field(default_factory=dict, repr=False, compare=False)
@@ -179,8 +182,11 @@ def _sorted(stamps: list[int], *arrays: list) -> tuple:
     return tuple(out)
 
 
-def _read_track_sample(rec: dict, kind: str, bm) -> None:
+def _read_track_sample(rec: dict, uav: str, kind: str, bm) -> bool:
+    """Append one per-step sample to ``rec``; False for odometry in a foreign frame."""
     if kind == "odom":
+        if cdr.frame_ids(bm.data, child=True) != (topics.WORLD_FRAME, topics.base_link(uav)):
+            return False
         stamp, p, q = cdr.odometry_pose(bm.data)
         rec["odom_ns"].append(stamp)
         rec["odom_sent"].append(bm.publish_time_ns)
@@ -196,6 +202,7 @@ def _read_track_sample(rec: dict, kind: str, bm) -> None:
         rec["cmd_ns"].append(stamp)
         rec["cmd"].append(values)
         rec["cmd_sent"].append(bm.publish_time_ns)
+    return True
 
 
 def load_run(bag_dir: Path | str) -> RunData:
@@ -205,7 +212,7 @@ def load_run(bag_dir: Path | str) -> RunData:
     raw: dict[str, dict[str, list]] = {}
     events, diagnostics, plans, paths, fronts, detections = [], [], [], [], [], []
     fault_rows: dict[str, list] = {}
-    unreadable = 0
+    unreadable = foreign = 0
     for bm in reader.messages(log_time_order=False):  # everything is sorted by stamp below
         m = _UAV_TOPIC.match(bm.topic)
         if m:
@@ -213,7 +220,7 @@ def load_run(bag_dir: Path | str) -> RunData:
             rec = raw.setdefault(uav, {k: [] for k in _TRACK_KEYS})
             # The per-step topics are read straight from their CDR bytes (cdr.py).
             try:
-                _read_track_sample(rec, kind, bm)
+                foreign += not _read_track_sample(rec, uav, kind, bm)
             except (struct.error, ValueError):
                 unreadable += 1
             continue
@@ -312,5 +319,6 @@ def load_run(bag_dir: Path | str) -> RunData:
         truncated=reader.truncated,
         warning=reader.warning,
         non_finite_odometry=dropped,
+        foreign_frame_odometry=foreign,
         unreadable_messages=unreadable,
     )

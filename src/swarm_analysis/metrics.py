@@ -143,24 +143,30 @@ def formation_metrics(
             during = (t >= start) & (t < end + RECOVERY_S)
             if not np.any(during):
                 continue
-            after = t >= end
+            after = (t >= end) & flying
+            tail = np.flatnonzero(after)
             above = np.flatnonzero(after & (err >= tol))
+            # Still above at its last sample (or no sample after the gust): it did not get
+            # back under within the run (None), whatever time was left (a run cut 2 s after
+            # the gust used to "recover in 2 s").
+            still_above = len(tail) == 0 or err[tail[-1]] >= tol
             last_above = t[above[-1]] if len(above) else end
+            recovered = None if still_above else float(max(0.0, last_above - end))
             m.setdefault("gusts", []).append(
                 {
                     "start_s": start,
                     "end_s": end,
                     "peak_m": float(np.max(err[during])),
-                    "recovered_after_s": float(max(0.0, last_above - end)),
+                    "recovered_after_s": recovered,
                 }
             )
-            checks.append(
-                _check(
-                    f"{name} back under {tol:g} m after the gust ending at {end:g} s [s]",
-                    float(max(0.0, last_above - end)),
-                    RECOVERY_S,
+            what = f"{name} back under {tol:g} m after the gust ending at {end:g} s [s]"
+            if recovered is not None:
+                checks.append(_check(what, recovered, RECOVERY_S))
+            elif len(tail):
+                checks.append(
+                    _check(f"{what}, not by the run's end", float(t[tail[-1]] - end), 0.0)
                 )
-            )
         out[name] = m
     return out, checks
 

@@ -49,7 +49,9 @@ class FormationPlannerNode(SupervisedPlannerNode):
         intended = self.schedule.at(t)
         events = self.supervisor.update_team(t, fault_factors, intended)
         formation, reform = self.supervisor.adapt(t, intended, positions, yaws)
-        if self.replaying:
-            return  # a restart catching up on ticks its predecessor published
+        if self.replaying:  # a restart catching up on ticks its predecessor published
+            if self.repeating:
+                self.pub.publish(plan_to_msg(formation, stamp_ns, self.uavs))
+            return
         self.publish_events(stamp_ns, events + reform, SUPERVISOR)
         self.pub.publish(plan_to_msg(formation, stamp_ns, self.uavs))

@@ -76,6 +76,8 @@ class ReferenceNode(SwarmNode):
         except MalformedMessageError as exc:
             self.reject(topics.FORMATION, str(exc))
             return
+        if self.lockstep and plan.stamp_ns < (self.next_step - 1) * self.period_ns:
+            return  # a restarted planner repeating a plan this node has used
         self.plans[plan.stamp_ns] = (plan.leader_path_stamp_ns, plan.speed_factor)
         self._advance() if self.lockstep else self._apply_latest()
 

@@ -38,6 +38,23 @@ def _header(data: bytes) -> tuple[int, int]:
     return sec * 1_000_000_000 + nanosec, _skip_string(data, _HEAD + 8)
 
 
+def _read_string(data: bytes, offset: int) -> tuple[str, int]:
+    offset = _align(offset, 4)
+    (length,) = _U32.unpack_from(data, offset)
+    end = offset + 4 + length
+    if length == 0 or end > len(data):
+        raise ValueError(f"string of {length} bytes")
+    return data[offset + 4 : end - 1].decode("utf-8", "replace"), end
+
+
+def frame_ids(data: bytes, child: bool = False) -> tuple[str, ...]:
+    """``(header.frame_id,)`` of a stamped message, with ``child_frame_id`` after it for
+    ``nav_msgs/Odometry`` (``child=True``)."""
+    _header(data)
+    frame, offset = _read_string(data, _HEAD + 8)
+    return (frame, _read_string(data, offset)[0]) if child else (frame,)
+
+
 def odometry_pose(data: bytes) -> tuple[int, tuple, tuple]:
     """``nav_msgs/Odometry`` -> ``(stamp_ns, position (3), orientation (x, y, z, w))``."""
     stamp, pose, _ = read_odometry(data)

@@ -104,10 +104,13 @@ def odometry_to_cdr(odom: Odometry, row: int, uav: str, stamp_ns: int) -> bytes:
     )
 
 
-def cdr_to_odometry(data: bytes) -> tuple[int, Odometry]:
+def cdr_to_odometry(data: bytes, uav: str | None = None) -> tuple[int, Odometry]:
     """``(stamp_ns, one-row image)`` of a ``nav_msgs/Odometry``'s CDR bytes; the same numbers
-    as :func:`msg_to_odometry` of the deserialized message."""
+    as :func:`msg_to_odometry` of the deserialized message. With ``uav`` its frames must be
+    the stack's (``world``, ``<uav>/base_link``), else :class:`MalformedMessageError`."""
     stamp, pose, twist = _read(cdr.read_odometry, data)
+    if uav is not None:
+        _check_frames(data, (WORLD_FRAME, base_link(uav)))
     return stamp, Odometry(
         stamp=ns_to_s(stamp),
         position=np.array([pose[:3]]),
@@ -115,6 +118,15 @@ def cdr_to_odometry(data: bytes) -> tuple[int, Odometry]:
         linear_velocity=np.array([twist[:3]]),
         angular_velocity=np.array([twist[3:]]),
     )
+
+
+def _check_frames(data: bytes, expected: tuple[str, ...]) -> None:
+    """A message from another frame (``map``, NED, another UAV's body) is not the stack's
+    and is not converted silently: its numbers would be read in the wrong frame."""
+    got = _read(lambda d: cdr.frame_ids(d, child=len(expected) > 1), data)
+    for what, g, e in zip(("frame_id", "child_frame_id"), got, expected, strict=False):
+        if g != e:
+            raise MalformedMessageError(f"{what} {g!r}, expected {e!r}")
 
 
 def _read(reader, data: bytes):
@@ -188,9 +200,10 @@ def setpoint_to_cdr(sp: Setpoint, row: int, uav: str, stamp_ns: int) -> bytes:
     )
 
 
-def cdr_to_setpoint(data: bytes) -> tuple[int, Setpoint]:
+def cdr_to_setpoint(data: bytes, check_frame: bool = False) -> tuple[int, Setpoint]:
     """``(stamp_ns, one-row image)`` of a setpoint's CDR bytes; the same numbers, and the same
-    :class:`MalformedMessageError` for a wrong shape, as :func:`msg_to_setpoint`."""
+    :class:`MalformedMessageError` for a wrong shape, as :func:`msg_to_setpoint`; with
+    ``check_frame`` also for a frame other than ``world``."""
     stamp, points = _read(cdr.read_trajectory, data)
     if len(points) != 1:
         raise MalformedMessageError(f"setpoint must carry exactly 1 point (got {len(points)})")
@@ -200,6 +213,8 @@ def cdr_to_setpoint(data: bytes) -> tuple[int, Setpoint]:
             "setpoint point must carry 1 transform and at most 1 velocity and 1 acceleration"
             f" (got {len(transforms)}, {len(velocities)}, {len(accelerations)})"
         )
+    if check_frame:
+        _check_frames(data, (WORLD_FRAME,))
     tf = transforms[0]
     vel = velocities[0] if velocities else _ZERO_TWIST
     acc = accelerations[0] if accelerations else _ZERO_TWIST
@@ -245,9 +260,12 @@ def wrench_to_cdr(inputs: np.ndarray, row: int, uav: str, stamp_ns: int) -> byte
     return cdr.wrench_bytes(stamp_ns, base_link(uav), inputs[row])
 
 
-def cdr_to_wrench(data: bytes) -> tuple[int, Wrench]:
-    """``(stamp_ns, one-row image)`` of a ``geometry_msgs/WrenchStamped``'s CDR bytes."""
+def cdr_to_wrench(data: bytes, uav: str | None = None) -> tuple[int, Wrench]:
+    """``(stamp_ns, one-row image)`` of a ``geometry_msgs/WrenchStamped``'s CDR bytes; with
+    ``uav`` its frame must be ``<uav>/base_link``, else :class:`MalformedMessageError`."""
     stamp, (_fx, _fy, fz, tx, ty, tz) = _read(cdr.read_wrench, data)
+    if uav is not None:
+        _check_frames(data, (base_link(uav),))
     return stamp, Wrench(stamp=ns_to_s(stamp), inputs=np.array([[fz, tx, ty, tz]]))
 
 
@@ -502,6 +520,10 @@ def msg_to_path(msg, time_offset_ns: int = 0) -> tuple[int, np.ndarray, np.ndarr
     )
     if not np.all(np.isfinite(points)) or not np.all(np.diff(times) > 0):
         raise MalformedMessageError("leader path: non-finite points or times not increasing")
+    if msg.header.frame_id != WORLD_FRAME:
+        raise MalformedMessageError(
+            f"leader path: frame_id {msg.header.frame_id!r}, expected {WORLD_FRAME!r}"
+        )
     return time_ns(msg.header.stamp), times, points
 
 
