@@ -11,13 +11,14 @@ sys.path.insert(0, str(Path(__file__).parent))
 # modules with the most tests first, which put the one-test ROS reproductions (2-4 minutes
 # each) last, on both workers at once.
 LONGEST_FIRST = (
-    "test_ros_fire",  # the two long poles first, one per worker
+    "test_ftcc",  # in-process first, on both workers: they fill numba's on-disk cache, so the
+    "test_formation",  # ROS runs' nodes load their kernels (in a fresh clone, 12 + 15 node
+    # processes compiling at once were not ready after 126 s)
+    "test_ros_fire",  # the two long poles next
     "test_ros_formation",
-    "test_ftcc",  # in-process only: the realtime tests next to it need not wait
     "test_ros_realtime",  # holds the machine alone (it waited 100 s behind test_ros_fire)
     "test_process_faults",
     "test_fire_mission",
-    "test_formation",
     "test_ros_stack",
     "test_node_boundary",
     "test_figures",
