@@ -304,6 +304,15 @@ def test_tracking_figure_single_uav(single, tmp_path):
     np.testing.assert_allclose(alt["uav0 $z_r$"].get_xdata(), (track.setpoint_ns - t0) / 1e9)
 
 
+def test_paths_figure_without_a_fire_names_no_fire(diamond):
+    """A mission without a fire or phases: no fronts drawn, and the title says paths only."""
+    from swarm_analysis.figures import paths_figure
+
+    top = paths_figure(diamond).axes[0]
+    assert not [line for line in top.lines if line.get_label().startswith("fire front")]
+    assert top.get_title() == "Paths (top view)"
+
+
 def test_tracking_figure_of_a_formation_shows_the_leader_only(diamond):
     fig = tracking_figure(diamond)
     labels = {line.get_label() for ax in fig.axes for line in ax.lines}

@@ -140,6 +140,7 @@ def test_path_figure_draws_the_bag_data(fire_run):
     # One phase marker per distinct phase start, on the leader's track.
     markers = [line for line in top.lines if line.get_marker() == "^"]
     assert len(markers) == len(phase_starts(data)) >= 4
+    assert top.get_title() == "Paths over the fire front (top view; ▲ phase starts)"
 
 
 def test_distance_angle_figure_matches_an_independent_computation(fire_run):

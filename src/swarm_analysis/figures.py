@@ -103,7 +103,8 @@ def paths_figure(data: RunData, path: Path | None = None):
     top.set_aspect("equal", adjustable="datalim")
     top.grid(True, alpha=0.3)
     top.legend(loc="best", fontsize=8)
-    top.set_title("Paths over the fire front (top view; ▲ phase starts)")
+    title = "Paths over the fire front" if snapshots else "Paths"
+    top.set_title(f"{title} (top view{'; ▲ phase starts' if starts else ''})")
     side.set_xlabel("x [m]")
     side.set_ylabel("y [m]")
     side.set_zlabel("z (up) [m]")
