@@ -109,17 +109,10 @@ class FormationNode(SwarmNode):
 
     def on_odom(self, index: int, data: bytes) -> None:
         topic = topics.odom(self.uavs[index])
-        try:
-            stamp, odom = cdr_to_odometry(data, self.uavs[index])
-        except MalformedMessageError as exc:
-            self.reject(topic, str(exc))
+        got = self.read_sample(topic, cdr_to_odometry, data, self.uavs[index])
+        if got is None:
             return
-        if not odom.is_finite().all():
-            self.reject(topic, "non-finite")
-            return
-        if not odom.within_limits():
-            self.reject(topic, "beyond physical limits")
-            return
+        stamp, odom = got
         self.last_known[index] = odom
         if self.lockstep:
             if stamp % self.period_ns or stamp < self.next_step * self.period_ns:

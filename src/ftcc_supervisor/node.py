@@ -117,17 +117,10 @@ class SupervisedPlannerNode(SwarmNode):
             return
         if self.lockstep and not self._tick_stamp_ok(topic, stamp):
             return
-        try:
-            _, odom = cv.cdr_to_odometry(data, self.uavs[index])
-        except cv.MalformedMessageError as exc:
-            self.reject(topic, str(exc))
+        got = self.read_sample(topic, cv.cdr_to_odometry, data, self.uavs[index])
+        if got is None:
             return
-        if not odom.is_finite().all():
-            self.reject(topic, "non-finite")
-            return
-        if not odom.within_limits():
-            self.reject(topic, "beyond physical limits")
-            return
+        _, odom = got
         sample = (odom.position[0], float(odom.euler()[0, 2]))
         self.last_known[index] = sample
         if self.recovering:

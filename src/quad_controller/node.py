@@ -22,7 +22,6 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 from quad_controller.controller import warm_up
 from swarm_interfaces import topics
 from swarm_interfaces.conversions import (
-    MalformedMessageError,
     cdr_to_odometry,
     cdr_to_setpoint,
     fault_msg,
@@ -85,17 +84,10 @@ class ControllerNode(SwarmNode):
 
     def on_odom(self, data: bytes) -> None:
         topic = topics.odom(self.uav)
-        try:
-            stamp, odom = cdr_to_odometry(data, self.uav)
-        except MalformedMessageError as exc:
-            self.reject(topic, str(exc))
+        got = self.read_sample(topic, cdr_to_odometry, data, self.uav)
+        if got is None:
             return
-        if not odom.is_finite().all():
-            self.reject(topic, "non-finite")
-            return
-        if not odom.within_limits():
-            self.reject(topic, "beyond physical limits")
-            return
+        stamp, odom = got
         if not self._stamp_ok(topic, stamp):
             return
         if self.lockstep:
@@ -108,17 +100,10 @@ class ControllerNode(SwarmNode):
 
     def on_setpoint(self, data: bytes) -> None:
         topic = topics.setpoint(self.uav)
-        try:
-            stamp, sp = cdr_to_setpoint(data, check_frame=True)
-        except MalformedMessageError as exc:
-            self.reject(topic, str(exc))
+        got = self.read_sample(topic, cdr_to_setpoint, data, check_frame=True)
+        if got is None:
             return
-        if not sp.is_finite().all():
-            self.reject(topic, "non-finite")
-            return
-        if not sp.within_limits():
-            self.reject(topic, "beyond physical limits")
-            return
+        stamp, sp = got
         if self.lockstep:
             if not self._stamp_ok(topic, stamp):
                 return

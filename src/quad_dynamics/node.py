@@ -24,7 +24,7 @@ from quad_dynamics.model import QuadrotorDynamics
 from quad_dynamics.noise import OdometryNoise, Turbulence
 from swarm_interfaces import topics
 from swarm_interfaces.airframe import Airframe
-from swarm_interfaces.conversions import MalformedMessageError, cdr_to_wrench, odometry_to_cdr
+from swarm_interfaces.conversions import cdr_to_wrench, odometry_to_cdr
 from swarm_interfaces.ros import SwarmNode, cdr_header_stamp_ns, qos
 
 
@@ -78,17 +78,10 @@ class DynamicsNode(SwarmNode):
         self.model.warm_up(self.dt)
 
     def on_cmd(self, data: bytes) -> None:
-        try:
-            stamp, cmd = cdr_to_wrench(data, self.uav)
-        except MalformedMessageError as exc:
-            self.reject(topics.cmd(self.uav), str(exc))
+        got = self.read_sample(topics.cmd(self.uav), cdr_to_wrench, data, self.uav)
+        if got is None:
             return
-        if not cmd.is_finite().all():
-            self.reject(topics.cmd(self.uav), "non-finite")
-            return
-        if not cmd.within_limits():
-            self.reject(topics.cmd(self.uav), "beyond physical limits")
-            return
+        stamp, cmd = got
         if self.lockstep:
             if self.published_ns is None or stamp > self.published_ns or stamp % self.period_ns:
                 self.reject(topics.cmd(self.uav), "unexpected stamp")

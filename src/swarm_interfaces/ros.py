@@ -25,7 +25,12 @@ from std_msgs.msg import String
 
 from swarm_interfaces import topics
 from swarm_interfaces.compiled import LATE_COMPILES, compiled_kernel_count
-from swarm_interfaces.conversions import diagnostics_msg, event_fields, event_msg
+from swarm_interfaces.conversions import (
+    MalformedMessageError,
+    diagnostics_msg,
+    event_fields,
+    event_msg,
+)
 
 _RELIABILITY = {
     "reliable": ReliabilityPolicy.RELIABLE,
@@ -180,6 +185,23 @@ class SwarmNode(Node):
         self.counters[f"rejected {topic} {reason}"] += 1
         self.counters["rejected"] += 1
         self.get_logger().warning(f"rejected input on {topic}: {reason}", throttle_duration_sec=1.0)
+
+    def read_sample(self, topic: str, parse, data: bytes, *args, **kwargs) -> tuple | None:
+        """``(stamp_ns, sample)`` of a per-step message (``parse(data, *args, **kwargs)``, one of
+        the ``cdr_to_*`` readers), or None: unreadable, in the wrong frame, non-finite or
+        beyond physical limits, it is rejected and counted."""
+        try:
+            stamp, sample = parse(data, *args, **kwargs)
+        except MalformedMessageError as exc:
+            self.reject(topic, str(exc))
+            return None
+        if not sample.is_finite().all():
+            self.reject(topic, "non-finite")
+            return None
+        if not sample.within_limits():
+            self.reject(topic, "beyond physical limits")
+            return None
+        return stamp, sample
 
     def read_leader_path(self, msg) -> tuple | None:
         """``(stamp_ns, times [s], points)`` of a ``/swarm/leader_path`` message, its times on
