@@ -195,3 +195,74 @@ def test_swallowtail_loops_are_cut():
     assert polygon_area(cut) > 0
     # No two non-adjacent edges cross any more.
     assert len(remove_loops(cut)) == len(cut)
+
+
+def _numpy_only(monkeypatch):
+    """Run the fire model's numpy reference instead of its compiled kernels."""
+    import types
+
+    from fire_gcs import detection, fire_model
+
+    plain = types.SimpleNamespace(COMPILED=False)
+    monkeypatch.setattr(fire_model, "_kernels", plain)
+    monkeypatch.setattr(detection, "_kernels", plain)
+
+
+def _burn(rates, seconds: float) -> FireFront:
+    """A front under two suppressant releases and a wind shift, with loops to cut."""
+    front = FireFront.from_ignition(IGNITION, rates, vertices=120, max_spacing_m=1.5)
+    front.suppress(IGNITION + [0.0, 3.0], 2.0, 200.0, 0.1)
+    front.suppress(IGNITION + [2.0, -1.0], 3.0, 120.0, 0.4)
+    front.advance(seconds, 0.5)
+    return front
+
+
+def test_compiled_fire_kernels_agree_with_the_numpy_reference(monkeypatch):
+    from fire_gcs import kernels
+    from fire_gcs.detection import sees_fire
+
+    if not kernels.COMPILED:
+        pytest.skip("SWARM_BACKEND=numpy: only the reference path exists")
+    field = lambda pts, t: (0.05, 0.15 + 0.05 * np.tanh(pts[:, 0] - 10.0), 0.08, 0.3 * t / 300)  # noqa: E731
+    probes = IGNITION + np.array([[0.0, 0.0], [3.0, 4.0], [-6.0, 1.0], [40.0, 40.0]])
+    fronts, areas, inside, seen = [], [], [], []
+    for compiled in (True, False):
+        if not compiled:
+            _numpy_only(monkeypatch)
+        front = _burn(field, 60.0)
+        fronts.append(front.points)
+        front.advance(240.0, 0.5)
+        areas.append(front.area)
+        inside.append(front.contains(probes))
+        seen.append([sees_fire(front.points, front.contains, p, 1.0) for p in probes])
+    # libm's sin, cos and exp against numpy's vectorised ones: the same to rounding ...
+    assert fronts[0].shape == fronts[1].shape
+    np.testing.assert_allclose(fronts[0], fronts[1], rtol=0, atol=1e-12)
+    # ... until a resampling threshold falls the other way (here after about 80 s): the fronts
+    # then differ in their vertices, and the areas by the resampling's discretisation error
+    # (0.09 % here), not more.
+    assert areas[0] > 1500.0
+    assert areas[0] == pytest.approx(areas[1], rel=3e-3)
+    assert inside[0].tolist() == inside[1].tolist() == [True, True, True, False]
+    assert seen[0] == seen[1] == [True, True, True, False]
+
+
+def test_compiled_loop_cut_finds_the_same_crossing(monkeypatch):
+    from fire_gcs import kernels
+    from fire_gcs.fire_model import remove_loops
+
+    if not kernels.COMPILED:
+        pytest.skip("SWARM_BACKEND=numpy: only the reference path exists")
+    rng = np.random.default_rng(4)
+    # Star-shaped polygons with random folds: many crossings, several loops each.
+    cases = []
+    for _ in range(40):
+        s = np.linspace(0, 2 * np.pi, 60, endpoint=False) + rng.normal(0.0, 0.08, 60)
+        r = 10.0 + rng.normal(0.0, 0.5, 60)
+        cases.append(np.stack([r * np.cos(s), r * np.sin(s)], axis=1))
+    compiled = [remove_loops(c) for c in cases]
+    _numpy_only(monkeypatch)
+    reference = [remove_loops(c) for c in cases]
+    assert sum(len(c) < 60 for c in compiled) >= 10  # loops were cut
+    for a, b in zip(compiled, reference, strict=True):
+        assert np.array_equal(a, b)

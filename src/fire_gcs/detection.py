@@ -21,6 +21,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from swarm_interfaces.lazy import lazy_module
+
+_kernels = lazy_module("fire_gcs.kernels")
+
 
 @dataclass(frozen=True)
 class SensorSpec:
@@ -60,7 +64,13 @@ def sees_fire(front_points: np.ndarray, inside, centre: np.ndarray, radius: floa
         return False
     if inside(centre[None])[0]:
         return True
-    return bool(np.min(np.sum((front_points - centre) ** 2, axis=1)) <= radius * radius)
+    if _kernels.COMPILED:
+        nearest = _kernels.min_distance_sq(
+            np.ascontiguousarray(front_points, dtype=float), float(centre[0]), float(centre[1])
+        )
+    else:
+        nearest = np.min(np.sum((front_points - centre) ** 2, axis=1))
+    return bool(nearest <= radius * radius)
 
 
 @dataclass

@@ -28,7 +28,9 @@ differences of neighbours, exact on an ellipse whose vertices are evenly spaced 
 the front is resampled (periodic cubic spline, even arc length) only when its spacing becomes
 coarser than ``max_spacing_m``, which keeps the vertex count bounded by the front's length.
 
-Pure numpy; imports neither rclpy nor messages.
+Pure numpy; imports neither rclpy nor messages. The hot loops (a propagation step, the loop
+cut, the suppression factor, point-in-polygon) also run compiled (:mod:`fire_gcs.kernels`, on
+the numba backend), to the same numbers.
 """
 
 from __future__ import annotations
@@ -37,6 +39,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+
+from swarm_interfaces.lazy import lazy_module
+
+_kernels = lazy_module("fire_gcs.kernels")
 
 
 @dataclass(frozen=True)
@@ -129,24 +135,15 @@ def remove_loops(points: np.ndarray) -> np.ndarray:
     """Cut the swallowtail loops a propagating front forms where it folds onto itself (behind a
     slowed stretch, in concave corners): for each pair of crossing non-adjacent edges, the
     shorter side of the crossing is replaced by the crossing point."""
-    pts = points
+    pts = np.ascontiguousarray(points, dtype=float)
     for _ in range(50):
         n = len(pts)
         p, q = pts, np.roll(pts, -1, axis=0)
         d = q - p
-        # Edges i and j cross when each separates the other's end points.
-        cross = d[:, None, 0] * (p[None, :, 1] - p[:, None, 1]) - d[:, None, 1] * (
-            p[None, :, 0] - p[:, None, 0]
-        )
-        cross_end = d[:, None, 0] * (q[None, :, 1] - p[:, None, 1]) - d[:, None, 1] * (
-            q[None, :, 0] - p[:, None, 0]
-        )
-        sides = (cross * cross_end) < 0
-        hits = np.argwhere(np.triu(sides & sides.T, k=2))
-        hits = hits[(hits[:, 1] - hits[:, 0]) % n != n - 1]
-        if not len(hits):
+        hit = _first_crossing(p, q, d)
+        if hit is None:
             return pts
-        i, j = (int(v) for v in hits[0])
+        i, j = hit
         # Crossing point of edges i and j.
         den = d[i, 0] * d[j, 1] - d[i, 1] * d[j, 0]
         u = ((p[j, 0] - p[i, 0]) * d[j, 1] - (p[j, 1] - p[i, 1]) * d[j, 0]) / den
@@ -159,6 +156,25 @@ def remove_loops(points: np.ndarray) -> np.ndarray:
         if len(pts) < 3:
             return points
     return pts
+
+
+def _first_crossing(p: np.ndarray, q: np.ndarray, d: np.ndarray) -> tuple[int, int] | None:
+    """The first ``(i, j)`` (row-major) of non-adjacent edges that cross, or None."""
+    if _kernels.COMPILED:
+        i, j = _kernels.first_crossing(p)
+        return None if i < 0 else (int(i), int(j))
+    n = len(p)
+    # Edges i and j cross when each separates the other's end points.
+    cross = d[:, None, 0] * (p[None, :, 1] - p[:, None, 1]) - d[:, None, 1] * (
+        p[None, :, 0] - p[:, None, 0]
+    )
+    cross_end = d[:, None, 0] * (q[None, :, 1] - p[:, None, 1]) - d[:, None, 1] * (
+        q[None, :, 0] - p[:, None, 0]
+    )
+    sides = (cross * cross_end) < 0
+    hits = np.argwhere(np.triu(sides & sides.T, k=2))
+    hits = hits[(hits[:, 1] - hits[:, 0]) % n != n - 1]
+    return (int(hits[0, 0]), int(hits[0, 1])) if len(hits) else None
 
 
 RateField = Callable[[np.ndarray, float], tuple]
@@ -241,6 +257,12 @@ class FireFront:
                 np.array([entry[3] for entry in active]),
             )
         centres, radii, slows = self._suppression_arrays
+        if _kernels.COMPILED:
+            factor = np.empty(len(self.points))
+            _kernels.suppression_rows(
+                np.ascontiguousarray(self.points), centres, radii, slows, factor
+            )
+            return a * factor, b * factor, c * factor, theta
         dx = self.points[:, 0, None] - centres[None, :, 0]
         dy = self.points[:, 1, None] - centres[None, :, 1]
         d2 = (dx * dx + dy * dy) / radii**2
@@ -272,8 +294,14 @@ class FireFront:
     def step(self, dt: float) -> None:
         """Advance the front by ``dt`` [s] (one Euler step), then resample if too coarse."""
         a, b, c, theta = self.rates_at(self.t)
-        velocity = vertex_velocity(outward_normals(self.points), a, b, c, theta)
-        self.points = remove_loops(self.points + dt * velocity)
+        if _kernels.COMPILED:
+            moved = np.empty_like(self.points)
+            _kernels.advance_rows(
+                np.ascontiguousarray(self.points), a, b, c, theta, float(dt), moved
+            )
+        else:
+            moved = self.points + dt * vertex_velocity(outward_normals(self.points), a, b, c, theta)
+        self.points = remove_loops(moved)
         self.t += dt
         spacing = np.linalg.norm(np.roll(self.points, -1, axis=0) - self.points, axis=1)
         if spacing.max() > self.max_spacing_m or spacing.max() > self.max_spacing_ratio * max(
@@ -308,6 +336,12 @@ class FireFront:
     def contains(self, xy: np.ndarray) -> np.ndarray:
         """Even-odd point-in-polygon test for points ``(K, 2)``."""
         xy = np.atleast_2d(np.asarray(xy, dtype=float))
+        if _kernels.COMPILED:
+            out = np.empty(len(xy), dtype=bool)
+            _kernels.contains_rows(
+                np.ascontiguousarray(self.points), np.ascontiguousarray(xy[:, :2]), out
+            )
+            return out
         x, y = xy[:, 0][:, None], xy[:, 1][:, None]
         p = self.points
         x1, y1 = p[:, 0][None], p[:, 1][None]

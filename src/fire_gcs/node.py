@@ -128,6 +128,11 @@ class GroundStationNode(SupervisedPlannerNode):
                 )
         self.announce_ready()
 
+    def warm_up(self) -> None:
+        from fire_gcs import kernels
+
+        kernels.warm_up()
+
     def plan_tick(self, stamp_ns, t, positions, yaws, fault_factors, offset_ns=0) -> None:
         sup = self.supervisor
         team = sup.update_team(t, fault_factors, self.station.formation)

@@ -15,7 +15,13 @@ from swarm_interfaces.lazy import is_loaded
 LATE_COMPILES = "kernels compiled after ready"
 """The diagnostics counter: specialisations a node compiled after it announced ready."""
 
-PACKAGES = ("quad_dynamics", "quad_controller", "formation_controller", "ftcc_supervisor")
+PACKAGES = (
+    "quad_dynamics",
+    "quad_controller",
+    "formation_controller",
+    "ftcc_supervisor",
+    "fire_gcs",
+)
 """The packages whose ``kernels`` modules hold numba dispatchers."""
 
 
