@@ -47,6 +47,57 @@ def test_lqr_gain_is_designed_once_not_per_step(monkeypatch):
     assert len(calls) == 1
 
 
+DESIGN_IN_A_NODE = r"""
+import json, sys
+from swarm_bringup.mission import load_mission
+design = load_mission("fire").make_fault_tolerant_controller([1]).controller.design
+print(json.dumps({
+    "control_imported": "control" in sys.modules,
+    "K": design.K.tolist(), "P": design.P.tolist(),
+    "poles": [[p.real, p.imag] for p in design.poles],
+}))
+"""
+
+
+def _design_in_a_fresh_process(designs_file) -> dict:
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from quad_controller.lqr import DESIGNS_ENV
+
+    env = {k: v for k, v in os.environ.items() if k != DESIGNS_ENV}
+    if designs_file is not None:
+        env[DESIGNS_ENV] = str(designs_file)
+    out = subprocess.run(
+        [sys.executable, "-c", DESIGN_IN_A_NODE],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=True,
+        env=env,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_controller_processes_take_the_orchestrators_lqr_design_bit_for_bit(tmp_path):
+    """The orchestrator designs the LQR once (``Mission.save_lqr_designs``); a controller
+    process given the file builds the same controller without importing python-control (3 s
+    of CPU and 60 MB per process); without the file it designs the same gain itself."""
+    mission = load_mission("fire")
+    path = mission.save_lqr_designs(tmp_path / "lqr_designs.json")
+    expected = design_axis_lqr(mission.controller_config().lqr, mission.airframe(1).gravity_m_s2)
+    given = _design_in_a_fresh_process(path)
+    alone = _design_in_a_fresh_process(None)
+    assert given["control_imported"] is False
+    assert alone["control_imported"] is True
+    for result in (given, alone):
+        assert result["K"] == expected.K.tolist()
+        assert result["P"] == expected.P.tolist()
+        assert result["poles"] == [[p.real, p.imag] for p in expected.poles]
+
+
 @pytest.mark.parametrize("b,d", [(1.0, 0.0), (1 / 0.03, 0.0024 / 0.03), (1 / 1.4, 0.1 / 1.4)])
 def test_smc_converges(b, d):
     """Simulate q̈ = b u - d q̇ with the derived law; e and s must go to zero (eq 23-25)."""

@@ -16,11 +16,21 @@ The gain of ``u = -K x_s`` minimises the cost of eq (11), ``J = ∫ x_sᵀ Q x_s
 ``control.lqr`` (the continuous algebraic Riccati equation) once per design, never per step.
 The controller uses it as a desired acceleration ``a = g u``, which is the same law written in
 the variable the rest of the cascade speaks.
+
+**Designed once per run.** ``import control`` (scipy.signal, matplotlib) costs a process 3 s of
+CPU and 60 MB, and every controller process of a ROS run needs the same few designs. The
+orchestrator designs them before it starts the nodes (:func:`save_designs` into the run's
+folder) and points its children at the file (:data:`DESIGNS_ENV`); :func:`design_axis_lqr`
+returns a design found there, the very numbers ``control.lqr`` gave (JSON keeps every bit of a
+float), and designs only what is missing. Within a process each design is made once.
 """
 
 from __future__ import annotations
 
+import json
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -72,8 +82,63 @@ class LqrDesign:
         return float(np.max(np.abs(res)))
 
 
+DESIGNS_ENV = "SWARM_LQR_DESIGNS"
+"""Environment variable: a JSON file of designs made before (:func:`save_designs`)."""
+
+_designs: dict[tuple, LqrDesign] = {}
+"""The designs this process has made or read, by :func:`_design_key`."""
+_read_from: str | None = None
+
+
+def _design_key(weights: LqrWeights, gravity: float) -> tuple:
+    return (
+        float(weights.position),
+        float(weights.velocity),
+        float(weights.integral),
+        float(weights.tilt),
+        float(gravity),
+    )
+
+
+def _read_designs() -> None:
+    """Add the designs of the file :data:`DESIGNS_ENV` names (once per file)."""
+    global _read_from
+    path = os.environ.get(DESIGNS_ENV)
+    if not path or path == _read_from:
+        return
+    _read_from = path
+    for entry in json.loads(Path(path).read_text()):
+        arrays = {name: np.array(entry[name], dtype=float) for name in "ABQRKP"}
+        poles = np.array(entry["poles_real"]) + 1j * np.array(entry["poles_imag"])
+        _designs.setdefault(tuple(entry["key"]), LqrDesign(**arrays, poles=poles))
+
+
+def save_designs(path: Path) -> Path:
+    """Write every design this process holds to ``path`` (JSON), for :data:`DESIGNS_ENV`."""
+    entries = [
+        {
+            "key": list(key),
+            **{name: getattr(d, name).tolist() for name in "ABQRKP"},
+            "poles_real": np.real(d.poles).tolist(),
+            "poles_imag": np.imag(d.poles).tolist(),
+        }
+        for key, d in _designs.items()
+    ]
+    path.write_text(json.dumps(entries) + "\n")
+    return path
+
+
 def design_axis_lqr(weights: LqrWeights = LqrWeights(), gravity: float = GRAVITY_M_S2) -> LqrDesign:
-    """Design the per-axis position LQR of eq (9)-(11) with ``control.lqr``."""
+    """The per-axis position LQR of eq (9)-(11): designed with ``control.lqr``, or the same
+    design made before in this process or by the orchestrator (:data:`DESIGNS_ENV`)."""
+    key = _design_key(weights, gravity)
+    _read_designs()
+    if key not in _designs:
+        _designs[key] = _solve_axis_lqr(weights, gravity)
+    return _designs[key]
+
+
+def _solve_axis_lqr(weights: LqrWeights, gravity: float) -> LqrDesign:
     import control  # heavy (scipy.signal, matplotlib): only the processes that design pay for it
 
     if weights.integral > 0.0:

@@ -614,6 +614,16 @@ class Mission:
     def controller_type(self) -> str:
         return self.data["controller"]["type"]
 
+    def save_lqr_designs(self, path: Path) -> Path:
+        """Design the position LQR every UAV's controller uses (once per distinct weights and g)
+        and write the designs to ``path`` (:func:`quad_controller.lqr.save_designs`)."""
+        from quad_controller import lqr
+
+        weights = self.controller_config().lqr
+        for i in range(len(self.uav_names)):
+            lqr.design_axis_lqr(weights, gravity=self.airframe(i).gravity_m_s2)
+        return lqr.save_designs(path)
+
     def make_controller(self, indices: list[int]):
         """The mission's controller type for the UAVs ``indices``."""
         return make_controller(

@@ -32,6 +32,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from quad_controller.lqr import DESIGNS_ENV
 from swarm_bringup.domains import DomainLease, allocate_domain, localhost_discovery_env
 from swarm_bringup.mission import Mission
 from swarm_bringup.node_process import (
@@ -498,6 +499,8 @@ class Orchestrator:
         env = lease.env()
         env["ROS_LOG_DIR"] = str(self.out_dir / "logs")
         env["PYTHONUNBUFFERED"] = "1"
+        # The controllers' LQR designs, made once here rather than in every controller process.
+        env[DESIGNS_ENV] = str(self.mission.save_lqr_designs(self.out_dir / "lqr_designs.json"))
         self._env = env
         localhost_discovery_env(os.environ)
         roles = plan_roles(self.mission)
