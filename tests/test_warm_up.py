@@ -103,3 +103,40 @@ def test_kernels_load_only_where_they_run():
     assert steps["imported"] == [False, 0]
     assert steps["reference"] == [False, 0]
     assert steps["dynamics"][0] is True and steps["dynamics"][1] > 0
+
+
+def test_a_cold_kernel_cache_is_found_and_filled_once(tmp_path, monkeypatch):
+    """The orchestrator fills a cold numba cache once before it starts the nodes
+    (``swarm_bringup.kernel_cache``). Here on the ground station's kernels alone (the full
+    fill compiles for about 36 s): an empty cache folder reads cold, a fill of one kind
+    writes that package's index files and no other, and a cache read as warm is left alone."""
+    import os
+
+    from swarm_bringup import kernel_cache
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    assert not kernel_cache.is_warm()
+    assert not any(kernel_cache._cached_here(p) for p in kernel_cache.PACKAGES)
+    done = subprocess.run(
+        [sys.executable, "-m", "swarm_bringup.kernel_cache", "ground_station"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=dict(os.environ),
+    )
+    assert done.returncode == 0, done.stderr
+    assert "kernels compiled for: ground_station" in done.stdout
+    assert [kernel_cache._cached_here(p) for p in kernel_cache.PACKAGES] == [
+        p == "fire_gcs" for p in kernel_cache.PACKAGES
+    ]
+    assert not kernel_cache.is_warm()  # the other kinds are still cold
+    bad = subprocess.run(
+        [sys.executable, "-m", "swarm_bringup.kernel_cache", "planner"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert bad.returncode == 2 and "unknown node kind(s) ['planner']" in bad.stderr
+    monkeypatch.setattr(kernel_cache, "is_warm", lambda: True)
+    assert kernel_cache.ensure_warm(tmp_path / "fill.log") is False
+    assert not (tmp_path / "fill.log").exists()

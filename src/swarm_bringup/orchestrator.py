@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from quad_controller.lqr import DESIGNS_ENV
+from swarm_bringup import kernel_cache
 from swarm_bringup.domains import DomainLease, allocate_domain, localhost_discovery_env
 from swarm_bringup.mission import Mission
 from swarm_bringup.node_process import (
@@ -485,6 +486,10 @@ class Orchestrator:
         self.out_dir.mkdir(parents=True, exist_ok=False)
         (self.out_dir / "logs").mkdir()
         (self.out_dir / "mission.yaml").write_text(self.mission.to_yaml())
+        if not kernel_cache.is_warm():
+            if self.progress:
+                print("compiling the numba kernels once (cold cache) ...", file=sys.stderr)
+            kernel_cache.ensure_warm(self.out_dir / "logs" / "kernel_cache.log")
         with allocate_domain() as lease:
             return self._run(lease)
 
