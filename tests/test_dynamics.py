@@ -137,9 +137,9 @@ def test_odometry_conversions_round_trip():
 
 def test_quaternion_row_path_equals_the_vectorised_path_to_an_ulp_and_maps_garbage_alike():
     """Up to ROW_PATH_MAX_ROWS vehicles the conversions compute row by row with math (the
-    same arithmetic as the numba kernels); above, with numpy. Same angles to an ulp either way,
-    per row independent of how many rows are converted together, and NaN out for NaN, inf or
-    zero quaternions in (never an exception)."""
+    same arithmetic as the numba kernels); above, compiled with the same arithmetic (numba
+    backend: the same bits) or with numpy (to an ulp). Per row independent of how many rows are
+    converted together, and NaN out for NaN, inf or zero quaternions in (never an exception)."""
     from swarm_interfaces import state
 
     rng = np.random.default_rng(5)
@@ -159,6 +159,12 @@ def test_quaternion_row_path_equals_the_vectorised_path_to_an_ulp_and_maps_garba
         [state.yaw_through_quaternion(yaw[i : i + 2]) for i in range(0, 600, 2)]
     )
     np.testing.assert_allclose(y_rows, np.arctan2(np.sin(yaw), np.cos(yaw)), rtol=0, atol=1e-15)
+    if state.BACKEND == "numba":  # many rows: compiled, the row path's arithmetic with libm
+        np.testing.assert_array_equal(q_many, q_rows)
+        np.testing.assert_array_equal(quaternion_to_euler(q_rows), e_rows)
+        np.testing.assert_array_equal(state.yaw_through_quaternion(yaw), y_rows)
+        q3 = q_rows.reshape(200, 3, 4)  # leading axes kept
+        np.testing.assert_array_equal(quaternion_to_euler(q3), e_rows.reshape(200, 3, 3))
     np.testing.assert_array_equal(state.yaw_to_quaternion(yaw[:4])[:, :2], 0.0)
     assert state.quaternion_to_yaw(np.zeros(4)) == 0.0  # unset
     bad = np.array([[np.nan, 0, 0, 1], [np.inf, 0, 0, 1], [0, 0, 0, 0], [1e-200, 0, 0, 1e-200]])

@@ -16,6 +16,7 @@ import pytest
 import rclpy
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry as OdometryMsg
+from nav_msgs.msg import Path
 from rclpy.duration import Duration
 from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
@@ -197,24 +198,46 @@ def _start_hover(out, duration_s: int) -> subprocess.Popen:
 
 
 @pytest.mark.usefixtures("shared_machine")
-def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path, monkeypatch):
-    # The fuzzer discovers as the stack does (UDP loopback peers). With Fast DDS's defaults
-    # (multicast) the stack's nodes found it only seconds later, in 3 runs of 4 after the end.
+def _discover_as_the_stack(monkeypatch) -> None:
+    """A fuzzer discovers as the stack does (UDP loopback peers). With Fast DDS's defaults
+    (multicast) the stack's nodes found it only seconds later, in 3 runs of 4 after the end."""
     env = dict(os.environ)
     localhost_discovery_env(env)
     for key in os.environ.keys() - env.keys():
         monkeypatch.delenv(key)
     for key, value in env.items():
         monkeypatch.setenv(key, value)
-    out = tmp_path / "ros"
-    proc = _start_hover(out, 10)
-    info = wait_for(
+
+
+def _run_info(out) -> dict:
+    return wait_for(
         lambda: (
             (out / "processes.json").exists() and json.loads((out / "processes.json").read_text())
         ),
         60,
         "processes.json",
     )
+
+
+def _deliver(node, readers: dict) -> None:
+    """Wait until every named reader of each topic has matched the fuzzer's writer and
+    acknowledged what it holds (its transient-local history)."""
+    wait_for(
+        lambda: all(
+            matched_readers(node, pub, topic, names) for topic, (pub, names) in readers.items()
+        ),
+        60,
+        "fuzzer matched with every reader",
+    )
+    for pub, _names in readers.values():
+        assert pub.wait_for_all_acked(Duration(seconds=30))
+
+
+def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path, monkeypatch):
+    _discover_as_the_stack(monkeypatch)
+    out = tmp_path / "ros"
+    proc = _start_hover(out, 10)
+    info = _run_info(out)
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=info["domain_id"])
     try:
@@ -259,15 +282,7 @@ def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path, 
             topics.cmd("uav0"): (cmd_pub, {"uav0_dynamics", "recorder"}),
             topics.CLOCK: (clock_pub, {"uav0_dynamics", "uav0_reference", "recorder"}),
         }
-        wait_for(
-            lambda: all(
-                matched_readers(node, pub, topic, names) for topic, (pub, names) in readers.items()
-            ),
-            60,
-            "fuzzer matched with every reader",
-        )
-        for pub in (odom_pub, sp_pub, cmd_pub, clock_pub):  # every reader has them before we go
-            assert pub.wait_for_all_acked(Duration(seconds=30))
+        _deliver(node, readers)
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
@@ -284,6 +299,93 @@ def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path, 
     assert rejected["recorder"] >= 2  # both clocks are recorded, neither moves its time
     summary = json.loads((out / "summary.json").read_text())
     assert summary["metrics"]["rejected_inputs"] == rejected
+
+
+@pytest.mark.usefixtures("shared_machine")
+def test_garbage_plans_fault_reports_and_leader_paths_in_a_running_fire_mission(
+    tmp_path, monkeypatch
+):
+    """The planner-side topics fuzzed in a running ``fire`` mission (3 UAVs): malformed plans
+    on ``/swarm/formation`` (for the wrong UAVs, a speed factor of 1.5, a broken layout, a
+    cycle in the graph), fault reports on ``/uav1/fault`` (wrong size, gamma 1.5, NaN), leader
+    paths on ``/swarm/leader_path`` (in a map frame, a NaN point). Every reader rejects and
+    counts them, and the run equals the in-process one."""
+    from std_msgs.msg import Float64MultiArray
+
+    from formation_controller.graph import Formation
+    from swarm_interfaces.conversions import fault_msg, path_to_msg, plan_to_msg
+
+    _discover_as_the_stack(monkeypatch)
+    out = tmp_path / "ros"
+    uavs = ["uav0", "uav1", "uav2"]
+    proc = subprocess.Popen(
+        [*SWARM, "run", "fire", "--duration", "4", "--out", str(out), "--no-progress",
+         "--no-figures"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    info = _run_info(out)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=info["domain_id"])
+    try:
+        node = rclpy.create_node("fuzzer", context=context)
+        plan_qos, step = qos(topics.PLAN_QOS), qos(topics.STEP_QOS)
+        plan_pub = node.create_publisher(Float64MultiArray, topics.FORMATION, plan_qos)
+        fault_pub = node.create_publisher(Float64MultiArray, topics.fault("uav1"), step)
+        path_pub = node.create_publisher(Path, topics.LEADER_PATH, plan_qos)
+        off_grid = PERIOD // 2  # no tick's stamp: a plan that got through would not be used
+        line = Formation(
+            np.array([[0, 1, 0], [0, 0, 1], [0, 0, 0]]),
+            np.array([[0.0, 0.0, 0.0], [-4.0, 0.0, 0.0], [-8.0, 0.0, 0.0]]),
+            1,
+            np.array([True, True, True]),
+            1.0,
+        )
+        two = Formation(np.array([[0, 1], [0, 0]]), line.slots[:2], 1, np.array([True, True]), 1.0)
+        plan_pub.publish(plan_to_msg(two, off_grid, uavs[:2]))  # the wrong UAVs
+        fast = plan_to_msg(line, off_grid, uavs)
+        fast.data[4] = 1.5  # speed factor
+        plan_pub.publish(fast)
+        broken = plan_to_msg(line, off_grid, uavs)
+        broken.layout.data_offset = 0
+        plan_pub.publish(broken)
+        cycle = plan_to_msg(line, off_grid, uavs)
+        cycle.data[5 + 0 * 7 + 2] = 1.0  # row of uav0, graph[2, 0]: uav2 -> uav0, a cycle
+        plan_pub.publish(cycle)
+        for data in ([0.0, 0.0, 0.0], [0.0, 1.5, 0.0, 0.0, 0.0, 0.0], [0.0, math.nan] + [0.0] * 4):
+            bad = fault_msg(off_grid, 0.0, [0.0] * 4)
+            bad.data = data
+            fault_pub.publish(bad)
+        points = [[0.0, 0.0, 6.0], [1.0, 0.0, 6.0], [2.0, 0.0, 6.0]]
+        in_map = path_to_msg([0.0, 1.0, 2.0], points, off_grid)
+        in_map.header.frame_id = "map"
+        path_pub.publish(in_map)
+        nan_path = path_to_msg([0.0, 1.0, 2.0], points, off_grid)
+        nan_path.poses[1].pose.position.y = math.nan
+        path_pub.publish(nan_path)
+        plan_readers = {"uav1_formation", "uav2_formation", "uav0_reference", "recorder"}
+        readers = {
+            topics.FORMATION: (plan_pub, plan_readers),
+            topics.fault("uav1"): (fault_pub, {"ground_station", "recorder"}),
+            topics.LEADER_PATH: (path_pub, plan_readers),
+        }
+        _deliver(node, readers)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    _, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err
+    swarm("sim", "fire", "--duration", "4", "--out", str(tmp_path / "sim"), "--no-figures")
+    assert max_position_difference(out / "bag", tmp_path / "sim" / "bag") < 1e-9
+    ros = load_run(out / "bag")
+    # Recorded as they came, and left out of the analysis as the nodes left them out: the
+    # summary's timeline and metrics did not trip over a plan with no leader.
+    assert ros.refused_plan_messages == 4 + 3 + 2
+    assert len(ros.plans) == len(load_run(tmp_path / "sim" / "bag").plans)
+    rejected = rejected_inputs(ros)
+    for follower in ("uav1_formation", "uav2_formation"):
+        assert rejected[follower] >= 4 + 2, rejected  # 4 plans, 2 paths
+    assert rejected["uav0_reference"] >= 2 + 2, rejected  # speed and layout; 2 paths
+    assert rejected["ground_station"] >= 3, rejected  # 3 fault reports
 
 
 def test_fault_injection_at_run_time_applies_from_the_next_step(ros_context, monkeypatch):

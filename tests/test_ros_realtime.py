@@ -1,5 +1,7 @@
 """The ROS 2 stack on wall-clock timers: a realtime hover takes off and holds; a realtime team
-goes on without a follower whose process is killed. Each run holds the machine alone while it
+goes on without a follower whose process is killed; a follower hearing its leader through the
+transport harness (lost and late messages) keeps its formation, and one that hears nothing holds
+and reports it. Each run holds the machine alone while it
 flies (``helpers.machine``); the module runs first in the suite."""
 
 import json
@@ -23,6 +25,9 @@ from swarm_analysis.metrics import command_latency_ms
 from swarm_bringup.mission import builtin_missions
 
 DIAMOND = yaml.safe_load(builtin_missions()["diamond"].read_text())
+IMPAIRED_RMS_M = 0.15
+IMPAIRED_MAX_M = 0.3
+HOLD_DRIFT_M = 0.2
 
 
 def test_realtime_hover_takes_off_and_holds(tmp_path):
@@ -88,3 +93,76 @@ def test_killing_a_follower_in_realtime_is_declared_at_once(tmp_path):
     # The leader flew the mission to its end, alone.
     assert (leader.odom_ns[-1] - data.start_ns) / 1e9 > 9.0
     assert data.plans[-1].active.tolist() == [True, False]
+
+
+def _impaired_pair(tmp_path, monkeypatch, impairment: dict, duration_s: float):
+    """The pair in realtime, the follower hearing the leader through the transport harness
+    (``SWARM_IMPAIR``); the run's bag, loaded."""
+    monkeypatch.setenv("SWARM_IMPAIR", json.dumps({"uav": "uav0", "seed": 1, **impairment}))
+    mission = _pair_mission(tmp_path / "pair.yaml")
+    out = tmp_path / "run"
+    swarm("run", str(mission), "--realtime", "--duration", str(duration_s), "--out", str(out),
+          "--no-figures")  # fmt: skip
+    return load_run(out / "bag")
+
+
+def _follower_error(data, from_s: float, to_s: float = np.inf) -> np.ndarray:
+    from swarm_analysis.formation import formation_errors
+
+    stamps, errors = formation_errors(data)
+    t = (stamps - data.start_ns) / 1e9
+    err = errors["uav1"]
+    return err[(t >= from_s) & (t < to_s) & np.isfinite(err)]
+
+
+def _follower_counters(data) -> dict:
+    return [d for d in data.diagnostics if d["source"] == "uav1_formation"][-1]["values"]
+
+
+def test_formation_holds_with_a_fifth_of_the_leaders_messages_lost_and_the_rest_late(
+    tmp_path, monkeypatch
+):
+    """20 % of the leader's odometry lost on its way to the follower and the rest 50 ms late:
+    the follower flies on stale samples, within bounds, and reports no silence."""
+    data = _impaired_pair(tmp_path, monkeypatch, {"loss": 0.2, "delay_s": 0.05}, 14.0)
+    settled = _follower_error(data, 8.0)
+    assert len(settled) > 300
+    assert np.sqrt(np.mean(settled**2)) < IMPAIRED_RMS_M
+    assert settled.max() < IMPAIRED_MAX_M
+    counters = _follower_counters(data)
+    dropped, delayed = int(counters["impairment dropped"]), int(counters["impairment delayed"])
+    assert 0.15 < dropped / (dropped + delayed) < 0.25
+    assert not events_of(data, "formation.leader_silent")
+
+
+def test_a_follower_that_hears_nothing_from_its_leader_holds_and_reports_it(tmp_path, monkeypatch):
+    """Every leader message lost from 6 s to 9 s: the follower holds where it is within the
+    lease (0.5 s) and says so, then re-joins its slot when it hears the leader again."""
+    data = _impaired_pair(tmp_path, monkeypatch, {"loss": 1.0, "start_s": 6.0, "end_s": 9.0}, 14.0)
+    (silent,) = events_of(data, "formation.leader_silent")
+    (heard,) = events_of(data, "formation.leader_heard")
+    assert silent["values"]["uav"] == "uav1" and silent["values"]["silent"] == "uav0"
+    t_silent = (silent["stamp_ns"] - data.start_ns) / 1e9
+    t_heard = (heard["stamp_ns"] - data.start_ns) / 1e9
+    # (The run's start in the bag, its first odometry stamp, is a few ms off the start the
+    # harness counts from.)
+    assert 6.4 <= t_silent <= 6.5 + 0.3, t_silent
+    assert 8.9 <= t_heard <= 9.0 + 0.3, t_heard
+    hold = np.array([float(silent["values"][k]) for k in ("x", "y", "z")])
+    follower = data.uavs["uav1"]
+    holding = (follower.setpoint_ns > silent["stamp_ns"]) & (
+        follower.setpoint_ns < heard["stamp_ns"]
+    )
+    assert holding.sum() >= 100  # 2.5 s at 100 Hz, whatever the load leaves of it
+    np.testing.assert_array_equal(
+        follower.setpoint_position[holding], np.tile(hold, (int(holding.sum()), 1))
+    )
+    still = (follower.odom_ns > silent["stamp_ns"] + 5 * 10**8) & (
+        follower.odom_ns < heard["stamp_ns"]
+    )
+    assert np.max(np.linalg.norm(follower.position[still] - hold, axis=1)) < HOLD_DRIFT_M
+    # Back to its slot: the leader flew on meanwhile; the error shrinks once it is heard.
+    at_heard = _follower_error(data, t_heard, t_heard + 0.5).mean()
+    last = _follower_error(data, 13.0).mean()
+    print(f"error when heard {at_heard:.3f} m, in the last second {last:.3f} m")
+    assert last < 0.5 * at_heard

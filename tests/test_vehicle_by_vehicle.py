@@ -26,7 +26,7 @@ MISSIONS = {
         "faults:\n  - {uav: uav2, rotor: 3, gamma: 0.3, start_s: 12.0}\n",
         25.0,
     ),
-    # More vehicles than the quaternion conversions' row path takes (numpy's vectorised path).
+    # More vehicles than the quaternion conversions' row path takes (their compiled path).
     "grid-40": (None, 4.0),
     "fire-leader-fault-early": (FIRE_LEADER_FAULT_EARLY, FIRE_LEADER_FAULT_EARLY_S),
 }

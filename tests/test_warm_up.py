@@ -129,6 +129,7 @@ def test_a_cold_kernel_cache_is_found_and_filled_once(tmp_path, monkeypatch):
     assert [kernel_cache._cached_here(p) for p in kernel_cache.PACKAGES] == [
         p == "fire_gcs" for p in kernel_cache.PACKAGES
     ]
+    assert "swarm_interfaces" in kernel_cache.PACKAGES  # the conversions: not filled yet
     assert not kernel_cache.is_warm()  # the other kinds are still cold
     bad = subprocess.run(
         [sys.executable, "-m", "swarm_bringup.kernel_cache", "planner"],

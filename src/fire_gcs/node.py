@@ -130,8 +130,10 @@ class GroundStationNode(SupervisedPlannerNode):
 
     def warm_up(self) -> None:
         from fire_gcs import kernels
+        from swarm_interfaces import kernels as conversions
 
         kernels.warm_up()
+        conversions.warm_up()  # a leader path of more than 32 points (path_to_msg)
 
     def plan_tick(self, stamp_ns, t, positions, yaws, fault_factors, offset_ns=0) -> None:
         sup = self.supervisor

@@ -9,6 +9,13 @@ at the first step after a planner tick j (k = j + 1), the plan stamped j (and, i
 the leader path it names); step 0 uses the mission's initial formation. Realtime: computed on
 every own odometry sample with the latest odometry of the others and the latest plan.
 
+Realtime, a follower that hears nothing from one of the UAVs it follows (its parents in the
+formation in force) for ``leader_timeout_s`` (the mission's ``reliability.lease_s``) holds where it
+is (a hover setpoint at that point, its heading kept) and reports it (``formation.leader_silent``);
+when the parent is heard again it flies its formation slot again (``formation.leader_heard``).
+Lockstep has no such wait: a step waits for every sample. A realtime run can lose or delay
+what it hears from one UAV on purpose (:mod:`swarm_interfaces.impairment`, ``SWARM_IMPAIR``).
+
 Every follower keeps the leader's reference too (:class:`~quad_controller.leader.PlannedLeader`,
 following the same plans and paths as the ReferenceNode): when a plan names this follower the
 team's leader (its predecessor was lost, section 4.4) it takes the reference over from where it
@@ -16,6 +23,8 @@ is and publishes the leader's setpoint from then on.
 """
 
 from __future__ import annotations
+
+from collections import deque
 
 import numpy as np
 from nav_msgs.msg import Odometry as OdometryMsg
@@ -35,8 +44,12 @@ from swarm_interfaces.conversions import (
     ns_to_s,
     setpoint_to_cdr,
 )
+from swarm_interfaces.impairment import ImpairedLink, impairment_from_env
 from swarm_interfaces.ros import SwarmNode, qos
-from swarm_interfaces.state import Odometry
+from swarm_interfaces.state import Odometry, Setpoint
+
+LATE_DELIVERY_PERIOD_S = 0.002
+"""How often delayed messages of an impaired link are looked at [s] (their delay's resolution)."""
 
 
 def stack_odometry(samples: list[Odometry], stamp: float) -> Odometry:
@@ -63,8 +76,14 @@ class FormationNode(SwarmNode):
         lockstep: bool = True,
         reference: Reference | None = None,
         planned_paths: bool = False,
+        leader_timeout_s: float = 0.5,
     ):
         super().__init__(f"{uavs[follower]}_formation", lockstep=lockstep)
+        self.leader_timeout_ns = int(round(leader_timeout_s * 1e9))
+        self.heard_ns: dict[int, int] = {}
+        """Stamp of the latest odometry of each UAV [ns] (realtime silence watch)."""
+        self.holding: tuple[np.ndarray, float, list[str]] | None = None
+        """While a parent is silent: the hold point [m], heading [rad] and the silent UAVs."""
         self.planned = PlannedLeader(reference, retime=not planned_paths) if reference else None
         self.leading = False
         self.uavs = list(uavs)
@@ -89,11 +108,21 @@ class FormationNode(SwarmNode):
         step = qos(topics.STEP_QOS)
         self.pub = self.create_publisher(MultiDOFJointTrajectory, topics.setpoint(self.uav), step)
         inputs = step if lockstep else qos(topics.LATEST_QOS)
+        impairment = None if lockstep else impairment_from_env()
+        self.impaired: tuple[int, ImpairedLink] | None = None
+        """The UAV whose odometry this node hears impaired, and the link that decides how."""
+        if impairment is not None and impairment.uav in self.uavs and impairment.uav != self.uav:
+            self.impaired = (self.uavs.index(impairment.uav), ImpairedLink(impairment, self.uav))
+            self._late: deque[tuple[int, bytes]] = deque()
+            self.create_timer(LATE_DELIVERY_PERIOD_S, self._deliver_late)
         for i, name in enumerate(self.uavs):
+            impaired = self.impaired is not None and self.impaired[0] == i
             self.create_subscription(  # raw: read as CDR bytes (swarm_interfaces.cdr)
                 OdometryMsg,
                 topics.odom(name),
-                lambda data, i=i: self.on_odom(i, data),
+                (lambda data, i=i: self._receive_impaired(i, data))
+                if impaired
+                else (lambda data, i=i: self.on_odom(i, data)),
                 inputs,
                 raw=True,
             )
@@ -122,7 +151,10 @@ class FormationNode(SwarmNode):
             self._advance()
         else:
             self.latest[index] = odom
+            self.heard_ns[index] = stamp
             if index == self.follower and len(self.latest) == len(self.uavs):
+                if self._hold_while_parents_silent(stamp, odom):
+                    return
                 plan = self.latest_plan
                 if plan is not None and self.planned and not self.planned.has_path(plan[1]):
                     plan = None  # its path has not arrived yet
@@ -131,6 +163,23 @@ class FormationNode(SwarmNode):
                 elif self.core.formation is None:
                     plan = (self.initial_formation, -1)
                 self._publish(stamp, [self.latest[i] for i in range(len(self.uavs))], plan)
+
+    def _receive_impaired(self, index: int, data: bytes) -> None:
+        now = self.now_ns()
+        delay_s = self.impaired[1].admit((now - (self.start_wall_ns or now)) / 1e9)
+        if delay_s is None:
+            self.counters["impairment dropped"] += 1
+        elif delay_s == 0.0:
+            self.on_odom(index, data)
+        else:
+            self._late.append((now + int(delay_s * 1e9), data))
+
+    def _deliver_late(self) -> None:
+        now = self.now_ns()
+        while self._late and self._late[0][0] <= now:
+            _, data = self._late.popleft()
+            self.counters["impairment delayed"] += 1
+            self.on_odom(self.impaired[0], data)
 
     def on_plan(self, msg: Float64MultiArray) -> None:
         try:
@@ -198,6 +247,55 @@ class FormationNode(SwarmNode):
             self.odom.pop(stamp, None)
             self._publish(stamp, [samples[i] for i in range(n)], plan)
             self.next_step += 1
+
+    def _hold_while_parents_silent(self, stamp_ns: int, own: Odometry) -> bool:
+        """Realtime: hold and report while a parent is silent (see the module docstring);
+        True when this sample was answered with the hold."""
+        formation = self.core.formation
+        if self.leading or formation is None:
+            return False
+        silent = [
+            p
+            for p in formation.parents(self.follower)
+            if p not in self.lost
+            and stamp_ns - self.heard_ns.get(p, stamp_ns) > self.leader_timeout_ns
+        ]
+        names = [self.uavs[p] for p in silent]
+        if not silent:
+            if self.holding is not None:
+                # A parent declared lost meanwhile is not "heard": the formation goes on from
+                # where it was last known until the next plan (``on_uav_lost``).
+                heard = [n for n in self.holding[2] if self.uavs.index(n) not in self.lost]
+                if heard:
+                    self.publish_event(
+                        stamp_ns,
+                        "formation.leader_heard",
+                        f"{self.uav}: odometry from {', '.join(heard)} again: back in formation",
+                        uav=self.uav,
+                    )
+                self.holding = None
+            return False
+        if self.holding is None:
+            age_s = max(stamp_ns - self.heard_ns[p] for p in silent) / 1e9
+            point = own.position[0].copy()
+            self.holding = (point, float(own.euler()[0, 2]), names)
+            self.counters["leader silent"] += 1
+            self.publish_event(
+                stamp_ns,
+                "formation.leader_silent",
+                f"{self.uav}: no odometry from {', '.join(names)} for {age_s:.2f} s: holding at "
+                f"({point[0]:.2f}, {point[1]:.2f}, {point[2]:.2f})",
+                level="warn",
+                uav=self.uav,
+                silent=",".join(names),
+                x=float(point[0]),
+                y=float(point[1]),
+                z=float(point[2]),
+            )
+        point, yaw, _ = self.holding
+        sp = Setpoint.hold(ns_to_s(stamp_ns), point[None], yaw)
+        self.pub.publish(setpoint_to_cdr(sp, 0, self.uav, stamp_ns))
+        return True
 
     def _publish(self, stamp_ns: int, samples: list[Odometry], plan: tuple | None) -> None:
         t = ns_to_s(stamp_ns)

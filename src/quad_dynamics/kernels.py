@@ -17,9 +17,10 @@ lockstep run and an in-process run on one machine use the same backend, so they 
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
+
+from swarm_interfaces.backend import BACKEND
 
 
 def derivative_numpy(state, inputs, p):
@@ -98,70 +99,29 @@ def _integrate_rows(
     k3 = np.empty(12)
     k4 = np.empty(12)
     tmp = np.empty(12)
+    x = np.empty(12)
     for i in range(n):
-        x = out[i].copy()
-        u = inputs[i]
+        # This vehicle's rows, taken once (not in each of the 4 x substeps derivative calls).
+        u, f_i, t_i = inputs[i], force[i], torque[i]
+        dl_i, da_i, ii_i = drag_lin[i], drag_ang[i], inv_inertia[i]
+        m_i, g_i = inv_mass[i], gravity[i]
+        for j in range(12):
+            x[j] = out[i, j]
         for _ in range(substeps):
-            _derivative_row(
-                x,
-                u,
-                inv_mass[i],
-                gravity[i],
-                force[i],
-                torque[i],
-                drag_lin[i],
-                drag_ang[i],
-                inv_inertia[i],
-                k1,
-            )
+            _derivative_row(x, u, m_i, g_i, f_i, t_i, dl_i, da_i, ii_i, k1)
             for j in range(12):
                 tmp[j] = x[j] + (0.5 * h) * k1[j]
-            _derivative_row(
-                tmp,
-                u,
-                inv_mass[i],
-                gravity[i],
-                force[i],
-                torque[i],
-                drag_lin[i],
-                drag_ang[i],
-                inv_inertia[i],
-                k2,
-            )
+            _derivative_row(tmp, u, m_i, g_i, f_i, t_i, dl_i, da_i, ii_i, k2)
             for j in range(12):
                 tmp[j] = x[j] + (0.5 * h) * k2[j]
-            _derivative_row(
-                tmp,
-                u,
-                inv_mass[i],
-                gravity[i],
-                force[i],
-                torque[i],
-                drag_lin[i],
-                drag_ang[i],
-                inv_inertia[i],
-                k3,
-            )
+            _derivative_row(tmp, u, m_i, g_i, f_i, t_i, dl_i, da_i, ii_i, k3)
             for j in range(12):
                 tmp[j] = x[j] + h * k3[j]
-            _derivative_row(
-                tmp,
-                u,
-                inv_mass[i],
-                gravity[i],
-                force[i],
-                torque[i],
-                drag_lin[i],
-                drag_ang[i],
-                inv_inertia[i],
-                k4,
-            )
+            _derivative_row(tmp, u, m_i, g_i, f_i, t_i, dl_i, da_i, ii_i, k4)
             for j in range(12):
                 tmp[j] = x[j] + (h / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
             if tmp[2] <= 0.0:
-                lift = (math.cos(tmp[3]) * math.cos(tmp[4]) * u[0] + force[i][2]) * inv_mass[
-                    i
-                ] - gravity[i]
+                lift = (math.cos(tmp[3]) * math.cos(tmp[4]) * u[0] + f_i[2]) * m_i - g_i
                 tmp[2] = 0.0
                 tmp[8] = max(tmp[8], 0.0)
                 if lift <= 0.0:
@@ -174,7 +134,8 @@ def _integrate_rows(
                         tmp[j] = 0.0
             for j in range(12):
                 x[j] = tmp[j]
-        out[i] = x
+        for j in range(12):
+            out[i, j] = x[j]
     return out
 
 
@@ -228,19 +189,6 @@ def _produced_rows(commanded, arm, yaw_k, f_max, loss, out):
         out[i, 3] = yaw_k[i] * (g[0] + g[1] - g[2] - g[3])
 
 
-def _select_backend() -> str:
-    wanted = os.environ.get("SWARM_BACKEND", "numba")
-    if wanted not in ("numba", "numpy"):
-        raise ValueError(f"SWARM_BACKEND must be numba or numpy (got {wanted!r})")
-    if wanted == "numba":
-        try:
-            import numba  # noqa: F401
-        except ImportError:
-            return "numpy"
-    return wanted
-
-
-BACKEND = _select_backend()
 _COMPILED = None
 if BACKEND == "numba":
     import numba

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from formation_controller.graph import Formation, GraphError
 from swarm_interfaces import cdr, topics
 from swarm_interfaces.bag import BagReader, message_class
 from swarm_interfaces.conversions import (
@@ -135,6 +136,9 @@ class RunData:
     foreign_frame_odometry: int = 0
     """Odometry samples on ``/uavN/odom`` in frames other than ``world`` / ``uavN/base_link``
     (another publisher's; the stack's nodes reject them; left out of ``uavs``)."""
+    refused_plan_messages: int = 0
+    """Plans, leader paths and fault reports in the bag that the stack's nodes would refuse
+    (malformed, an invalid graph, another team's UAVs): recorded, left out of the analysis."""
     unreadable_messages: int = 0
     """Per-step messages whose bytes could not be read (left out)."""
     cache: dict = field(default_factory=dict, repr=False, compare=False)
@@ -205,6 +209,18 @@ def _read_track_sample(rec: dict, uav: str, kind: str, bm) -> bool:
     return True
 
 
+def _check_graph(p) -> None:
+    """The checks a formation node makes of a plan it reads (one leader, no cycle, every
+    follower reachable); GraphError otherwise."""
+    Formation(
+        graph=p.graph.astype(int),
+        slots=p.slots,
+        version=p.version,
+        active=p.active,
+        speed_factor=p.speed_factor,
+    ).validate(p.uavs or [f"uav{i}" for i in range(len(p.graph))], min_separation=0.0)
+
+
 def load_run(bag_dir: Path | str) -> RunData:
     from rclpy.serialization import deserialize_message
 
@@ -212,7 +228,8 @@ def load_run(bag_dir: Path | str) -> RunData:
     raw: dict[str, dict[str, list]] = {}
     events, diagnostics, plans, paths, fronts, detections = [], [], [], [], [], []
     fault_rows: dict[str, list] = {}
-    unreadable = foreign = 0
+    plan_uavs: list[list[str]] = []
+    unreadable = foreign = refused = 0
     for bm in reader.messages(log_time_order=False):  # everything is sorted by stamp below
         m = _UAV_TOPIC.match(bm.topic)
         if m:
@@ -232,13 +249,16 @@ def load_run(bag_dir: Path | str) -> RunData:
             try:
                 fault_rows.setdefault(fm.group(1), []).append(msg_to_fault(msg))
             except MalformedMessageError:
-                pass
+                refused += 1
             continue
         if bm.topic == topics.FORMATION:
             try:
                 p = msg_to_formation(msg)
-            except MalformedMessageError:
+                _check_graph(p)
+            except (MalformedMessageError, GraphError):
+                refused += 1
                 continue
+            plan_uavs.append(p.uavs)
             plans.append(
                 Plan(
                     p.stamp_ns,
@@ -254,6 +274,7 @@ def load_run(bag_dir: Path | str) -> RunData:
             try:
                 paths.append(LeaderPath(*msg_to_path(msg)))
             except MalformedMessageError:
+                refused += 1
                 continue
         elif bm.topic == topics.FIRE_FRONT:
             fronts.append(msg_to_polygon(msg))
@@ -263,6 +284,11 @@ def load_run(bag_dir: Path | str) -> RunData:
             events.extend(event_fields(msg))
         elif bm.topic == topics.DIAGNOSTICS:
             diagnostics.extend(event_fields(msg))
+    # A plan for another team (its UAV names are not this run's) is refused as the nodes do.
+    team = sorted(raw, key=lambda n: (len(n), n))
+    mine = [not names or names == team for names in plan_uavs]
+    refused += mine.count(False)
+    plans = [p for p, ok in zip(plans, mine, strict=True) if ok]
     uavs = {}
     dropped = 0
     for uav, rec in raw.items():
@@ -321,4 +347,5 @@ def load_run(bag_dir: Path | str) -> RunData:
         non_finite_odometry=dropped,
         foreign_frame_odometry=foreign,
         unreadable_messages=unreadable,
+        refused_plan_messages=refused,
     )

@@ -114,15 +114,21 @@ def cmd_run(args) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     mission = load_mission(args.mission).with_duration(args.duration)
+    placement = None
+    if args.hosts:
+        from swarm_bringup.hosts import load_placement
+
+        placement = load_placement(Path(args.hosts))
     out = Path(args.out) if args.out else _default_out(mission)
-    _check_out(out)
     orch = Orchestrator(
         mission,
         out,
         realtime=args.realtime,
         single_process=args.single_process,
         progress=not args.no_progress,
+        placement=placement,
     )
+    _check_out(out)
     outcome = orch.run()
     info = {
         "runner": "ros2",
@@ -365,18 +371,23 @@ def cmd_fault(args) -> int:
         raise MissionError(f"--rotor: must be 1, 2, 3 or 4 (got {args.rotor})")
     if not 0.0 <= args.gamma <= 1.0:
         raise MissionError(f"--gamma: must be in [0, 1] (got {args.gamma!r})")
-    domain = int(json.loads(info_file.read_text())["domain_id"])
+    run_info = json.loads(info_file.read_text())
+    domain = int(run_info["domain_id"])
     import os
 
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64MultiArray
 
-    from swarm_bringup.domains import localhost_discovery_env
+    from swarm_bringup.domains import localhost_discovery_env, network_discovery_env
     from swarm_interfaces import topics
     from swarm_interfaces.ros import INIT_ARGS, qos
 
-    localhost_discovery_env(os.environ)
+    team = run_info.get("discovery")
+    if team:  # a run spread over hosts: join it on the orchestrator's address
+        network_discovery_env(os.environ, team["address"], team["peers"])
+    else:
+        localhost_discovery_env(os.environ)
     context = rclpy.Context()
     rclpy.init(args=INIT_ARGS, context=context, domain_id=domain)
     try:
@@ -458,6 +469,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--single-process", action="store_true", help="compose every node into one process"
+    )
+    p.add_argument(
+        "--hosts",
+        metavar="FILE",
+        help="placement of the roles on hosts or network namespaces (YAML; see "
+        "docs/reliability.md, 'Distribution'): discovery across their addresses, not localhost",
     )
     p.set_defaults(func=cmd_run)
 

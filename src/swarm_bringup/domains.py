@@ -78,11 +78,16 @@ LOCALHOST_PROFILE = f"""<?xml version="1.0" encoding="UTF-8" ?>
 def localhost_profile_path() -> Path:
     """The Fast DDS profile :data:`LOCALHOST_PROFILE`, written once (atomically) beside the
     domain locks; its name carries a hash of its content."""
-    digest = hashlib.sha256(LOCALHOST_PROFILE.encode()).hexdigest()[:12]
-    path = lock_dir() / f"fastdds-localhost-{digest}.xml"
+    return _profile_file(LOCALHOST_PROFILE, "localhost")
+
+
+def _profile_file(profile: str, kind: str) -> Path:
+    """``profile`` written once (atomically) beside the domain locks, named after its hash."""
+    digest = hashlib.sha256(profile.encode()).hexdigest()[:12]
+    path = lock_dir() / f"fastdds-{kind}-{digest}.xml"
     if not path.exists():
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(LOCALHOST_PROFILE)
+        tmp.write_text(profile)
         tmp.rename(path)
     return path
 
@@ -99,6 +104,54 @@ def localhost_discovery_env(env) -> None:
     env["FASTRTPS_DEFAULT_PROFILES_FILE"] = env["FASTDDS_DEFAULT_PROFILES_FILE"] = str(
         localhost_profile_path()
     )
+    env.pop("RMW_FASTRTPS_USE_QOS_FROM_XML", None)
+
+
+def network_profile(own_address: str, peer_addresses: list[str]) -> str:
+    """A Fast DDS profile for a participant on one host of a team spread over several (real
+    machines, or network namespaces): UDP on ``own_address`` only, discovery by unicast to every
+    address of ``peer_addresses`` (each with the same peer range as on one host), no multicast,
+    no shared memory. The same shape as :data:`LOCALHOST_PROFILE`, with the team's addresses
+    in place of 127.0.0.1."""
+    peers = "\n".join(
+        f"          <locator><udpv4><address>{a}</address></udpv4></locator>"
+        for a in peer_addresses
+    )
+    profile = LOCALHOST_PROFILE.replace(
+        "<interfaceWhiteList><address>127.0.0.1</address></interfaceWhiteList>",
+        f"<interfaceWhiteList><address>{own_address}</address></interfaceWhiteList>",
+    )
+    profile = profile.replace(
+        """        <metatrafficUnicastLocatorList>
+          <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+        </metatrafficUnicastLocatorList>""",
+        f"""        <metatrafficUnicastLocatorList>
+          <locator><udpv4><address>{own_address}</address></udpv4></locator>
+        </metatrafficUnicastLocatorList>""",
+    )
+    profile = profile.replace(
+        """        <initialPeersList>
+          <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+        </initialPeersList>""",
+        f"""        <initialPeersList>
+{peers}
+        </initialPeersList>""",
+    )
+    profile = profile.replace("discovery and data on this host only", "discovery across hosts")
+    profile = profile.replace('profile_name="swarm_localhost"', 'profile_name="swarm_team"')
+    if "127.0.0.1" in profile:  # LOCALHOST_PROFILE changed shape: do not fall back to loopback
+        raise RuntimeError("network_profile: the loopback address survived in the profile")
+    return profile.replace("swarm_loopback_udp", "swarm_team_udp")
+
+
+def network_discovery_env(env, own_address: str, peer_addresses: list[str]) -> None:
+    """Set, in ``env``, discovery across hosts (:func:`network_profile`), written beside the
+    domain locks under a name that carries its content's hash."""
+    path = _profile_file(network_profile(own_address, peer_addresses), "team")
+    env.pop("ROS_STATIC_PEERS", None)
+    env["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"
+    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = env["FASTDDS_DEFAULT_PROFILES_FILE"] = str(path)
     env.pop("RMW_FASTRTPS_USE_QOS_FROM_XML", None)
 
 

@@ -8,9 +8,10 @@ or after a kernel changed) every process compiles the same kernels at the same t
 :func:`ensure_warm` runs :func:`fill` once, split over two child processes
 (``python -m swarm_bringup.kernel_cache KIND...``). They build the core objects of every node
 kind that has kernels (dynamics, controller, formation, ground station: the built-in ``fire``
-mission has them all) the way :mod:`node_process` does and run their warm-ups; the nodes then
-load what they compiled. Kernels are specialised on argument types,
-not on team size or gains, so one fill serves every mission.
+mission has them all) the way :mod:`node_process` does, run their warm-ups, and compile the
+quaternion conversions of big in-process teams; the nodes then load what they compiled. Kernels
+are specialised on argument types, not on team size or gains, so one fill serves every
+mission.
 
 :func:`is_warm` costs no numba import: it looks for a stamp file that :func:`ensure_warm`
 writes, named after everything that decides what numba caches (the kernel modules' sources, the
@@ -72,10 +73,10 @@ def is_warm() -> bool:
     return _stamp_path().exists() and all(_cached_here(p) for p in PACKAGES)
 
 
-KINDS = ("controller", "dynamics", "formation", "ground_station")
-"""The node kinds that run kernels."""
+KINDS = ("controller", "dynamics", "formation", "ground_station", "conversions")
+"""The node kinds that run kernels (``conversions``: :mod:`swarm_interfaces.kernels`)."""
 
-SHARES = (("controller",), ("dynamics", "formation", "ground_station"))
+SHARES = (("controller",), ("dynamics", "formation", "ground_station", "conversions"))
 """How :func:`ensure_warm` splits the work between two child processes (about even)."""
 
 
@@ -103,6 +104,10 @@ def fill(kinds: tuple[str, ...] = KINDS) -> None:
         core.warm_up(mission.initial_formation())
     if "ground_station" in kinds:
         from fire_gcs import kernels
+
+        kernels.warm_up()
+    if "conversions" in kinds:  # quaternions of teams of more than 32 (in-process runs)
+        from swarm_interfaces import kernels
 
         kernels.warm_up()
 

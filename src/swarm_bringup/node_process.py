@@ -192,6 +192,7 @@ def build_node(
             lockstep=lockstep,
             reference=mission.reference(),
             planned_paths=mission.has_fire,
+            leader_timeout_s=mission.lease_s,
         )
     raise ValueError(f"unknown role {role!r}")
 

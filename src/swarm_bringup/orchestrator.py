@@ -34,8 +34,14 @@ from pathlib import Path
 
 from quad_controller.lqr import DESIGNS_ENV
 from swarm_bringup import kernel_cache
-from swarm_bringup.domains import DomainLease, allocate_domain, localhost_discovery_env
-from swarm_bringup.mission import Mission
+from swarm_bringup.domains import (
+    DomainLease,
+    allocate_domain,
+    localhost_discovery_env,
+    network_discovery_env,
+)
+from swarm_bringup.hosts import Placement, check_namespaces
+from swarm_bringup.mission import Mission, MissionError
 from swarm_bringup.node_process import (
     PLANNER,
     RECORDER,
@@ -46,6 +52,8 @@ from swarm_bringup.node_process import (
     plan_roles,
 )
 from swarm_bringup.progress import ProgressBar
+from swarm_interfaces.impairment import ENV as IMPAIR_ENV
+from swarm_interfaces.impairment import impairment_from_env
 
 STOP_GRACE_S = 10.0
 STALL_LISTEN_S = 3.0
@@ -136,11 +144,12 @@ def cpu_time_s(pid: int) -> float | None:
         return None
 
 
-def peak_rss_mb(pid: int) -> float | None:
-    """``VmHWM`` of a live process [MB] (None where /proc does not say)."""
+def peak_rss_mb(pid: int, field: str = "VmHWM") -> float | None:
+    """``VmHWM`` (peak resident memory) of a live process [MB], or another ``/proc/PID/status``
+    memory field (``VmRSS``: resident now); None where /proc does not say."""
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
+            if line.startswith(f"{field}:"):
                 return int(line.split()[1]) / 1024.0
     except (OSError, ValueError, IndexError):
         return None
@@ -301,6 +310,9 @@ class Orchestrator:
     realtime : wall-clock timers instead of lockstep.
     single_process : compose every node into one process.
     progress : draw a progress bar on stderr.
+    placement : which host (machine or network namespace) runs each role
+        (:mod:`swarm_bringup.hosts`); None: every process on this host, localhost discovery.
+        Checked here, before anything starts.
     """
 
     def __init__(
@@ -311,7 +323,28 @@ class Orchestrator:
         realtime: bool = False,
         single_process: bool = False,
         progress: bool = True,
+        placement: Placement | None = None,
     ):
+        if placement is not None:
+            if single_process:
+                raise MissionError(
+                    f"{placement.source}: --hosts and --single-process exclude each other"
+                )
+            placement.check_roles(plan_roles(mission))
+            check_namespaces(placement)
+        self.placement = placement
+        try:
+            impairment = impairment_from_env()
+        except ValueError as exc:
+            raise MissionError(str(exc)) from None
+        if impairment is not None:
+            if not realtime:
+                raise MissionError(f"{IMPAIR_ENV}: impairs realtime runs only (add --realtime)")
+            if impairment.uav not in mission.uav_names:
+                raise MissionError(
+                    f"{IMPAIR_ENV}: uav: unknown UAV {impairment.uav!r} "
+                    f"(the mission has {mission.uav_names})"
+                )
         self.mission = mission
         self.out_dir = Path(out_dir)
         self.realtime = realtime
@@ -346,6 +379,12 @@ class Orchestrator:
             *(["--recover"] if restart else []),
             *roles,
         ]
+        if self.placement is not None:
+            host = self.placement.host_of(roles[0])
+            env = dict(env)
+            network_discovery_env(env, host.address, self.placement.addresses)
+            if host.netns is not None:
+                cmd = ["ip", "netns", "exec", host.netns, *cmd]
         with open(log_path, "w") as log:
             popen = subprocess.Popen(
                 cmd,
@@ -401,6 +440,19 @@ class Orchestrator:
             "domain_id": self._domain_id,
             "processes": {c.label: c.popen.pid for c in self.children},
         }
+        if self.placement is not None:
+            run_info["discovery"] = {
+                "address": self.placement.orchestrator_address,
+                "peers": self.placement.addresses,
+            }
+            run_info["hosts"] = {
+                c.label: {
+                    "host": (h := self.placement.host_of(c.roles[0])).name,
+                    "address": h.address,
+                    "netns": h.netns,
+                }
+                for c in self.children
+            }
         tmp = self.out_dir / "processes.json.tmp"
         tmp.write_text(json.dumps(run_info, indent=2) + "\n")
         tmp.rename(self.out_dir / "processes.json")
@@ -507,7 +559,12 @@ class Orchestrator:
         # The controllers' LQR designs, made once here rather than in every controller process.
         env[DESIGNS_ENV] = str(self.mission.save_lqr_designs(self.out_dir / "lqr_designs.json"))
         self._env = env
-        localhost_discovery_env(os.environ)
+        if self.placement is None:
+            localhost_discovery_env(os.environ)
+        else:  # the monitor joins the team on the orchestrator's address
+            network_discovery_env(
+                os.environ, self.placement.orchestrator_address, self.placement.addresses
+            )
         roles = plan_roles(self.mission)
         expected = {node_name(r, self.mission) for r in roles}
         context = rclpy.Context()

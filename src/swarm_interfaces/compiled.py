@@ -21,6 +21,7 @@ PACKAGES = (
     "formation_controller",
     "ftcc_supervisor",
     "fire_gcs",
+    "swarm_interfaces",
 )
 """The packages whose ``kernels`` modules hold numba dispatchers."""
 

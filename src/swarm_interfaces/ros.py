@@ -8,6 +8,7 @@ counters on ``/diagnostics``, and hears the run's start/done events on ``/swarm/
 from __future__ import annotations
 
 import struct
+import time
 from collections import Counter
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -90,6 +91,10 @@ files stayed empty (the node logs go to each process's stdout, in the run's ``lo
 spdlog's shutdown in ``rclpy.try_shutdown`` hung a recorder for over 4 s once in 14 runs."""
 
 
+FINAL_ACK_TIMEOUT_S = 3.0
+"""How long a node waits at the end for its readers to acknowledge what it published [s]."""
+
+
 class SwarmNode(Node):
     """Base class of the stack's nodes.
 
@@ -167,9 +172,23 @@ class SwarmNode(Node):
         supervisor counts it as gamma = 1)."""
 
     def on_done(self, stamp_ns: int) -> None:
-        """Called when the run is over: stop the step timers, publish the final counters."""
+        """Called when the run is over: stop the step timers, wait until every reader holds
+        what this node published, publish the final counters.
+
+        The recorder's final acknowledgement waits for every node's final counters, and the
+        orchestrator stops the processes after it. A reliable writer's data is lost when its
+        process stops before a reader has it, and DDS does not order one writer's messages
+        against another's: a planner's final counters reached the recorder before its last
+        plans had, and the bag lacked them. So the counters go out only once every writer of the
+        node is acknowledged (within ``FINAL_ACK_TIMEOUT_S`` in all: the reader of a process
+        that died stays matched until its lease ends, and never acknowledges)."""
         for timer in self._step_timers:
             timer.cancel()
+        deadline = time.monotonic() + FINAL_ACK_TIMEOUT_S
+        for pub in self.publishers:
+            left = max(0.0, deadline - time.monotonic())
+            if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                self.counters[f"unacknowledged at the end {pub.topic_name}"] += 1
         self.publish_diagnostics(stamp_ns, final=True)
 
     def create_step_timer(self, period_s: float, callback):

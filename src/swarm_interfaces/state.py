@@ -21,6 +21,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarm_interfaces.backend import BACKEND
+from swarm_interfaces.lazy import lazy_module
+
+_kernels = lazy_module("swarm_interfaces.kernels")
+
 __all__ = [
     "Odometry",
     "Setpoint",
@@ -56,9 +61,18 @@ ROW_PATH_MAX_ROWS = 32
 On a few rows numpy's per-call cost dominates (``quaternion_to_euler`` took 100 µs for 3 vehicles,
 the row path 10 µs). The row path does each vehicle's arithmetic in the same order as the numba
 kernels (``quad_controller.kernels``), with libm's transcendental functions, so one vehicle in a ROS
-node and the same vehicle among a few in the in-process simulator get the same bits. numpy's
-vectorised ``sin``/``arctan2`` (SVML on AVX-512 builds) may differ from libm in the last bit, so
-above this many rows the results agree with the row path to an ulp, not bitwise."""
+node and the same vehicle among a few in the in-process simulator get the same bits. Above this
+many rows the same arithmetic runs compiled (:mod:`swarm_interfaces.kernels`, numba backend),
+bit for bit; on the numpy backend it runs as numpy expressions, whose vectorised
+``sin``/``arctan2`` (SVML on AVX-512 builds) may differ from libm in the last bit."""
+
+
+def _compiled_rows(a: np.ndarray, width: int) -> np.ndarray | None:
+    """``a`` as contiguous rows ``(-1, width)`` for the compiled conversions, else None (the
+    numpy backend, or not rows of ``width``)."""
+    if BACKEND != "numba" or a.ndim == 0 or a.shape[-1] != width:
+        return None
+    return np.ascontiguousarray(a.reshape(-1, width), dtype=float)
 
 
 def _rows(a: np.ndarray, width: int) -> np.ndarray | None:
@@ -73,7 +87,12 @@ def euler_to_quaternion(euler: np.ndarray) -> np.ndarray:
     euler = np.asarray(euler, dtype=float)
     rows = _rows(euler, 3)
     if rows is None:
-        return _euler_to_quaternion_numpy(euler)
+        big = _compiled_rows(euler, 3)
+        if big is None:
+            return _euler_to_quaternion_numpy(euler)
+        out = np.empty((len(big), 4))
+        _kernels.euler_to_quaternion_rows(big, out)
+        return out.reshape(euler.shape[:-1] + (4,))
     values = rows.tolist()
     if not all(math.isfinite(v) for row in values for v in row):
         return _euler_to_quaternion_numpy(euler)  # NaN, not math's ValueError, for inf
@@ -117,7 +136,12 @@ def quaternion_to_euler(q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=float)
     rows = _rows(q, 4)
     if rows is None:
-        return _quaternion_to_euler_numpy(q)
+        big = _compiled_rows(q, 4)
+        if big is None:
+            return _quaternion_to_euler_numpy(q)
+        out = np.empty((len(big), 3))
+        _kernels.quaternion_to_euler_rows(big, out)
+        return out.reshape(q.shape[:-1] + (3,))
     out = []
     atan2, asin, sqrt = math.atan2, math.asin, math.sqrt
     for qx, qy, qz, qw in rows.tolist():
@@ -196,6 +220,10 @@ def body_rates_to_euler_rates(euler: np.ndarray, body_rates: np.ndarray) -> np.n
 def yaw_to_quaternion(yaw: np.ndarray) -> np.ndarray:
     """Heading ψ [rad] ``(...)`` -> quaternion ``(..., 4)`` of a pure yaw rotation."""
     yaw = np.asarray(yaw, dtype=float)
+    if yaw.size > ROW_PATH_MAX_ROWS and BACKEND == "numba":
+        out = np.empty((yaw.size, 4))
+        _kernels.yaw_to_quaternion_rows(np.ascontiguousarray(yaw.ravel()), out)
+        return out.reshape(yaw.shape + (4,))
     values = yaw.ravel().tolist()
     if len(values) > ROW_PATH_MAX_ROWS or not all(map(math.isfinite, values)):
         euler = np.zeros(yaw.shape + (3,))
@@ -215,6 +243,11 @@ def quaternion_to_yaw(q: np.ndarray) -> np.ndarray:
     """Heading ψ [rad] of a quaternion ``(..., 4)``; the zero quaternion (unset) reads as 0."""
     q = np.asarray(q, dtype=float)
     rows = _rows(q, 4)
+    big = None if rows is not None else _compiled_rows(q, 4)
+    if big is not None:
+        out = np.empty(len(big))
+        _kernels.quaternion_to_yaw_rows(big, out)
+        return out.reshape(q.shape[:-1])
     if rows is None:
         unset = np.all(q == 0.0, axis=-1)
         safe = np.where(unset[..., None], np.array([0.0, 0.0, 0.0, 1.0]), q)
