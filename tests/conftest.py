@@ -18,6 +18,7 @@ LONGEST_FIRST = (
     "test_ros_formation",
     "test_ros_realtime",  # holds the machine alone (it waited 100 s behind test_ros_fire)
     "test_distribution",  # network namespaces; two realtime runs that hold the machine alone
+    "test_ros_bridge",  # realtime mixed fleets: hold the machine alone
     "test_process_faults",
     "test_fire_mission",
     "test_ros_stack",

@@ -62,11 +62,16 @@ def machine(exclusive: bool = False, timeout: float = 1800.0):
 
 
 def swarm(
-    *args: str, cwd: Path | None = None, timeout: float = 600.0, check: bool = True
+    *args: str,
+    cwd: Path | None = None,
+    timeout: float = 600.0,
+    check: bool = True,
+    alone: bool | None = None,
 ) -> subprocess.CompletedProcess:
-    """Run the CLI; a ``run`` holds the machine (:func:`machine`), alone with ``--realtime``."""
+    """Run the CLI; a ``run`` holds the machine (:func:`machine`), alone with ``--realtime``
+    (``alone``: say otherwise, for a run that is refused before its stack starts)."""
     if args and args[0] == "run":
-        with machine(exclusive="--realtime" in args):
+        with machine(exclusive="--realtime" in args if alone is None else alone):
             return _swarm(args, cwd, timeout, check)
     return _swarm(args, cwd, timeout, check)
 

@@ -157,6 +157,11 @@ class RotorFaultEstimator:
         self._prev_buffer = np.zeros((n, 15))
         self._prev_views = tuple(self._prev_buffer[:, 3 * k : 3 * k + 3] for k in range(5))
 
+    def forget_previous(self) -> None:
+        """The next sample only starts a new step (what it folds in assumes samples one control
+        period apart: in realtime, a late sample covers more, and a command missed its step)."""
+        self._prev = None
+
     def produced_forces(self, odom: Odometry) -> np.ndarray | None:
         """Rotor forces ``(N, 4)`` [N] the motion since the previous call shows (None on the
         first call)."""

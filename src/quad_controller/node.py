@@ -117,6 +117,15 @@ class ControllerNode(SwarmNode):
             self._publish(stamp, self.odom.pop(stamp), self.setpoints.pop(stamp))
 
     def _publish(self, stamp: int, odom: Odometry, sp: Setpoint) -> None:
+        if not self.lockstep:
+            # Fault detection folds in the motion of one control period under one command: a
+            # sample late or early by a quarter period (a busy machine) only starts a new step,
+            # else its motion over two periods read as one looks like a rotor fault.
+            irregular = abs(stamp - self.last_cmd_ns - self.period_ns) > self.period_ns // 4
+            fdd = getattr(self.controller, "fdd", None)
+            if irregular and fdd is not None:
+                fdd.forget_previous()
+                self.counters["fault detection steps skipped (irregular period)"] += 1
         inputs = self.controller.compute(odom, sp)
         self.cmd_pub.publish(wrench_to_cdr(inputs, 0, self.uav, stamp))
         self.last_cmd_ns = stamp

@@ -187,19 +187,24 @@ def process_losses(data: RunData) -> dict[str, float]:
     return out
 
 
-def odometry_checks(data: RunData, rate_hz: float, duration_s: float) -> list[dict]:
+def odometry_checks(
+    data: RunData, rate_hz: float, duration_s: float, uav_rates: dict | None = None
+) -> list[dict]:
     """One check per UAV: it recorded every odometry sample of the run (steps 0..N on simulated
-    time; at least :data:`REALTIME_MIN_SAMPLES` of them on wall-clock stamps)."""
-    nominal = int(round(duration_s * rate_hz)) + 1
+    time; at least :data:`REALTIME_MIN_SAMPLES` of them on wall-clock stamps). ``uav_rates``:
+    the odometry rate [Hz] of UAVs whose samples come at another rate (a bridged drone's
+    driver)."""
     wall_clock = data.start_ns > 10**17  # stamps since 1973, not simulated time from 0
     share = REALTIME_MIN_SAMPLES if wall_clock else 1.0
     lost = process_losses(data)
     checks = []
     for uav, track in data.uavs.items():
+        rate_hz_uav = (uav_rates or {}).get(uav, rate_hz)
+        nominal = int(round(duration_s * rate_hz_uav)) + 1
         if uav in lost and len(track.odom_ns):
             # A UAV whose processes died: every sample up to its last one, none missing.
             since_start_s = (int(track.odom_ns[-1]) - (data.start_ns if wall_clock else 0)) / 1e9
-            need = int(share * (int(round(since_start_s * rate_hz)) + 1))
+            need = int(share * (int(round(since_start_s * rate_hz_uav)) + 1))
             name = f"{uav} odometry samples recorded until it was lost"
         else:
             need, name = int(share * nominal), f"{uav} odometry samples recorded"

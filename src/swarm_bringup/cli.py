@@ -119,6 +119,8 @@ def cmd_run(args) -> int:
         from swarm_bringup.hosts import load_placement
 
         placement = load_placement(Path(args.hosts))
+    if args.domain is not None and not 0 <= args.domain <= 232:
+        raise MissionError(f"--domain: a ROS domain id is 0..232 (got {args.domain})")
     out = Path(args.out) if args.out else _default_out(mission)
     orch = Orchestrator(
         mission,
@@ -127,6 +129,7 @@ def cmd_run(args) -> int:
         single_process=args.single_process,
         progress=not args.no_progress,
         placement=placement,
+        domain_id=args.domain,
     )
     _check_out(out)
     outcome = orch.run()
@@ -475,6 +478,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="placement of the roles on hosts or network namespaces (YAML; see "
         "docs/reliability.md, 'Distribution'): discovery across their addresses, not localhost",
+    )
+    p.add_argument(
+        "--domain",
+        type=int,
+        metavar="N",
+        help="run on ROS domain N instead of a free one of its own: the domain the drivers of "
+        "bridged real drones publish on (docs/bridging.md)",
     )
     p.set_defaults(func=cmd_run)
 

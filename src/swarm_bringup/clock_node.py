@@ -17,6 +17,7 @@ from __future__ import annotations
 import time
 
 from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry as OdometryMsg
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Empty, Header, String
@@ -41,6 +42,7 @@ class LockstepClockNode(SwarmNode):
         lockstep: bool = True,
         recorder: bool = True,
         lease_s: float = 0.5,
+        bridged: tuple[str, ...] = (),
     ):
         super().__init__("lockstep_clock", lockstep=lockstep)
         self.expected = set(expected_nodes)
@@ -59,9 +61,12 @@ class LockstepClockNode(SwarmNode):
         self.last_cmd_wall_ns: dict[str, int] = {}
         """When each UAV's latest command arrived [ns, wall clock]."""
         for uav in uavs:
+            # A bridged UAV (a real drone behind its adapter, realtime only) sends no commands:
+            # its odometry is what shows it is still flying.
+            bridged_uav = uav in bridged and not lockstep
             self.create_subscription(
-                WrenchStamped,
-                topics.cmd(uav),
+                OdometryMsg if bridged_uav else WrenchStamped,
+                topics.odom(uav) if bridged_uav else topics.cmd(uav),
                 lambda data, uav=uav: self.on_cmd(uav, data),
                 qos(topics.STEP_QOS if lockstep else topics.LATEST_QOS),
                 raw=True,
@@ -107,7 +112,8 @@ class LockstepClockNode(SwarmNode):
 
     def _silent(self, uav: str) -> bool:
         """The UAV's commands stopped too: in lockstep it is behind the barrier (every other
-        UAV has answered the step), in realtime none came for a lease. A writer whose
+        UAV has answered the step), in realtime none came for a lease (a bridged UAV's odometry,
+        which its adapter publishes, stands for its commands). A writer whose
         liveliness lapsed while its commands flow is alive: seen in realtime on 2 cores, when
         another UAV's process died, for 0.7 s."""
         if self.lockstep:

@@ -17,6 +17,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from drone_bridge import config as bridge_cfg
+from drone_bridge.frames import BODY_FRAMES, WORLD_FRAMES
 from formation_controller.formation import FormationGains
 from formation_controller.graph import FollowerSpec, Formation, GraphError, formation_from_specs
 from formation_controller.schedule import FormationSchedule
@@ -334,12 +336,99 @@ liveliness for ``lease_s`` is lost (gamma = 1) and the run goes on without it; a
 planner that dies is started again up to ``respawn_planner`` times (0: never), and recovers its
 state from the topics."""
 
+TOPIC = r"/?[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*"
+BRIDGE = Obj(
+    fields={
+        "interface": Str(choices=bridge_cfg.INTERFACES, required=True),
+        "namespace": Str(pattern=r"(/[A-Za-z][A-Za-z0-9_]*)+"),
+        "odometry": Obj(
+            fields={
+                "topic": Str(pattern=TOPIC),
+                "message": Str(choices=bridge_cfg.ODOMETRY_MESSAGES),
+                "frame": Str(choices=WORLD_FRAMES, default="enu"),
+                "body": Str(choices=BODY_FRAMES, default="flu"),
+                "twist": Str(choices=("body", "world")),
+                "frame_id": Str(),
+                "rate_hz": Num(gt=0, le=1000.0, default=30.0),
+                "timeout_s": Num(gt=0, le=60.0),
+            }
+        ),
+        "setpoint": Obj(
+            fields={
+                "kind": Str(choices=bridge_cfg.SETPOINT_KINDS),
+                "topic": Str(pattern=TOPIC),
+                "message": Str(choices=bridge_cfg.SETPOINT_MESSAGE_NAMES),
+                "frame": Str(choices=WORLD_FRAMES),
+                "body": Str(choices=BODY_FRAMES, default="flu"),
+                "frame_id": Str(default="map"),
+                "rate_hz": Num(gt=0, le=1000.0, default=50.0),
+                "position_gain": Num(gt=0, le=20.0, default=1.5),
+                "velocity_gain": Num(gt=0, le=50.0, default=3.0),
+                "yaw_gain": Num(ge=0, le=20.0, default=1.0),
+                "response_time_s": Num(ge=0, le=5.0, default=0.0),
+                "hover_thrust": Num(gt=0, default=36000.0),
+                "max_thrust": Num(gt=0, default=60000.0),
+            }
+        ),
+        "limits": Obj(
+            fields={
+                "max_speed_m_s": Num(gt=0, le=50.0, default=2.0),
+                "max_climb_m_s": Num(gt=0, le=20.0, default=1.0),
+                "max_tilt_deg": Num(gt=0, lt=60.0, default=20.0),
+                "geofence": Obj(
+                    fields={
+                        "min": Vec(limit=WORLD_LIMIT_M, length=2, required=True),
+                        "max": Vec(limit=WORLD_LIMIT_M, length=2, required=True),
+                    }
+                ),
+                "altitude_floor_m": Num(ge=0, default=0.0),
+                "altitude_ceiling_m": Num(gt=0, le=10000.0, default=20.0),
+            }
+        ),
+        "silence": Obj(
+            fields={
+                "stack_timeout_s": Num(gt=0, le=60.0),
+                "hold_s": Num(ge=0, le=600.0, default=2.0),
+                "land_speed_m_s": Num(gt=0, le=5.0, default=0.5),
+            }
+        ),
+        "preflight": Obj(
+            fields={
+                "timeout_s": Num(gt=0, le=120.0, default=5.0),
+                "window_s": Num(gt=0, le=60.0, default=1.0),
+                "max_age_s": Num(gt=0, default=0.5),
+                "position_tolerance_m": Num(gt=0, default=1.0),
+                "max_tilt_deg": Num(gt=0, le=90.0, default=30.0),
+            }
+        ),
+        "standin": Obj(
+            fields={
+                "time_constant_s": Num(gt=0, le=10.0, default=0.3),
+                "latency_s": Num(ge=0, le=5.0, default=0.02),
+                "noise_m": Num(ge=0, le=10.0, default=0.005),
+                "rate_hz": Num(gt=0, le=1000.0, default=50.0),
+                "seed": Num(ge=0, integer=True, default=0),
+                "silent_after_s": Num(ge=0),
+                "frame": Str(choices=WORLD_FRAMES),
+                "body": Str(choices=BODY_FRAMES),
+                "stamp_lag_s": Num(ge=0, default=0.0),
+                "position": Vec(limit=WORLD_LIMIT_M),
+            },
+            optional=True,
+        ),
+    },
+    optional=True,
+)
+"""A UAV flown by a real drone's driver through the adapter (``drone_bridge``; docs/bridging.md);
+``standin``: the run starts a stand-in drone in its place (tests, demos)."""
+
 UAV = Obj(
     fields={
         "name": Str(required=True, pattern=r"[a-z][a-z0-9_]*"),
         "initial_position": Vec(limit=WORLD_LIMIT_M, required=True),
         "initial_yaw": Num(default=0.0),
         "airframe": _airframe_schema(),
+        "bridge": BRIDGE,
     }
 )
 
@@ -375,6 +464,11 @@ def _check_uavs(mission: dict, path: str) -> None:
         airframe = DEFAULT_AIRFRAME.with_overrides(**uav["airframe"])
         for fname, reason in airframe.validate():
             raise MissionError(f"uavs[{i}].airframe.{fname}: {reason}")
+        if "bridge" in uav:
+            try:
+                bridge_cfg.bridge_config(uav["name"], uav["bridge"], 0.5, uav["initial_position"])
+            except bridge_cfg.BridgeConfigError as exc:
+                raise MissionError(f"uavs[{i}].bridge.{exc}") from None
     _check_start_spacing(mission)
 
 
@@ -726,6 +820,20 @@ class Mission:
         mission's ground station is not restarted: its fire model and phases live only in it)."""
         return 0 if self.has_fire else int(self.data["reliability"]["respawn_planner"])
 
+    def bridge(self, uav: str) -> bridge_cfg.BridgeConfig | None:
+        """The bridge of a UAV flown by a real drone (or its stand-in); None: simulated."""
+        entry = self.data["uavs"][self.uav_names.index(uav)]
+        if "bridge" not in entry:
+            return None
+        return bridge_cfg.bridge_config(
+            uav, entry["bridge"], self.lease_s, entry["initial_position"]
+        )
+
+    @property
+    def bridged_uavs(self) -> list[str]:
+        """UAVs flown through the drone adapter (``uavs[i].bridge``)."""
+        return [u["name"] for u in self.data["uavs"] if "bridge" in u]
+
     @property
     def lease_s(self) -> float:
         """Liveliness lease [s] of a UAV's processes: silent longer, the UAV is lost."""
@@ -771,9 +879,10 @@ class Mission:
     def analysis_options(self) -> dict:
         """What scoring a run of this mission needs (``mission_metrics``' keyword arguments):
         its tolerances, whether it is a hover, its gusts' (start, end) [s] and its odometry
-        (rate [Hz], duration [s])."""
+        (rate [Hz], duration [s], and the rate of each bridged UAV's driver [Hz])."""
+        bridged = {u: self.bridge(u).odometry.rate_hz for u in self.bridged_uavs}
         return {
-            "odometry": (1e9 / self.control_period_ns, self.duration_s),
+            "odometry": (1e9 / self.control_period_ns, self.duration_s, bridged),
             "tolerances": self.data["tolerances"],
             "hover": self.data.get("reference", {}).get("type") == "hover",
             "gusts": [

@@ -4,7 +4,8 @@
 
 Roles: ``clock``, ``recorder``, ``planner`` (the formation schedule, or the ground station of a
 fire mission), ``<uav>/dynamics``, ``<uav>/controller``, ``<uav>/reference`` (the leader),
-``<uav>/formation`` (each follower).
+``<uav>/formation`` (each follower), ``<uav>/adapter`` (a bridged UAV's drone adapter, in
+place of its dynamics and controller).
 One role per process is the default; several roles compose into one process (``--single-process``).
 SIGINT/SIGTERM stop the process cleanly (the recorder finalises the bag).
 """
@@ -65,8 +66,10 @@ def plan_roles(mission: Mission) -> list[str]:
     roles = [CLOCK, RECORDER]
     if mission.has_formation:
         roles.append(PLANNER)
+    bridged = set(mission.bridged_uavs)
     for i, uav in enumerate(mission.uav_names):
-        roles += [f"{uav}/dynamics", f"{uav}/controller"]
+        # a bridged UAV's drone flies its own attitude loop: the adapter stands in for both
+        roles += [f"{uav}/adapter"] if uav in bridged else [f"{uav}/dynamics", f"{uav}/controller"]
         roles.append(f"{uav}/reference" if i == 0 else f"{uav}/formation")
     return roles
 
@@ -106,12 +109,18 @@ def build_node(
             expected,
             lockstep=lockstep,
             lease_s=mission.lease_s,
+            bridged=tuple(mission.bridged_uavs),
         )
     if role == RECORDER:
         reporters = [node_name(r, mission) for r in roles]
         return RecorderNode(
             run_dir / "bag",
-            topics.mission_topics(mission.uav_names, mission.has_formation, mission.has_fire),
+            topics.mission_topics(
+                mission.uav_names,
+                mission.has_formation,
+                mission.has_fire,
+                bridged={u: mission.bridge(u) for u in mission.bridged_uavs},
+            ),
             reporters,
             period,
             last_step=mission.step_count,
@@ -163,6 +172,10 @@ def build_node(
             index=index,
             lockstep=lockstep,
         )
+    if kind == "adapter":
+        from drone_bridge.node import DroneAdapterNode
+
+        return DroneAdapterNode(mission.bridge(uav), mission.airframe(index).gravity_m_s2)
     if kind == "controller":
         return ControllerNode(
             uav,

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -71,6 +72,10 @@ cache): the stall allowance grows by this much per process (64 processes for 20 
 FINAL_ACK_TIMEOUT_S = 10.0
 
 
+class PreflightError(MissionError):
+    """A bridged UAV failed its pre-flight checks: the run is refused before the stack starts."""
+
+
 STACK_DUMP_WAIT_S = 2.0
 """Longest the orchestrator waits for a hung process to write its stacks before killing it."""
 
@@ -106,6 +111,20 @@ class ChildProcess:
     @property
     def label(self) -> str:
         return "+".join(self.roles) if len(self.roles) < 4 else f"{len(self.roles)} roles"
+
+
+def _start(cmd: list[str], env: dict[str, str], roles: list[str], log_path: Path) -> ChildProcess:
+    """Start a process of the run in its own session, its output in ``log_path``."""
+    with open(log_path, "w") as log:
+        popen = subprocess.Popen(
+            cmd,
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+    return ChildProcess(roles, popen, log_path)
 
 
 @dataclass
@@ -324,7 +343,10 @@ class Orchestrator:
         single_process: bool = False,
         progress: bool = True,
         placement: Placement | None = None,
+        domain_id: int | None = None,
     ):
+        self._check_bridges(mission, realtime, domain_id)
+        self.fixed_domain = domain_id
         if placement is not None:
             if single_process:
                 raise MissionError(
@@ -351,6 +373,8 @@ class Orchestrator:
         self.single_process = single_process
         self.progress = progress
         self.children: list[ChildProcess] = []
+        self.drones: list[ChildProcess] = []
+        """Stand-in drones (``bridge.standin``): not nodes of the stack, stopped last."""
         self._lost_processes: set[str] = set()
         """Processes of lost UAVs (died, or stopped because a sibling died or froze)."""
         self._env: dict[str, str] = {}
@@ -361,7 +385,60 @@ class Orchestrator:
         """True when the monitor's ROS teardown did not finish (the process should then end
         without the interpreter's teardown, see ``cli.cmd_run``)."""
 
+    @staticmethod
+    def _check_bridges(mission: Mission, realtime: bool, domain_id: int | None) -> None:
+        """A bridged UAV flies a real drone (or its stand-in): only in real time, and a real
+        one only on its driver's domain (``domain_id``)."""
+        for uav in mission.bridged_uavs:
+            i = mission.uav_names.index(uav)
+            if not realtime:
+                raise MissionError(
+                    f"uavs[{i}].bridge: {uav} is bridged to a drone, which flies in real time"
+                    " (add --realtime)"
+                )
+            if mission.bridge(uav).standin is None and domain_id is None:
+                raise MissionError(
+                    f"uavs[{i}].bridge: {uav} is a real drone (no standin): give --domain N,"
+                    " the ROS_DOMAIN_ID its driver publishes on"
+                )
+
     # -- processes ------------------------------------------------------------------------------
+    def _spawn_standins(self, env: dict[str, str]) -> None:
+        """Start the stand-in drone of every bridged UAV that has one (before the preflight)."""
+        for uav in self.mission.bridged_uavs:
+            if self.mission.bridge(uav).standin is None:
+                continue
+            name = f"standin_{uav}"
+            cmd = [
+                sys.executable,
+                "-m",
+                "drone_bridge.standin_node",
+                "--mission",
+                str(self.out_dir / "mission.yaml"),
+                "--uav",
+                uav,
+                "--log",
+                str(self.out_dir / f"{name}.npz"),
+            ]
+            log_path = self.out_dir / "logs" / f"{name}.log"
+            self.drones.append(_start(cmd, env, [f"{uav}/standin"], log_path))
+
+    def _preflight(self, monitor, executor) -> None:
+        """Listen to every bridged UAV's odometry; PreflightError naming the first that fails
+        (``drone_bridge.preflight``) before any node of the stack starts."""
+        from drone_bridge.probe import preflight
+
+        bridges = {u: self.mission.bridge(u) for u in self.mission.bridged_uavs}
+        if not bridges:
+            return
+        if self.progress:
+            print(f"pre-flight checks of {', '.join(bridges)} ...", file=sys.stderr)
+        positions = self.mission.initial_positions()
+        expected = {u: positions[self.mission.uav_names.index(u)] for u in bridges}
+        failures = preflight(monitor, executor, bridges, expected, lambda: self._interrupted)
+        if failures:
+            raise PreflightError(f"pre-flight check failed: {failures[0]}")
+
     def _spawn(self, roles: list[str], env: dict[str, str], restart: int = 0) -> ChildProcess:
         logs = self.out_dir / "logs"
         name = "stack" if len(roles) > 1 else roles[0].replace("/", "_")
@@ -385,16 +462,7 @@ class Orchestrator:
             network_discovery_env(env, host.address, self.placement.addresses)
             if host.netns is not None:
                 cmd = ["ip", "netns", "exec", host.netns, *cmd]
-        with open(log_path, "w") as log:
-            popen = subprocess.Popen(
-                cmd,
-                env=env,
-                stdout=log,
-                stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL,
-                start_new_session=True,
-            )
-        return ChildProcess(roles, popen, log_path)
+        return _start(cmd, env, roles, log_path)
 
     def _dead_child(self) -> ChildProcess | None:
         for child in self.children:
@@ -480,8 +548,13 @@ class Orchestrator:
         )
 
     def _retire(self, uav: str, dead: list[ChildProcess]) -> None:
-        """Stop the processes of a lost UAV (a frozen one is killed after the grace)."""
-        rest = [c for c in self.children if c not in dead and self._uav_of(c) == uav]
+        """Stop the processes of a lost UAV (a frozen one is killed after the grace). A bridged
+        UAV's adapter stays: it holds, then lands the real drone."""
+        rest = [
+            c
+            for c in self.children
+            if c not in dead and self._uav_of(c) == uav and c.roles != [f"{uav}/adapter"]
+        ]
         for child in [*dead, *rest]:
             self._lost_processes.add(child.label)
             if child.popen.poll() is None:
@@ -505,8 +578,11 @@ class Orchestrator:
                 "declared_by": source,
             }
             outcome.notes.append(
-                f"{uav} declared lost by {source} (liveliness) at t = {monitor.sim_ns / 1e9:.2f} s"
+                f"{uav} declared lost by {source}"
+                + (" (liveliness)" if source == "lockstep_clock" else "")
+                + f" at t = {monitor.sim_ns / 1e9:.2f} s"
                 f" with its processes still running: stopped them"
+                + (" (its adapter lands the drone)" if uav in self.mission.bridged_uavs else "")
             )
             self._retire(uav, [])
 
@@ -532,6 +608,7 @@ class Orchestrator:
         others = [c for c in self.children if c not in recorder]
         self._stop(others)
         self._stop(recorder)
+        self._stop(self.drones)
 
     # -- the run --------------------------------------------------------------------------------
     def run(self) -> RunOutcome:
@@ -542,8 +619,14 @@ class Orchestrator:
             if self.progress:
                 print("compiling the numba kernels once (cold cache) ...", file=sys.stderr)
             kernel_cache.ensure_warm(self.out_dir / "logs" / "kernel_cache.log")
-        with allocate_domain() as lease:
-            return self._run(lease)
+        try:
+            if self.fixed_domain is not None:
+                return self._run(DomainLease(self.fixed_domain, None))
+            with allocate_domain() as lease:
+                return self._run(lease)
+        except PreflightError:
+            shutil.rmtree(self.out_dir, ignore_errors=True)  # the run never started
+            raise
 
     def _run(self, lease: DomainLease) -> RunOutcome:
         import rclpy
@@ -582,6 +665,8 @@ class Orchestrator:
             monitor = _monitor_node(context)
             executor = SingleThreadedExecutor(context=context)
             executor.add_node(monitor)
+            self._spawn_standins(env)
+            self._preflight(monitor, executor)
             if self.single_process:
                 self.children = [self._spawn(roles, env)]
             else:

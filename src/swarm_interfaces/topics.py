@@ -101,6 +101,9 @@ PLAN_QOS = _profile("reliable", "transient_local", STEP_HISTORY_DEPTH)
 """Formation plans and leader paths, published every planner tick (paths when they change)."""
 FIRE_QOS = _profile("reliable", "transient_local", 50)
 """The fire front, detections, phase and markers (a late viewer gets the recent state)."""
+DRONE_QOS = _profile("best_effort", "volatile", 10)
+"""A bridged drone's own odometry and setpoint topics (drivers publish sensor data best effort;
+a best-effort reader matches reliable writers too)."""
 
 
 def uav_name(index: int) -> str:
@@ -171,8 +174,15 @@ class TopicSpec:
     """True when exactly one sample is published per lockstep step."""
 
 
-def mission_topics(uavs: list[str], formation: bool = False, fire: bool = False) -> list[TopicSpec]:
-    """Every topic a mission with these UAVs publishes (what the recorder records)."""
+def mission_topics(
+    uavs: list[str], formation: bool = False, fire: bool = False, bridged: dict | None = None
+) -> list[TopicSpec]:
+    """Every topic a mission with these UAVs publishes (what the recorder records).
+
+    ``bridged``: the bridge (:class:`drone_bridge.config.BridgeConfig`) of each UAV flown by a
+    real drone: it has no ``/uavN/cmd`` or ``/uavN/fault``, and the drone's own odometry and
+    setpoint topics are recorded too (``DRONE_QOS``)."""
+    bridged = bridged or {}
     specs = [
         TopicSpec(CLOCK, CLOCK_TYPE, STEP_QOS, True),
         TopicSpec(EVENTS, EVENT_TYPE, EVENT_QOS, False),
@@ -189,6 +199,17 @@ def mission_topics(uavs: list[str], formation: bool = False, fire: bool = False)
             TopicSpec(MARKERS, MARKERS_TYPE, FIRE_QOS, False),
         ]
     for uav in uavs:
+        if uav in bridged:
+            b = bridged[uav]
+            specs += [
+                TopicSpec(odom(uav), ODOM_TYPE, STEP_QOS, True),
+                TopicSpec(setpoint(uav), SETPOINT_TYPE, STEP_QOS, True),
+                TopicSpec(b.odometry.topic, b.odometry_type, DRONE_QOS, False),
+                TopicSpec(b.setpoint.topic, b.setpoint_type, DRONE_QOS, False),
+            ]
+            if formation:
+                specs.append(TopicSpec(health(uav), HEALTH_TYPE, EVENT_QOS, False))
+            continue
         specs += [
             TopicSpec(odom(uav), ODOM_TYPE, STEP_QOS, True),
             TopicSpec(setpoint(uav), SETPOINT_TYPE, STEP_QOS, True),

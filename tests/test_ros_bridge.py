@@ -1,0 +1,277 @@
+"""A mixed fleet through the ROS 2 stack in real time: simulated UAVs with one flown by a
+stand-in drone behind the adapter (MAVROS-like velocity setpoints; a Crazyswarm2 Crazyflie on
+attitude and thrust), the stand-in going silent (held, landed, lost to the team), and the
+pre-flight checks refusing a drone that is not there, stale, in NED, or outside the geofence.
+Each run holds the machine alone while it flies (``helpers.machine``)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from helpers import events_of, machine, swarm
+from swarm_analysis.bagdata import load_run
+from swarm_bringup.domains import allocate_domain
+from swarm_bringup.mission import builtin_missions
+
+MAVROS = yaml.safe_load(builtin_missions()["diamond-mavros"].read_text())
+BRIDGED_ERROR_M = 0.15
+"""The issue's bound on the bridged follower's formation error after convergence."""
+CRAZYFLIE_ERROR_M = 0.25
+"""The bound for the Crazyflie on attitude and thrust, its velocity estimated from poses:
+measured 0.17-0.18 m at most (0.08 m median) on the 1.5 m/s leg, where the estimate lags."""
+
+
+def _follower_error(data, uav: str, from_s: float, to_s: float = np.inf) -> np.ndarray:
+    from swarm_analysis.formation import formation_errors
+
+    stamps, errors = formation_errors(data)
+    t = (stamps - data.start_ns) / 1e9
+    err = errors[uav]
+    return err[(t >= from_s) & (t < to_s) & np.isfinite(err)]
+
+
+def _pair(path: Path, bridge: dict, name: str = "pair-bridged", **extra) -> Path:
+    """The diamond's leader and uav3, bridged as given (4 UAVs in real time overload 2 cores
+    when anything else runs)."""
+    mission = {
+        "extends": "diamond",
+        "name": name,
+        "uavs": [MAVROS["uavs"][0], {**MAVROS["uavs"][3], "bridge": bridge}],
+        "formation": {
+            "rate_hz": 10.0,
+            "schedule": [
+                {"at_s": 0.0, "followers": {"uav3": {"parent": "uav0", "offset": [2.0, -2.0, 0.0]}}}
+            ],
+        },
+        "tolerances": {"formation_error_m": BRIDGED_ERROR_M},
+        **extra,
+    }
+    path.write_text(yaml.safe_dump(mission))
+    return path
+
+
+def _counters(data, source: str) -> dict:
+    return [d for d in data.diagnostics if d["source"] == source][-1]["values"]
+
+
+def test_a_bridged_follower_flies_in_formation_with_a_simulated_leader(tmp_path):
+    """The diamond's leader (simulated) and uav3 behind the adapter, its stand-in MAVROS drone
+    taking velocity setpoints (first-order response 0.3 s, 20 ms odometry latency, 5 mm
+    noise): uav3's odometry is recorded on /uav3/odom and its formation error stays under
+    0.15 m once converged, along the first leg (up to 1.5 m/s) and into the turn."""
+    mission = _pair(tmp_path / "pair.yaml", MAVROS["uavs"][3]["bridge"])
+    out = tmp_path / "run"
+    swarm("run", str(mission), "--realtime", "--duration", "26", "--out", str(out), "--no-figures")
+    data = load_run(out / "bag")
+    settled = _follower_error(data, "uav3", 15.0)
+    assert len(settled) > 0.5 * 50 * 10
+    assert settled.max() < BRIDGED_ERROR_M, settled.max()
+    counts = data.counts
+    assert counts["/uav3/odom"] >= 0.8 * 50 * 26  # the stand-in's 50 Hz, republished
+    assert counts["/uav3/mavros/setpoint_velocity/cmd_vel"] >= 0.8 * 50 * 26
+    assert counts["/uav3/mavros/local_position/odom"] >= 0.8 * 50 * 26
+    assert "/uav3/cmd" not in counts  # no simulated dynamics or controller for it
+    adapter = _counters(data, "uav3_adapter")
+    assert int(adapter["rejected"]) == 0
+    assert int(adapter["drone setpoints sent"]) >= 0.8 * 50 * 26
+    bridge_events = [e["kind"] for e in data.events if e["kind"].startswith("bridge.")]
+    assert bridge_events == ["bridge.following"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["failure"] is None and summary["lost_uavs"] == {}
+    failed = [c for c in summary["metrics"]["checks"] if not c["passed"]]
+    assert failed == [], failed
+
+
+def test_diamond_mavros_runs_through_the_whole_stack(tmp_path):
+    """The built-in mixed fleet, three simulated quadrotors and uav3 behind the adapter: the
+    run starts its stand-in, passes the pre-flight, flies to the end and records uav3 like any
+    other UAV. (Four UAVs in real time keep this 2-core machine's cores busy: the wall-clock
+    stalls of its simulated UAVs cost formation accuracy, so the bound on the bridged follower
+    here is on its typical error; the 0.15 m peak bound is held by the pair above.)"""
+    out = tmp_path / "run"
+    swarm(
+        "run", "diamond-mavros", "--realtime", "--duration", "16", "--out", str(out), "--no-figures"
+    )
+    data = load_run(out / "bag")
+    assert data.uav_names == ["uav0", "uav1", "uav2", "uav3"]
+    settled = _follower_error(data, "uav3", 8.0)
+    assert len(settled) > 0.5 * 50 * 8
+    assert np.median(settled) < 0.1, np.median(settled)
+    assert data.counts["/uav3/odom"] >= 0.8 * 50 * 16
+    assert int(_counters(data, "uav3_adapter")["rejected"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["failure"] is None
+    assert (out / "standin_uav3.npz").exists()
+    assert summary["exit_codes"]["uav3/adapter"] == 0
+
+
+def test_a_silent_standin_is_held_landed_and_lost_to_the_team(tmp_path):
+    """The stand-in stops sending odometry 6 s after its first setpoint: the adapter holds
+    (0.5 s later), declares uav3 lost (the supervisor takes it out of the plan), lands it after
+    the 2 s hold, blind, and says so; the drone comes down where it was."""
+    bridge = {**MAVROS["uavs"][3]["bridge"]}
+    bridge["standin"] = {**bridge["standin"], "silent_after_s": 6.0}
+    mission = _pair(tmp_path / "silent.yaml", bridge, "pair-silent")
+    out = tmp_path / "run"
+    swarm("run", str(mission), "--realtime", "--duration", "15", "--out", str(out), "--no-figures")
+    data = load_run(out / "bag")
+    kinds = [e["kind"] for e in data.events if e["kind"].startswith("bridge.")]
+    assert kinds == ["bridge.following", "bridge.holding", "bridge.landing", "bridge.landed"]
+    holding = events_of(data, "bridge.holding")[0]
+    landing = events_of(data, "bridge.landing")[0]
+    landed = events_of(data, "bridge.landed")[0]
+    assert holding["values"]["reason"] == "drone"
+    (lost,) = events_of(data, "uav.lost")
+    assert lost["values"]["uav"] == "uav3" and lost["source"] == "uav3_adapter"
+    assert (landing["stamp_ns"] - holding["stamp_ns"]) / 1e9 == pytest.approx(2.0, abs=0.1)
+    hold_z = float(holding["values"]["z"])
+    blind_s = hold_z / 0.5 + 2.0
+    assert (landed["stamp_ns"] - landing["stamp_ns"]) / 1e9 == pytest.approx(blind_s, abs=0.1)
+    # the supervisor took uav3 out of the plan
+    assert events_of(data, "ftcc.lost")
+    assert data.plans[-1].active.tolist() == [True, False]
+    # the drone, as the stand-in flew it: silent from 6 s after the first setpoint, held,
+    # then down on the ground below where it was held
+    truth = np.load(out / "standin_uav3.npz")
+    silent = ~truth["publishing"]
+    went_silent_s = truth["t"][np.argmax(silent)] - data.start_ns / 1e9
+    assert silent.any() and 6.0 <= went_silent_s <= 6.0 + 0.3, went_silent_s
+    assert (holding["stamp_ns"] - data.start_ns) / 1e9 == pytest.approx(
+        went_silent_s + 0.5, abs=0.15
+    )
+    hold = np.array([float(holding["values"][k]) for k in "xyz"])
+    assert truth["position"][-1, 2] < 0.05
+    # it flew on for the timeout (0.5 s) at its speed when it fell silent, then stopped within
+    # its response time (0.3 s): that far from the last position the adapter heard, no farther
+    speed = np.linalg.norm(truth["velocity"][np.argmax(silent), :2])
+    drift = np.linalg.norm(truth["position"][-1, :2] - hold[:2])
+    assert drift < speed * (0.5 + 0.3) + 0.1, (drift, speed)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["failure"] is None
+    assert summary["lost_uavs"]["uav3"]["declared_by"] == "uav3_adapter"
+    # the adapter stayed to land it; uav3's formation node was stopped
+    assert summary["exit_codes"]["uav3/adapter"] == 0
+
+
+@contextmanager
+def _drone(mission: Path, domain_id: int, *args: str, log: Path | None = None):
+    """A stand-in drone started by hand, as a user's real drone driver would be: on domain
+    ``domain_id``, discovery on this host."""
+    from swarm_bringup.domains import localhost_discovery_env
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
+    localhost_discovery_env(env)
+    cmd = [
+        sys.executable,
+        "-m",
+        "drone_bridge.standin_node",
+        "--mission",
+        str(mission),
+        "--uav",
+        "uav3",
+        *args,
+    ]
+    if log is not None:
+        cmd += ["--log", str(log)]
+    proc = subprocess.Popen(
+        cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    try:
+        yield proc
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+        assert proc.returncode == 0, proc.stdout.read()
+
+
+def _real_pair(tmp_path: Path, interface: str, **bridge) -> Path:
+    """The pair with uav3 a real drone (no stand-in block): the test runs its driver."""
+    base = {
+        "interface": interface,
+        "limits": {
+            "geofence": {"min": [-10.0, -15.0], "max": [30.0, 20.0]},
+            "altitude_ceiling_m": 10.0,
+        },
+        "preflight": {"timeout_s": 3.0},
+        **bridge,
+    }
+    return _pair(tmp_path / f"real-{interface}.yaml", base, f"real-{interface}")
+
+
+@pytest.mark.parametrize(
+    ("drone_args", "reason"),
+    [
+        (None, "no odometry within 3 s"),
+        (("--stamp-lag", "2.0"), "stale, the newest stamp is 2.0"),
+        (
+            ("--frame", "ned", "--body", "frd"),
+            "read as ned it is where expected; is the odometry ned, not enu?",
+        ),
+        (("--position", "35,-4,0"), "outside the geofence (x -10..30, y -15..20, z <= 10)"),
+    ],
+    ids=["no-odometry", "stale", "ned-for-enu", "outside-geofence"],
+)
+def test_preflight_refuses_a_drone_that_may_not_fly(tmp_path, drone_args, reason):
+    """Each bad drone is refused before any node of the stack starts: one line on stderr, exit
+    2, no run folder left."""
+    mission = _real_pair(tmp_path, "mavros", odometry={"rate_hz": 50.0})
+    out = tmp_path / "run"
+    with allocate_domain() as lease:  # swarm() holds the machine for the run
+        args = [
+            "run",
+            str(mission),
+            "--realtime",
+            "--domain",
+            str(lease.domain_id),
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+        if drone_args is None:
+            proc = swarm(*args, check=False, alone=False)
+        else:
+            with _drone(mission, lease.domain_id, *drone_args):
+                proc = swarm(*args, check=False, alone=False)
+    assert proc.returncode == 2, proc.stderr
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1, proc.stderr
+    assert errors[0].startswith(
+        "error: pre-flight check failed: uav3: odometry /uav3/mavros/local_position/odom: "
+    )
+    assert reason in errors[0], errors[0]
+    assert not out.exists()
+
+
+def test_a_real_crazyswarm2_drone_on_the_users_domain_flies_in_formation(tmp_path):
+    """uav3 as a Crazyflie behind Crazyswarm2 (poses in, roll/pitch/yaw-rate/thrust out on
+    cmd_vel_legacy), its driver started outside the run on the user's domain (``--domain``):
+    it passes the pre-flight, follows its leader, and the adapter estimates its velocity from
+    the poses."""
+    mission = _real_pair(tmp_path, "crazyswarm2", namespace="/cf3", odometry={"rate_hz": 100.0})
+    out = tmp_path / "run"
+    with allocate_domain() as lease:
+        with (
+            machine(exclusive=True),
+            _drone(mission, lease.domain_id, "--rate", "100", log=tmp_path / "cf3.npz"),
+        ):
+            cmd = [sys.executable, "-m", "swarm_bringup.cli", "run", str(mission), "--realtime"]
+            cmd += ["--domain", str(lease.domain_id), "--duration", "20", "--out", str(out)]
+            cmd += ["--no-figures", "--no-progress"]
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    data = load_run(out / "bag")
+    settled = _follower_error(data, "uav3", 12.0)
+    assert len(settled) > 400
+    assert np.median(settled) < 0.1, np.median(settled)
+    assert settled.max() < CRAZYFLIE_ERROR_M, settled.max()
+    assert data.counts["/cf3/cmd_vel_legacy"] >= 0.8 * 50 * 20
+    assert int(_counters(data, "uav3_adapter")["rejected"]) == 0
