@@ -53,6 +53,8 @@ class ControllerNode(SwarmNode):
         self.setpoints: dict[int, Setpoint] = {}
         self.latest_setpoint: Setpoint | None = None
         self.last_cmd_ns = -1
+        self._late_command = False
+        """Realtime: the last command went out more than half a period after its odometry."""
         step = qos(topics.STEP_QOS)
         self.cmd_pub = self.create_publisher(WrenchStamped, topics.cmd(uav), step)
         self.plan_period = plan_period_steps
@@ -120,12 +122,15 @@ class ControllerNode(SwarmNode):
         if not self.lockstep:
             # Fault detection folds in the motion of one control period under one command: a
             # sample late or early by a quarter period (a busy machine) only starts a new step,
-            # else its motion over two periods read as one looks like a rotor fault.
+            # else its motion over two periods read as one looks like a rotor fault; so does
+            # the step after a command sent more than half a period late (the dynamics flew
+            # that step on the command before).
             irregular = abs(stamp - self.last_cmd_ns - self.period_ns) > self.period_ns // 4
             fdd = getattr(self.controller, "fdd", None)
-            if irregular and fdd is not None:
+            if (irregular or self._late_command) and fdd is not None:
                 fdd.forget_previous()
                 self.counters["fault detection steps skipped (irregular period)"] += 1
+            self._late_command = self.now_ns() - stamp > self.period_ns // 2
         inputs = self.controller.compute(odom, sp)
         self.cmd_pub.publish(wrench_to_cdr(inputs, 0, self.uav, stamp))
         self.last_cmd_ns = stamp
