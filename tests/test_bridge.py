@@ -417,6 +417,22 @@ def test_drone_silence_is_a_loss_and_lands_blind():
     assert t == pytest.approx(0.5 + 2.0 + 4.0 + 2.0, abs=0.1)
 
 
+def test_a_drone_falling_silent_while_held_for_the_stack_is_lost_too():
+    ad = _adapter()
+    ad.on_odometry(_odom(0.0, (3.0, -4.0, 2.0)))
+    ad.on_setpoint(_sp(0.0))
+    ad.step(0.0)
+    ad.on_odometry(_odom(0.5, (3.0, -4.0, 2.0)))
+    ad.step(0.6)  # the stack is silent, the drone not
+    assert ad.mode == HOLDING and not ad.lost
+    ad.step(1.2)  # now the drone is too
+    assert ad.lost
+    ad.on_setpoint(_sp(1.3))
+    ad.on_odometry(_odom(1.3, (3.0, -4.0, 2.0)))
+    ad.step(1.3)
+    assert ad.mode == HOLDING  # a lost drone never follows again
+
+
 def test_a_drone_never_heard_after_the_first_setpoint_is_lost():
     ad = _adapter()
     ad.on_setpoint(_sp(0.0))

@@ -195,6 +195,8 @@ class DroneAdapter:
             if not stack:
                 return self._hold(now_s, "stack")
             return []
+        if self.mode in (HOLDING, LANDING) and not drone and not self.lost:
+            self.lost = True  # silent while held for the stack: lost to the team too
         if self.mode == HOLDING:
             if not self.lost and stack and drone:
                 return self._enter(FOLLOWING, now_s, "the stack is back")
