@@ -85,8 +85,10 @@ def test_killing_a_follower_in_realtime_is_declared_at_once(tmp_path):
     follower, leader = data.uavs["uav1"], data.uavs["uav0"]
     (lost,) = events_of(data, "uav.lost")  # the clock's liveliness watch did not repeat it
     assert lost["values"]["uav"] == "uav1" and lost["source"] == "swarm_orchestrator"
-    # The orchestrator sees the exit within its 50 ms poll: the loss is declared at once.
-    assert 0.0 <= (lost["stamp_ns"] - int(follower.cmd_ns[-1])) / 1e9 <= 0.3
+    # The orchestrator sees the exit within its 50 ms poll: the loss is declared at once, well
+    # inside the lease (0.5 s; the clock's liveliness path takes two). The span also holds the
+    # time from the follower's last command to the kill (0.31 s once under the suite's load).
+    assert 0.0 <= (lost["stamp_ns"] - int(follower.cmd_ns[-1])) / 1e9 <= 0.5
     (ftcc_lost,) = events_of(data, "ftcc.lost")
     assert ftcc_lost["values"]["uav"] == "uav1"
     assert 0.0 <= (ftcc_lost["stamp_ns"] - lost["stamp_ns"]) / 1e9 <= 0.3
