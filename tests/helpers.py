@@ -62,16 +62,11 @@ def machine(exclusive: bool = False, timeout: float = 1800.0):
 
 
 def swarm(
-    *args: str,
-    cwd: Path | None = None,
-    timeout: float = 600.0,
-    check: bool = True,
-    alone: bool | None = None,
+    *args: str, cwd: Path | None = None, timeout: float = 600.0, check: bool = True
 ) -> subprocess.CompletedProcess:
-    """Run the CLI; a ``run`` holds the machine (:func:`machine`), alone with ``--realtime``
-    (``alone``: say otherwise, for a run that is refused before its stack starts)."""
+    """Run the CLI; a ``run`` holds the machine (:func:`machine`), alone with ``--realtime``."""
     if args and args[0] == "run":
-        with machine(exclusive="--realtime" in args if alone is None else alone):
+        with machine(exclusive="--realtime" in args):
             return _swarm(args, cwd, timeout, check)
     return _swarm(args, cwd, timeout, check)
 

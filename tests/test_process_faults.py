@@ -51,7 +51,7 @@ def test_lockstep_goes_on_without_a_killed_leader_and_a_frozen_follower(tmp_path
     assert [e["values"]["uav"] for e in promoted] == ["uav1"]
     # The barrier waited for it (simulated time stood still): the supervisor acted at the
     # first planner tick after its last step.
-    assert 0.0 < promoted[0]["stamp_ns"] / 1e9 - died_s <= 0.1
+    assert 0.0 < promoted[0]["stamp_ns"] / 1e9 - died_s <= 0.1 + 1e-9  # one tick, in floats
     # The frozen one: the clock stamps the loss with the step it waited at. (Its last setpoint
     # may come later: SIGCONT lets it answer what queued up before it sees the stop.)
     frozen_s = data.uavs["uav3"].setpoint_ns[-1] / 1e9

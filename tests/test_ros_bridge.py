@@ -239,10 +239,12 @@ def test_preflight_refuses_a_drone_that_may_not_fly(tmp_path, drone_args, reason
             "--no-progress",
         ]
         if drone_args is None:
-            proc = swarm(*args, check=False, alone=False)
+            proc = swarm(*args, check=False)
         else:
+            # alone on the machine: a stand-in starved by other runs sends at a fraction of its
+            # rate, and the pre-flight rightly refuses that first (18.8 Hz of 50 once)
             with _drone(mission, lease.domain_id, *drone_args):
-                proc = swarm(*args, check=False, alone=False)
+                proc = swarm(*args, check=False)
     assert proc.returncode == 2, proc.stderr
     errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
     assert len(errors) == 1, proc.stderr
