@@ -132,6 +132,23 @@ def test_the_built_in_mission_and_its_presets(tmp_path):
     )
 
 
+def test_a_real_drone_mission_gets_the_standin_defaults_for_a_standin_run_by_hand(tmp_path):
+    bridge = {"interface": "mavros", "limits": FENCE}
+    mission = load_mission(_mission(tmp_path, bridge))
+    assert mission.bridge("uav3").standin is None
+    spec = mission.standin("uav3")
+    assert (spec.time_constant_s, spec.latency_s, spec.rate_hz) == (0.3, 0.02, 50.0)
+    assert spec.position == (3.0, -4.0, 0.0) and spec.frame == "enu"
+
+
+def test_the_stack_odometry_carries_the_velocity_in_the_body_frame():
+    state = _state(yaw=math.pi / 2, v=(0.0, 1.0, 0.5))  # heading north, flying north
+    image = state.stack_odometry()
+    np.testing.assert_allclose(image.linear_velocity, [[1.0, 0.0, 0.5]], atol=1e-15)
+    np.testing.assert_array_equal(image.position, [state.position])
+    assert image.stamp == state.stamp_s
+
+
 @pytest.mark.parametrize(
     ("bridge", "error"),
     [

@@ -34,7 +34,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drone_bridge.config import BridgeConfig
-from drone_bridge.frames import wrap_angle, yaw_of
+from drone_bridge.frames import quat_to_matrix, wrap_angle, yaw_of
+from swarm_interfaces.state import Odometry
 
 WAITING, FOLLOWING, HOLDING, LANDING, LANDED = (
     "waiting",
@@ -72,6 +73,17 @@ class DroneState:
     @property
     def yaw(self) -> float:
         return yaw_of(self.orientation)
+
+    def stack_odometry(self) -> Odometry:
+        """The one-row image of the stack's ``/uavN/odom`` (linear velocity in the body
+        frame, as ``nav_msgs/Odometry`` carries it in ``child_frame_id``)."""
+        return Odometry(
+            self.stamp_s,
+            self.position[None, :].copy(),
+            self.orientation[None, :].copy(),
+            (quat_to_matrix(self.orientation).T @ self.velocity)[None, :],
+            self.body_rates[None, :].copy(),
+        )
 
 
 @dataclass

@@ -31,7 +31,7 @@ SETPOINT_MESSAGES = {
     "pose": ("pose_stamped",),
     "attitude": ("legacy_attitude",),
 }
-SETPOINT_MESSAGE_NAMES = ("twist_stamped", "twist", "pose_stamped", "legacy_attitude")
+SETPOINT_MESSAGE_NAMES = tuple(m for names in SETPOINT_MESSAGES.values() for m in names)
 MESSAGE_TYPES = {
     "odometry": "nav_msgs/msg/Odometry",
     "pose": "geometry_msgs/msg/PoseStamped",

@@ -15,12 +15,10 @@ from __future__ import annotations
 
 import numpy as np
 from nav_msgs.msg import Odometry as OdometryMsg
-from rclpy.qos import qos_profile_sensor_data
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from drone_bridge.adapter import FOLLOWING, HOLDING, LANDED, LANDING, DroneAdapter, StackSetpoint
 from drone_bridge.config import BridgeConfig
-from drone_bridge.frames import quat_to_matrix
 from drone_bridge.messages import command_to_msg, odometry_from_msg
 from drone_bridge.velocity import VelocityEstimator
 from swarm_interfaces import topics
@@ -32,7 +30,6 @@ from swarm_interfaces.conversions import (
     odometry_to_cdr,
 )
 from swarm_interfaces.ros import SwarmNode, qos
-from swarm_interfaces.state import Odometry
 
 HEALTH_PERIOD_S = 0.5
 STARVED_FRACTION = 0.5
@@ -54,14 +51,15 @@ class DroneAdapterNode(SwarmNode):
             message_class(topics.HEALTH_TYPE), topics.health(self.uav), qos(topics.EVENT_QOS)
         )
         self.drone_pub = self.create_publisher(
-            message_class(config.setpoint_type), config.setpoint.topic, 10
+            message_class(config.setpoint_type),
+            config.setpoint.topic,
+            qos(topics.DRONE_SETPOINT_QOS),
         )
-        # A driver's odometry is usually best effort (MAVROS: sensor data QoS): read it so.
         self.create_subscription(
             message_class(config.odometry_type),
             config.odometry.topic,
             self.on_drone_odometry,
-            qos_profile_sensor_data,
+            qos(topics.DRONE_QOS),
         )
         self.create_subscription(
             MultiDOFJointTrajectory,
@@ -91,15 +89,7 @@ class DroneAdapterNode(SwarmNode):
         self.adapter.on_odometry(state)
         if not self.started:
             return  # the stack's odometry starts with the run (as a simulated UAV's)
-        image = Odometry(
-            state.stamp_s,
-            state.position[None, :],
-            state.orientation[None, :],
-            state.velocity[None, :],
-            state.body_rates[None, :],
-        )
-        # the stack's odometry: linear velocity in the body frame (topics.md)
-        image.linear_velocity[0] = quat_to_matrix(state.orientation).T @ state.velocity
+        image = state.stack_odometry()
         self.odom_pub.publish(odometry_to_cdr(image, 0, self.uav, int(state.stamp_s * 1e9)))
 
     def on_setpoint(self, data: bytes) -> None:

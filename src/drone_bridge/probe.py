@@ -6,13 +6,13 @@ from __future__ import annotations
 import time
 from collections import Counter
 
-from rclpy.qos import qos_profile_sensor_data
-
 from drone_bridge.config import BridgeConfig
 from drone_bridge.messages import odometry_from_msg
 from drone_bridge.preflight import preflight_failure
+from swarm_interfaces import topics
 from swarm_interfaces.bag import message_class
 from swarm_interfaces.conversions import MalformedMessageError
+from swarm_interfaces.ros import qos
 
 
 def preflight(node, executor, bridges: dict[str, BridgeConfig], expected, interrupted) -> list[str]:
@@ -33,7 +33,7 @@ def preflight(node, executor, bridges: dict[str, BridgeConfig], expected, interr
             message_class(cfg.odometry_type),
             cfg.odometry.topic,
             lambda msg, uav=uav: heard(uav, msg),
-            qos_profile_sensor_data,
+            qos(topics.DRONE_QOS),
         )
         for uav, cfg in bridges.items()
     ]

@@ -55,33 +55,20 @@ def _parse(argv):
 def main(argv=None) -> int:
     args = _parse(argv)
     import rclpy
-    from rclpy.qos import qos_profile_sensor_data
     from rclpy.signals import SignalHandlerOptions
 
-    from drone_bridge.config import Standin
     from drone_bridge.messages import command_from_msg, odometry_to_msg
     from drone_bridge.standin import AttitudeDrone, VelocityDrone
     from swarm_bringup.mission import load_mission
+    from swarm_interfaces import topics
     from swarm_interfaces.bag import message_class
-    from swarm_interfaces.ros import INIT_ARGS
+    from swarm_interfaces.ros import INIT_ARGS, qos
 
     mission = load_mission(args.mission)
+    if args.uav not in mission.bridged_uavs:
+        raise SystemExit(f"error: --uav {args.uav}: not a bridged UAV of {mission.name}")
     config = mission.bridge(args.uav)
-    if config is None:
-        raise SystemExit(f"error: {args.uav}: not a bridged UAV of {mission.name}")
-    index = mission.uav_names.index(args.uav)
-    spec = config.standin or Standin(
-        0.3,
-        0.02,
-        0.005,
-        config.odometry.rate_hz,
-        0,
-        None,
-        config.odometry.frame,
-        config.odometry.body,
-        0.0,
-        tuple(mission.initial_positions()[index]),
-    )
+    spec = mission.standin(args.uav)
     overrides = {
         "frame": args.frame,
         "body": args.body,
@@ -110,7 +97,7 @@ def main(argv=None) -> int:
     rclpy.init(args=INIT_ARGS, signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node(f"{args.uav}_standin_drone")
     pub = node.create_publisher(
-        message_class(config.odometry_type), config.odometry.topic, qos_profile_sensor_data
+        message_class(config.odometry_type), config.odometry.topic, qos(topics.DRONE_QOS)
     )
     first_command: list[float] = []
 
@@ -120,7 +107,10 @@ def main(argv=None) -> int:
             first_command.append(time.time())
 
     node.create_subscription(
-        message_class(config.setpoint_type), config.setpoint.topic, on_command, 10
+        message_class(config.setpoint_type),
+        config.setpoint.topic,
+        on_command,
+        qos(topics.DRONE_SETPOINT_QOS),
     )
     pending: deque = deque()
     log: list[tuple] = []

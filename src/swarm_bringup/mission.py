@@ -829,6 +829,17 @@ class Mission:
             uav, entry["bridge"], self.lease_s, entry["initial_position"]
         )
 
+    def standin(self, uav: str) -> bridge_cfg.Standin:
+        """The stand-in drone of a bridged UAV: its ``bridge.standin``, or that block's defaults
+        (a stand-in run by hand against a real-drone mission)."""
+        entry = self.data["uavs"][self.uav_names.index(uav)]
+        bridge = entry["bridge"]
+        if "standin" not in bridge:
+            bridge = {**bridge, "standin": BRIDGE.fields["standin"].check({}, "bridge.standin")}
+        return bridge_cfg.bridge_config(
+            uav, bridge, self.lease_s, entry["initial_position"]
+        ).standin
+
     @property
     def bridged_uavs(self) -> list[str]:
         """UAVs flown through the drone adapter (``uavs[i].bridge``)."""

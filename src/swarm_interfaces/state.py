@@ -75,6 +75,17 @@ def _compiled_rows(a: np.ndarray, width: int) -> np.ndarray | None:
     return np.ascontiguousarray(a.reshape(-1, width), dtype=float)
 
 
+def _compiled(kernel: str, a: np.ndarray, width: int, tail: tuple[int, ...]) -> np.ndarray | None:
+    """The compiled conversion ``kernel`` (of :mod:`swarm_interfaces.kernels`) over ``a``'s rows
+    of ``width``, shaped ``a.shape[:-1] + tail``; None where it does not apply."""
+    big = _compiled_rows(a, width)
+    if big is None:
+        return None
+    out = np.empty((len(big),) + tail)
+    getattr(_kernels, kernel)(big, out)
+    return out.reshape(a.shape[:-1] + tail)
+
+
 def _rows(a: np.ndarray, width: int) -> np.ndarray | None:
     """``a`` as a list of rows ``(-1, width)`` when the row path applies, else None."""
     if a.ndim == 0 or a.shape[-1] != width or a.size > ROW_PATH_MAX_ROWS * width:
@@ -87,12 +98,8 @@ def euler_to_quaternion(euler: np.ndarray) -> np.ndarray:
     euler = np.asarray(euler, dtype=float)
     rows = _rows(euler, 3)
     if rows is None:
-        big = _compiled_rows(euler, 3)
-        if big is None:
-            return _euler_to_quaternion_numpy(euler)
-        out = np.empty((len(big), 4))
-        _kernels.euler_to_quaternion_rows(big, out)
-        return out.reshape(euler.shape[:-1] + (4,))
+        out = _compiled("euler_to_quaternion_rows", euler, 3, (4,))
+        return _euler_to_quaternion_numpy(euler) if out is None else out
     values = rows.tolist()
     if not all(math.isfinite(v) for row in values for v in row):
         return _euler_to_quaternion_numpy(euler)  # NaN, not math's ValueError, for inf
@@ -136,12 +143,8 @@ def quaternion_to_euler(q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=float)
     rows = _rows(q, 4)
     if rows is None:
-        big = _compiled_rows(q, 4)
-        if big is None:
-            return _quaternion_to_euler_numpy(q)
-        out = np.empty((len(big), 3))
-        _kernels.quaternion_to_euler_rows(big, out)
-        return out.reshape(q.shape[:-1] + (3,))
+        out = _compiled("quaternion_to_euler_rows", q, 4, (3,))
+        return _quaternion_to_euler_numpy(q) if out is None else out
     out = []
     atan2, asin, sqrt = math.atan2, math.asin, math.sqrt
     for qx, qy, qz, qw in rows.tolist():
@@ -243,12 +246,10 @@ def quaternion_to_yaw(q: np.ndarray) -> np.ndarray:
     """Heading ψ [rad] of a quaternion ``(..., 4)``; the zero quaternion (unset) reads as 0."""
     q = np.asarray(q, dtype=float)
     rows = _rows(q, 4)
-    big = None if rows is not None else _compiled_rows(q, 4)
-    if big is not None:
-        out = np.empty(len(big))
-        _kernels.quaternion_to_yaw_rows(big, out)
-        return out.reshape(q.shape[:-1])
     if rows is None:
+        out = _compiled("quaternion_to_yaw_rows", q, 4, ())
+        if out is not None:
+            return out
         unset = np.all(q == 0.0, axis=-1)
         safe = np.where(unset[..., None], np.array([0.0, 0.0, 0.0, 1.0]), q)
         return _quaternion_to_euler_numpy(safe)[..., 2]

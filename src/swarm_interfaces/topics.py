@@ -102,8 +102,11 @@ PLAN_QOS = _profile("reliable", "transient_local", STEP_HISTORY_DEPTH)
 FIRE_QOS = _profile("reliable", "transient_local", 50)
 """The fire front, detections, phase and markers (a late viewer gets the recent state)."""
 DRONE_QOS = _profile("best_effort", "volatile", 10)
-"""A bridged drone's own odometry and setpoint topics (drivers publish sensor data best effort;
-a best-effort reader matches reliable writers too)."""
+"""What the stack reads of a bridged drone's own topics: its odometry (adapter, pre-flight
+listener, stand-in's writer) and, in the recorder, both directions (drivers publish sensor data
+best effort; a best-effort reader matches reliable writers too)."""
+DRONE_SETPOINT_QOS = _profile("reliable", "volatile", 10)
+"""The adapter's setpoints to a drone's driver (MAVROS subscribes reliable, depth 10)."""
 
 
 def uav_name(index: int) -> str:
