@@ -526,8 +526,7 @@ def main() -> int:
             at_least=False,
             fmt="{:.3f}",
         )
-        # From the DDS source timestamps the recorder keeps as publish times (not under
-        # SWARM_EXECUTOR=events: its message-info callbacks fail).
+        # From the DDS source timestamps the recorder keeps as publish times.
         latencies = [i["latency_p99_ms"] for _, _, i in runs if i["latency_p99_ms"] is not None]
         name = "ROS 2 realtime, 5 UAVs: odometry-to-command latency p99"
         if latencies:

@@ -65,16 +65,13 @@ def test_unknown_executor_is_refused_before_anything_starts(tmp_path, monkeypatc
     assert not out.exists()
 
 
-def test_executor_choice_by_process(monkeypatch):
+def test_executor_choice(monkeypatch):
     from swarm_bringup.node_process import executor_kind
 
+    # auto: the EventsExecutor everywhere (the realtime recorder takes its messages itself)
     monkeypatch.delenv("SWARM_EXECUTOR", raising=False)
-    # auto: the EventsExecutor, but the realtime recorder keeps its message-info callbacks
-    assert executor_kind(["uav0/controller"], realtime=True) == "events"
-    assert executor_kind(["recorder"], realtime=False) == "events"
-    assert executor_kind(["recorder"], realtime=True) == "single"
-    assert executor_kind(["clock", "recorder", "uav0/dynamics"], realtime=True) == "single"
+    assert executor_kind() == "events"
     monkeypatch.setenv("SWARM_EXECUTOR", "single")
-    assert executor_kind(["uav0/dynamics"], realtime=False) == "single"
+    assert executor_kind() == "single"
     monkeypatch.setenv("SWARM_EXECUTOR", "events")
-    assert executor_kind(["recorder"], realtime=True) == "events"
+    assert executor_kind() == "events"

@@ -519,3 +519,59 @@ def test_a_malformed_leader_path_is_refused_with_its_reason():
     assert back_in_time == nan
     in_map = broken(lambda m: setattr(m.header, "frame_id", "map"))
     assert in_map == "leader path: frame_id 'map', expected 'world'"
+
+
+def test_a_restarted_planner_publishes_from_the_clocks_step_even_if_its_history_comes_last(
+    ros_context, monkeypatch
+):
+    """A restarted planner rebuilds its state from the writers' histories (odometry and fault
+    reports of the last 2 s, the clock's latest step) and publishes from the step the clock
+    is at, repeating the last second of plans for a reader that missed them. The histories
+    arrive in any order: here every UAV's odometry and faults up to step 500 come before the
+    clock's. Until the clock's history is in, no tick runs (a restart that did not wait once
+    published 19 plans, and their events, a second time)."""
+    from rclpy.serialization import serialize_message as serialize
+
+    from swarm_bringup.mission import load_mission
+    from swarm_bringup.planner_node import FormationPlannerNode
+    from swarm_interfaces.conversions import fault_msg, msg_to_formation
+
+    monkeypatch.setattr(rclpy.node.Node, "__init__", _with_context(ros_context))
+    mission = load_mission("diamond")
+    node = FormationPlannerNode(
+        mission.uav_names,
+        mission.formation_schedule(),
+        mission.supervisor(),
+        PERIOD,
+        10,
+        lockstep=True,
+        recover=True,
+    )
+    plans, events = [], []
+    node.pub.publish = lambda msg: plans.append(msg_to_formation(msg).stamp_ns)
+    node.publish_event = lambda stamp_ns, kind, *args, **kw: events.append((stamp_ns, kind))
+    start = mission.initial_positions()
+    for step in range(301, 501):  # the writers' 200-step histories, oldest first
+        for i, uav in enumerate(mission.uav_names):
+            node.on_odom(i, serialize(_odom_msg_of(uav, step * PERIOD, start[i] + [0, 0, 1.0])))
+            node.on_fault(i, fault_msg(step * PERIOD, 0.0, np.zeros(4)))
+    assert plans == [] and events == []
+    for step in range(301, 501):
+        node._on_clock(serialize(Clock(clock=time_msg(step * PERIOD))))
+    # The clock is at step 500: the followers flew to 499 and used plans up to tick 490. The
+    # restart publishes from tick 500 on, repeats ticks 400..490 before it, and keeps quiet
+    # about the ticks it replayed (their events were its predecessor's).
+    assert plans == [k * 10 * PERIOD for k in range(40, 51)]
+    assert events == [(500 * PERIOD, "plan.recovered")]
+    for i, uav in enumerate(mission.uav_names):  # the next tick runs once its samples are in
+        node.on_odom(i, serialize(_odom_msg_of(uav, 510 * PERIOD, start[i] + [0, 0, 1.0])))
+        node.on_fault(i, fault_msg(510 * PERIOD, 0.0, np.zeros(4)))
+    assert plans[11:] == [510 * PERIOD] and len(events) == 1
+    node.destroy_node()
+
+
+def _odom_msg_of(uav: str, stamp_ns: int, position) -> OdometryMsg:
+    from quad_dynamics.model import odometry_from_state
+
+    state = initial_state(np.array([position]))
+    return odometry_to_msg(odometry_from_state(state, stamp_ns / 1e9), 0, uav, stamp_ns)

@@ -41,8 +41,14 @@ def test_realtime_hover_takes_off_and_holds(tmp_path):
         str(tmp_path / "rt"),
         "--no-figures",
     )
-    track = load_run(tmp_path / "rt" / "bag").uavs["uav0"]
+    data = load_run(tmp_path / "rt" / "bag")
+    track = data.uavs["uav0"]
     span = (track.odom_ns[-1] - track.odom_ns[0]) / 1e9
+    # The recorder took every message the nodes sent (their final counters; the controller
+    # may still answer an odometry sample in flight after its final report).
+    counters = {d["source"]: d["values"] for d in data.diagnostics}
+    assert int(counters["uav0_dynamics"]["odometry published"]) == len(track.odom_ns)
+    assert int(counters["uav0_controller"]["commands published"]) <= len(track.cmd_ns)
     assert span == pytest.approx(8.0, abs=0.5)
     # 100 Hz on wall-clock timers; the count depends on load (deadline misses are benchmarked,
     # not tested): at least half the nominal samples, and physics kept up with the wall clock.

@@ -71,6 +71,7 @@ class SupervisedPlannerNode(SwarmNode):
         predecessor, such as the recorder, gets them now; the followers drop repeats)."""
         self.recovering = bool(recover) and lockstep
         self._first_odom: dict[int, int] = {}
+        self._newest_odom_ns = -1
         self._clock_ns = -1
         if self.recovering:
             # The writers' histories (STEP_QOS: the last 200 steps) hold what a restart needs:
@@ -125,6 +126,7 @@ class SupervisedPlannerNode(SwarmNode):
         self.last_known[index] = sample
         if self.recovering:
             self._first_odom.setdefault(index, stamp)
+            self._newest_odom_ns = max(self._newest_odom_ns, stamp)
         if not self.lockstep:
             self.latest_odom[index] = sample
             return
@@ -163,14 +165,22 @@ class SupervisedPlannerNode(SwarmNode):
         stamp = cdr_header_stamp_ns(data)
         if stamp is not None:
             self._clock_ns = max(self._clock_ns, stamp)
+            if self.recovering:
+                self._advance()  # the odometry may all be in and only the clock awaited
 
     def _recovered_start(self) -> bool:
         """A restart starts at the first tick every UAV's odometry history reaches back to
-        (histories arrive oldest first), once each has sent its first sample."""
+        (histories arrive oldest first), once each has sent its first sample and the clock's
+        history has caught up with the newest odometry: a dynamics node publishes step k only
+        after the clock did, so an older clock step is one whose history is still arriving (a
+        clock 0.8 s out of date once made the restart publish 19 plans twice, with their
+        events)."""
         if self.next_tick is not None:
             return True
         waited = [i for i in range(len(self.uavs)) if i not in self.lost]
         if any(i not in self._first_odom for i in waited):
+            return False
+        if self._clock_ns < self._newest_odom_ns:
             return False
         oldest = max(self._first_odom[i] for i in waited)
         self.next_tick = -(-oldest // self.tick_ns)

@@ -100,6 +100,7 @@ class FaultTolerantController:
         self.landing_gamma = np.array([landing_fault_factor(a) for a in airframes])
         self.mode = [NOMINAL] * n
         self._nominal = np.ones(n, dtype=bool)
+        self._all_nominal = True
         self._motors_off = np.zeros(n, dtype=bool)
         """Masks kept with :attr:`mode` (a step touches only the UAVs that are not nominal)."""
         self.landing_start = np.full((n, 4), np.nan)
@@ -124,10 +125,13 @@ class FaultTolerantController:
     def _set_mode(self, i: int, mode: str, t: float, message: str, **values) -> None:
         self.mode[i] = mode
         self._nominal[i] = mode == NOMINAL
+        self._all_nominal = bool(self._nominal.all())
         self._motors_off[i] = mode in MOTORS_OFF
         self.events.append((t, i, f"fault.{mode}", message, values))
 
     def _update_modes(self, odom: Odometry, newly_flagged: np.ndarray) -> None:
+        if self._all_nominal and not self.fdd.faulty.any():
+            return  # no rotor flagged (so none newly) and γ_j = 0 everywhere: nothing to do
         t = odom.stamp
         gamma_j = self.fault_factor
         # A nominal UAV with nothing flagged and γ_j = 0 has no transition to make: only the
@@ -173,7 +177,7 @@ class FaultTolerantController:
                 self._set_mode(i, LANDED, t, "on the ground: motors off")
 
     def _landing_setpoints(self, setpoint: Setpoint) -> Setpoint:
-        if self._nominal.all():
+        if self._all_nominal:
             return setpoint
         rows = [i for i, m in enumerate(self.mode) if m == LANDING]
         if not rows:
@@ -205,7 +209,8 @@ class FaultTolerantController:
         self._update_modes(odometry, self.fdd.faulty & ~flagged_before)
         inputs = self.controller.compute(odometry, self._landing_setpoints(setpoint))
         inputs = self.compensate(inputs)
-        inputs[self._motors_off] = 0.0
+        if not self._all_nominal:
+            inputs[self._motors_off] = 0.0
         self._last_cmd = inputs
         return inputs
 
@@ -213,9 +218,9 @@ class FaultTolerantController:
         """Ask each flagged rotor for ``F_i / (1 - γ̂_i)`` (clipped to [0, F_max]) so that it
         produces the force the cascade wants. Only vehicles with a flagged rotor are touched:
         each vehicle's command is its own business, as in its own controller node."""
-        rows = np.flatnonzero(self.fdd.faulty.any(axis=1))
-        if not len(rows):
+        if not self.fdd.faulty.any():
             return inputs
+        rows = np.flatnonzero(self.fdd.faulty.any(axis=1))
         p = self.params
         arm, yaw_moment = p.arm_length_m[rows], p.yaw_moment_per_thrust_m[rows]
         forces = rotor_forces_from_inputs(inputs[rows], arm, yaw_moment)

@@ -112,19 +112,25 @@ class LeaderReference:
         self.warp = TimeWarp()
         self.speed_factor = 1.0
         self._takeover: tuple[Reference, float] | None = None
+        self._composed: Reference | None = None
+        """:attr:`reference` as last composed (it is sampled every step and changes only with
+        a new path, a speed change or a take-over)."""
 
     @property
     def reference(self) -> Reference:
-        ref = WarpedReference(self.base, self.warp) if self.warp.changes else self.base
-        if self._takeover is not None:
-            brake, t0 = self._takeover
-            ref = BlendedReference(brake, ref, t0, PATH_BLEND_S)
-        return ref
+        if self._composed is None:
+            ref = WarpedReference(self.base, self.warp) if self.warp.changes else self.base
+            if self._takeover is not None:
+                brake, t0 = self._takeover
+                ref = BlendedReference(brake, ref, t0, PATH_BLEND_S)
+            self._composed = ref
+        return self._composed
 
     def follow_path(self, times, points, t: float) -> None:
         self.base = continue_path(self.reference, times, points, t)
         self._takeover = None
         self.warp = TimeWarp()
+        self._composed = None
 
     def set_speed(self, factor: float, t: float) -> None:
         if factor == self.speed_factor:
@@ -132,9 +138,11 @@ class LeaderReference:
         self.speed_factor = float(factor)
         if self.retime:
             self.warp.change(t, factor)
+            self._composed = None
 
     def take_over(self, t: float, position, velocity) -> None:
         self._takeover = (Brake(position, velocity, t, self.base.yaw), t)
+        self._composed = None
 
     def sample(self, t: float) -> ReferenceSample:
         return self.reference.sample(t)

@@ -133,6 +133,7 @@ class ControllerNode(SwarmNode):
             self._late_command = self.now_ns() - stamp > self.period_ns // 2
         inputs = self.controller.compute(odom, sp)
         self.cmd_pub.publish(wrench_to_cdr(inputs, 0, self.uav, stamp))
+        self.counters["commands published"] += 1  # the bag must hold as many
         self.last_cmd_ns = stamp
         ftc = self.controller
         if not hasattr(ftc, "take_events"):

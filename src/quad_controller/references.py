@@ -21,6 +21,7 @@ Pure numpy; imports neither rclpy nor messages.
 from __future__ import annotations
 
 import bisect
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,9 +68,10 @@ class Reference:
         if self.yaw == "velocity":
             speed2 = v[0] ** 2 + v[1] ** 2
             if speed2 > HEADING_MIN_SPEED_M_S**2:
-                yaw = float(np.arctan2(v[1], v[0]))
+                # Scalars: math, not numpy (np.clip on a float cost 24 µs, every step).
+                yaw = math.atan2(v[1], v[0])
                 yaw_rate = float((v[0] * a[1] - v[1] * a[0]) / speed2)
-                yaw_rate = float(np.clip(yaw_rate, -MAX_YAW_RATE_RAD_S, MAX_YAW_RATE_RAD_S))
+                yaw_rate = min(max(yaw_rate, -MAX_YAW_RATE_RAD_S), MAX_YAW_RATE_RAD_S)
             else:
                 yaw, yaw_rate = self._held_yaw(t), 0.0
         else:

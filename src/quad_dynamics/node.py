@@ -166,6 +166,7 @@ class DynamicsNode(SwarmNode):
             odom = self.odometry_noise.apply(odom)
         self.odom_pub.publish(odometry_to_cdr(odom, 0, self.uav, stamp_ns))
         self.published_ns = stamp_ns
+        self.counters["odometry published"] += 1  # the bag must hold as many
 
     # -- realtime -------------------------------------------------------------------------------
     def on_start(self) -> None:

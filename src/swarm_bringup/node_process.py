@@ -39,9 +39,8 @@ before it kills a process that did not stop)."""
 EXECUTOR_ENV = "SWARM_EXECUTOR"
 """Which rclpy executor spins a node process's nodes:
 
-- ``auto`` (default): ``events``, but ``single`` for a process holding the recorder in realtime,
-  which keeps each message's DDS send time (message-info callbacks; rclpy's ``EventsExecutor``
-  fails on those with ``SystemError``).
+- ``auto`` (default): ``events``. (The realtime recorder, which keeps each message's DDS send
+  time, takes its messages itself: ``RecorderNode.drain``.)
 - ``events``: rclpy's C++ ``EventsExecutor``. A raw message costs its subscriber 148 µs of CPU
   with it, 618 µs with ``single`` (most of a lockstep step is such deliveries).
 - ``single``: ``SingleThreadedExecutor``, which rebuilds its wait set in Python around each
@@ -50,15 +49,13 @@ EXECUTOR_ENV = "SWARM_EXECUTOR"
 EXECUTORS = ("auto", "single", "events")
 
 
-def executor_kind(roles: list[str] | None = None, realtime: bool = False) -> str:
-    """``single`` or ``events``: the executor of a node process of ``roles`` (``SWARM_EXECUTOR``,
-    see ``EXECUTOR_ENV``); ValueError if the environment names an unknown one."""
+def executor_kind() -> str:
+    """``single`` or ``events``: the executor of the node processes (``SWARM_EXECUTOR``, see
+    ``EXECUTOR_ENV``); ValueError if the environment names an unknown one."""
     kind = os.environ.get(EXECUTOR_ENV, "auto")
     if kind not in EXECUTORS:
         raise ValueError(f"{EXECUTOR_ENV}={kind!r}: must be one of {', '.join(EXECUTORS)}")
-    if kind == "auto":
-        return "single" if realtime and RECORDER in (roles or []) else "events"
-    return kind
+    return "events" if kind == "auto" else kind
 
 
 def plan_roles(mission: Mission) -> list[str]:
@@ -86,9 +83,7 @@ def node_name(role: str, mission: Mission | None = None) -> str:
     return f"{uav}_{kind}"
 
 
-def build_node(
-    role: str, mission: Mission, run_dir: Path, lockstep: bool, executor: str, recover=False
-):
+def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool, recover: bool = False):
     from formation_controller.node import FormationNode
     from quad_controller.node import ControllerNode
     from quad_dynamics.model import initial_state
@@ -125,8 +120,7 @@ def build_node(
             period,
             last_step=mission.step_count,
             lockstep=lockstep,
-            # rclpy's EventsExecutor fails on message-info callbacks (SystemError).
-            send_times=not lockstep and executor == "single",
+            send_times=not lockstep,
             custom_data={"mission": mission.name, "mode": "lockstep" if lockstep else "realtime"},
             metadata_records=mission.bag_records(),
         )
@@ -238,10 +232,9 @@ def main(argv: list[str] | None = None) -> int:
     nodes = []
     try:
         lockstep = args.mode == "lockstep"
-        kind = executor_kind(args.roles, realtime=not lockstep)
+        kind = executor_kind()
         nodes = [
-            build_node(r, mission, args.run_dir, lockstep, kind, recover=args.recover)
-            for r in args.roles
+            build_node(r, mission, args.run_dir, lockstep, recover=args.recover) for r in args.roles
         ]
         for role, node in zip(args.roles, nodes, strict=True):
             if "/" in role:  # a UAV's process: the clock watches its liveliness

@@ -2,10 +2,18 @@
 
 Subscriptions are raw (the CDR bytes go to the bag untouched). The log time of a message whose
 first field is a stamp (Header or Clock) is that stamp, otherwise the latest clock time in
-lockstep or the wall clock in realtime. With ``send_times`` (realtime runs) the publish time is
-the DDS source timestamp, when the publisher sent the message: the odometry-to-command latency
-is measured from it (the recorder may lag behind the run, so its receive time would not do).
-Lockstep bags keep publish time = log time, so two runs give the same bag.
+lockstep or, in realtime, the time the message reached the recorder. With ``send_times``
+(realtime runs) the publish time is the DDS source timestamp, when the publisher sent the
+message: the odometry-to-command latency is measured from it (the recorder may lag behind the
+run, so its receive time would not do). Lockstep bags keep publish time = log time, so two runs
+give the same bag.
+
+In realtime the recorded topics are not read through the executor: their subscriptions sit on
+a second node that no executor spins (``<recorder>_taps``), and a timer takes whatever each
+holds every ``DRAIN_PERIOD_S``, with each message's DDS timestamps (``take_message``). rclpy's
+``EventsExecutor`` cannot hand those timestamps to a callback, and the
+``SingleThreadedExecutor`` that can cost 385 µs of CPU a message against 97 µs taken this way
+(``docs/performance.md``): with 5 UAVs at 100 Hz the recorder alone needed more than a core.
 
 In lockstep the recorder acknowledges step k on ``/swarm/lockstep_ack`` once it holds every
 per-step topic's sample of step k (every ``RECORDER_ACK_PERIOD_STEPS`` steps, and the last step);
@@ -17,13 +25,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from rclpy.node import Node
 from std_msgs.msg import Header
 
 from swarm_bringup.clock_node import RECORDER_NODE
 from swarm_interfaces import topics
 from swarm_interfaces.bag import BagWriter, message_class
 from swarm_interfaces.conversions import time_msg
-from swarm_interfaces.ros import SwarmNode, cdr_header_stamp_ns, qos
+from swarm_interfaces.ros import QUIET_NODE_OPTIONS, SwarmNode, cdr_header_stamp_ns, qos
+
+DRAIN_PERIOD_S = 0.01
+"""Realtime: how often the recorder takes the messages its topics hold [s]; a topic's queue
+(``spec.qos`` depth, 200 on the step topics) holds seconds of them."""
 
 FLUSH_PERIOD_NS = 1_000_000_000
 """In lockstep the bag is also flushed at every whole second of simulated time (the writer
@@ -58,23 +71,53 @@ class RecorderNode(SwarmNode):
         self.final_reporters = set(final_reporters)
         self.finals: set[str] = set()
         self.ack_pub = self.create_publisher(Header, topics.LOCKSTEP_ACK, qos(topics.ACK_QOS))
+        self._taps = None
+        self._tapped: list[tuple[str, object, type]] = []
+        if send_times:
+            self._taps = Node(f"{RECORDER_NODE}_taps", context=self.context, **QUIET_NODE_OPTIONS)
         for spec in specs:
             self.bag.add_topic(spec.name, spec.msg_type, [spec.qos])
-            if send_times:
-                callback = lambda data, info, name=spec.name: self.on_message(  # noqa: E731
-                    name, data, info.get("source_timestamp") or None
+            cls = message_class(spec.msg_type)
+            if self._taps is not None:
+                sub = self._taps.create_subscription(
+                    cls, spec.name, _never_called, qos(spec.qos), raw=True
                 )
-            else:
-                callback = lambda data, name=spec.name: self.on_message(name, data)  # noqa: E731
+                self._tapped.append((spec.name, sub.handle, cls))
+                continue
             self.create_subscription(
-                message_class(spec.msg_type), spec.name, callback, qos(spec.qos), raw=True
+                cls,
+                spec.name,
+                lambda data, name=spec.name: self.on_message(name, data),
+                qos(spec.qos),
+                raw=True,
             )
+        if self._taps is not None:
+            self.create_timer(DRAIN_PERIOD_S, self.drain)
         self.announce_ready()
 
-    def on_message(self, topic: str, data: bytes, sent_ns: int | None = None) -> None:
-        """Record one message; ``sent_ns``: its DDS source timestamp (the bag's publish time)."""
+    def drain(self) -> None:
+        """Realtime: record every message the tapped topics hold, each with its DDS source
+        timestamp (publish time) and reception timestamp (log time of unstamped messages)."""
+        for name, handle, cls in self._tapped:
+            with handle:
+                while (taken := handle.take_message(cls, True)) is not None:
+                    data, info = taken
+                    self.on_message(
+                        name,
+                        data,
+                        info.get("source_timestamp") or None,
+                        info.get("received_timestamp") or None,
+                    )
+
+    def on_message(
+        self, topic: str, data: bytes, sent_ns: int | None = None, received_ns: int | None = None
+    ) -> None:
+        """Record one message; ``sent_ns``: its DDS source timestamp (the bag's publish time);
+        ``received_ns``: when it reached this process (realtime log time if unstamped)."""
         stamp = cdr_header_stamp_ns(data) if topic in self.stamped else None
-        self.bag.write(topic, data, stamp if stamp is not None else self._fallback_ns(), sent_ns)
+        if stamp is None:
+            stamp = received_ns if received_ns is not None else self._fallback_ns()
+        self.bag.write(topic, data, stamp, sent_ns)
         if topic == topics.CLOCK and stamp is not None and self._next_step(stamp):
             if self.lockstep and stamp // FLUSH_PERIOD_NS > self.latest_ns // FLUSH_PERIOD_NS:
                 self.bag.flush()  # a recorder killed now loses under a second of the run
@@ -138,4 +181,16 @@ class RecorderNode(SwarmNode):
             self.final_reporters = set()
 
     def close(self) -> None:
+        if self._taps is not None:
+            self.drain()  # what arrived since the last timer
         self.bag.close()
+
+    def destroy_node(self) -> None:
+        if self._taps is not None:
+            self._taps.destroy_node()
+            self._taps = None
+        super().destroy_node()
+
+
+def _never_called(_data) -> None:
+    """Callback of a tapped subscription: its node is never spun (``RecorderNode.drain``)."""

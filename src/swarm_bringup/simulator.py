@@ -179,6 +179,8 @@ class Simulation:
         """``vehicle_by_vehicle``: one single-vehicle core per UAV instead of one vectorised core
         per layer (:mod:`swarm_bringup.vehicle_by_vehicle`, the scalar reference path)."""
         self.mission = mission
+        self.followers = mission.followers
+        self.planner_period_steps = mission.planner_period_steps
         airframes = mission.airframes()
         if vehicle_by_vehicle:
             from swarm_bringup import vehicle_by_vehicle as scalar
@@ -258,14 +260,15 @@ class Simulation:
         n = odometry.count
         plan = self.plan_in_force(step)
         self._lead(stamp, odometry, plan)
-        sp = Setpoint.hold(stamp, np.zeros((n, 3)))
+        zeros = np.zeros((n, 3))
+        sp = Setpoint(stamp, zeros, zeros.copy(), zeros.copy(), np.zeros(n), np.zeros(n))
         if self.formation is not None:
             if step == 0:
                 self.formation.set_formation(self.planner.initial_formation, stamp, odometry)
             elif plan is not None and plan.formation is not None:
                 self.formation.set_formation(plan.formation, stamp, odometry)
             followers = self.formation.compute(stamp, odometry)
-            rows = self.mission.followers
+            rows = self.followers
             sp.position[rows], sp.velocity[rows] = followers.position, followers.velocity
             sp.acceleration[rows] = followers.acceleration
             sp.yaw[rows], sp.yaw_rate[rows] = followers.yaw, followers.yaw_rate
@@ -281,12 +284,12 @@ class Simulation:
 
     def plan_in_force(self, step: int) -> Plan | None:
         """The plan published at the last tick, applied at the step after it (else None)."""
-        if step > 0 and (step - 1) % self.mission.planner_period_steps == 0:
+        if step > 0 and (step - 1) % self.planner_period_steps == 0:
             return self.pending_plan
         return None
 
     def planner_tick(self, step: int, stamp: float, odom: Odometry) -> None:
-        if self.planner is not None and step % self.mission.planner_period_steps == 0:
+        if self.planner is not None and step % self.planner_period_steps == 0:
             self.pending_plan = self.planner.tick(stamp, odom, self.controller.fault_factor)
             self.plan_log.append((step, self.pending_plan))
             self.planner_events += len(self.pending_plan.events)
@@ -350,7 +353,8 @@ class Simulation:
             if self.controller.mode != modes:
                 modes = list(self.controller.mode)
                 res.modes.append((k, modes))
-            res.fault_factor[k] = self.controller.fault_factor
+            if self.controller.fdd.faulty.any():  # else γ_j = 0 (the array starts zero)
+                res.fault_factor[k] = self.controller.fault_factor
             res.gamma_estimate[k] = self.controller.fdd.gamma
             res.flagged[k] = self.controller.fdd.faulty
             t3 = clock()
