@@ -18,7 +18,7 @@ demo: $(STAMP)
 	$(VENV)/bin/swarm run fire-fault
 
 test: $(STAMP)
-	$(PY) -m pytest -q -n auto --dist loadscope --no-loadscope-reorder
+	$(PY) -m pytest -q -n auto --dist loadscope --no-loadscope-reorder --durations=30
 
 bench: $(STAMP)
 	$(PY) scripts/bench.py

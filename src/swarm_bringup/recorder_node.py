@@ -115,9 +115,10 @@ class RecorderNode(SwarmNode):
         """Record one message; ``sent_ns``: its DDS source timestamp (the bag's publish time);
         ``received_ns``: when it reached this process (realtime log time if unstamped)."""
         stamp = cdr_header_stamp_ns(data) if topic in self.stamped else None
-        if stamp is None:
-            stamp = received_ns if received_ns is not None else self._fallback_ns()
-        self.bag.write(topic, data, stamp, sent_ns)
+        log_ns = stamp
+        if log_ns is None:
+            log_ns = received_ns if received_ns is not None else self._fallback_ns()
+        self.bag.write(topic, data, log_ns, sent_ns)
         if topic == topics.CLOCK and stamp is not None and self._next_step(stamp):
             if self.lockstep and stamp // FLUSH_PERIOD_NS > self.latest_ns // FLUSH_PERIOD_NS:
                 self.bag.flush()  # a recorder killed now loses under a second of the run
