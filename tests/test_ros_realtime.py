@@ -49,6 +49,9 @@ def test_realtime_hover_takes_off_and_holds(tmp_path):
     counters = {d["source"]: d["values"] for d in data.diagnostics}
     assert int(counters["uav0_dynamics"]["odometry published"]) == len(track.odom_ns)
     assert int(counters["uav0_controller"]["commands published"]) <= len(track.cmd_ns)
+    # Nodes are ready only once their readers matched the writers: the controller answers from
+    # the first samples (it once sent nothing for 2.6 s, its odometry reader matched late).
+    assert (track.cmd_ns[0] - track.odom_ns[0]) / 1e9 <= 0.1
     assert span == pytest.approx(8.0, abs=0.5)
     # 100 Hz on wall-clock timers; the count depends on load (deadline misses are benchmarked,
     # not tested): at least half the nominal samples, and physics kept up with the wall clock.

@@ -66,11 +66,15 @@ class ControllerNode(SwarmNode):
         self.reported_tick = -1
         # Per-step topics are read and written as CDR bytes (swarm_interfaces.cdr).
         inputs = step if lockstep else qos(topics.LATEST_QOS)
-        self.create_subscription(OdometryMsg, topics.odom(uav), self.on_odom, inputs, raw=True)
-        self.create_subscription(
-            MultiDOFJointTrajectory, topics.setpoint(uav), self.on_setpoint, inputs, raw=True
-        )
-        self.announce_ready()
+        readers = [
+            self.create_subscription(OdometryMsg, topics.odom(uav), self.on_odom, inputs, raw=True),
+            self.create_subscription(
+                MultiDOFJointTrajectory, topics.setpoint(uav), self.on_setpoint, inputs, raw=True
+            ),
+        ]
+        # Realtime: start only once the odometry and setpoint writers are matched (LATEST_QOS
+        # is volatile: what they sent before is not delivered).
+        self.announce_ready(matched=None if lockstep else readers)
 
     def warm_up(self) -> None:
         warm_up(self.controller, 1, self.period_ns / 1e9)

@@ -73,6 +73,9 @@ class RecorderNode(SwarmNode):
         self.ack_pub = self.create_publisher(Header, topics.LOCKSTEP_ACK, qos(topics.ACK_QOS))
         self._taps = None
         self._tapped: list[tuple[str, object, type]] = []
+        self._awaited: list = []
+        """Realtime: the tapped per-step subscriptions whose writer must be matched before the
+        recorder is ready (:meth:`SwarmNode.announce_ready`)."""
         if send_times:
             self._taps = Node(f"{RECORDER_NODE}_taps", context=self.context, **QUIET_NODE_OPTIONS)
         for spec in specs:
@@ -83,6 +86,8 @@ class RecorderNode(SwarmNode):
                     cls, spec.name, _never_called, qos(spec.qos), raw=True
                 )
                 self._tapped.append((spec.name, sub.handle, cls))
+                if spec.per_step and spec.name != topics.CLOCK:  # no /clock in realtime
+                    self._awaited.append(sub)
                 continue
             self.create_subscription(
                 cls,
@@ -93,7 +98,9 @@ class RecorderNode(SwarmNode):
             )
         if self._taps is not None:
             self.create_timer(DRAIN_PERIOD_S, self.drain)
-        self.announce_ready()
+        # Realtime: ready once every per-step writer is matched (a writer matched later than
+        # its 2 s of history reaches back lost its first samples to the bag).
+        self.announce_ready(matched=self._awaited)
 
     def drain(self) -> None:
         """Realtime: record every message the tapped topics hold, each with its DDS source

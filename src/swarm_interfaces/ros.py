@@ -95,6 +95,10 @@ FINAL_ACK_TIMEOUT_S = 3.0
 """How long a node waits at the end for its readers to acknowledge what it published [s]."""
 
 
+MATCH_POLL_S = 0.02
+"""How often a node waiting to be ready checks that its readers have matched their writers [s]."""
+
+
 class SwarmNode(Node):
     """Base class of the stack's nodes.
 
@@ -138,9 +142,27 @@ class SwarmNode(Node):
         self._alive_pubs.append(pub)
 
     # -- lifecycle ------------------------------------------------------------------------------
-    def announce_ready(self) -> None:
+    def announce_ready(self, matched: list | None = None) -> None:
         """Warm up (:meth:`warm_up`), then tell the clock this node has created every publisher
-        and subscription and is ready to step."""
+        and subscription and is ready to step.
+
+        ``matched``: subscriptions that must each have matched a writer first (polled every
+        ``MATCH_POLL_S``). A realtime run starts when every node is ready, and discovery on a
+        loaded machine took up to 2.6 s: a controller whose odometry reader matched that late
+        sent no command for the first 2.6 s of the run, and a recorder lost the first 44
+        commands (more than the writer's history held). Lockstep needs no wait: the clock's
+        barrier and the writers' history cover a late match."""
+        waiting = [sub for sub in matched or [] if sub.get_publisher_count() < 1]
+        if waiting:
+            timer = None
+
+            def poll() -> None:
+                if all(sub.get_publisher_count() >= 1 for sub in waiting):
+                    self.destroy_timer(timer)
+                    self.announce_ready()
+
+            timer = self.create_timer(MATCH_POLL_S, poll)
+            return
         self.warm_up()
         self._kernels_at_ready = compiled_kernel_count()
         self._ready_pub.publish(String(data=self.get_name()))
