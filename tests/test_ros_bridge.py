@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import subprocess
 import sys
+import time
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -188,6 +190,13 @@ def _drone(mission: Path, domain_id: int, *args: str, log: Path | None = None):
         cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
     )
     try:
+        # A driver is up before the run that relies on it (the pre-flight listens for 3 s; a
+        # stand-in still importing on a loaded machine once missed that).
+        deadline, line = time.monotonic() + 120.0, ""
+        while "publishing" not in line:
+            assert proc.poll() is None and time.monotonic() < deadline, f"no stand-in: {line}"
+            if select.select([proc.stdout], [], [], 0.5)[0]:
+                line = proc.stdout.readline()
         yield proc
     finally:
         proc.terminate()

@@ -141,6 +141,9 @@ def main(argv=None) -> int:
             measure(now)
         while pending and pending[0][0] <= now:
             pub.publish(pending.popleft()[1])
+            if not clock.get("announced"):  # whoever started it by hand may wait for this line
+                clock["announced"] = True
+                print(f"{args.uav} stand-in: publishing {config.odometry.topic}", flush=True)
 
     def measure(now: float) -> None:
         state = drone.state(now)
