@@ -13,7 +13,8 @@ a second node that no executor spins (``<recorder>_taps``), and a timer takes wh
 holds every ``DRAIN_PERIOD_S``, with each message's DDS timestamps (``take_message``). rclpy's
 ``EventsExecutor`` cannot hand those timestamps to a callback, and the
 ``SingleThreadedExecutor`` that can cost 385 µs of CPU a message against 97 µs taken this way
-(``docs/performance.md``): with 5 UAVs at 100 Hz the recorder alone needed more than a core.
+(``docs/performance.md``): with 5 UAVs at 100 Hz (1,500 per-step messages a second) the
+recorder fell behind and kept fewer than a fifth of them.
 
 In lockstep the recorder acknowledges step k on ``/swarm/lockstep_ack`` once it holds every
 per-step topic's sample of step k (every ``RECORDER_ACK_PERIOD_STEPS`` steps, and the last step);
