@@ -98,18 +98,17 @@ def test_a_bridged_follower_flies_in_formation_with_a_simulated_leader(tmp_path)
 def test_diamond_mavros_runs_through_the_whole_stack(tmp_path):
     """The built-in mixed fleet, three simulated quadrotors and uav3 behind the adapter: the
     run starts its stand-in, passes the pre-flight, flies to the end and records uav3 like any
-    other UAV. (Four UAVs in real time keep this 2-core machine's cores busy: the wall-clock
-    stalls of its simulated UAVs cost formation accuracy, so the bound on the bridged follower
-    here is on its typical error; the 0.15 m peak bound is held by the pair above.)"""
+    other UAV, within 0.15 m of its slot from 10 s on (by hand, 3 runs: 0.060-0.071 m)."""
     out = tmp_path / "run"
     swarm(
         "run", "diamond-mavros", "--realtime", "--duration", "16", "--out", str(out), "--no-figures"
     )
     data = load_run(out / "bag")
     assert data.uav_names == ["uav0", "uav1", "uav2", "uav3"]
-    settled = _follower_error(data, "uav3", 8.0)
-    assert len(settled) > 0.5 * 50 * 8
+    settled = _follower_error(data, "uav3", 10.0)
+    assert len(settled) > 0.5 * 50 * 6
     assert np.median(settled) < 0.1, np.median(settled)
+    assert settled.max() < BRIDGED_ERROR_M, settled.max()
     assert data.counts["/uav3/odom"] >= 0.8 * 50 * 16
     assert int(_counters(data, "uav3_adapter")["rejected"]) == 0
     summary = json.loads((out / "summary.json").read_text())
