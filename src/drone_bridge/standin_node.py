@@ -100,6 +100,7 @@ def main(argv=None) -> int:
         message_class(config.odometry_type), config.odometry.topic, qos(topics.DRONE_QOS)
     )
     first_command: list[float] = []
+    announced: list[bool] = []
 
     def on_command(msg) -> None:
         drone.on_command(command_from_msg(msg, config.setpoint, drone.yaw))
@@ -141,8 +142,8 @@ def main(argv=None) -> int:
             measure(now)
         while pending and pending[0][0] <= now:
             pub.publish(pending.popleft()[1])
-            if not clock.get("announced"):  # whoever started it by hand may wait for this line
-                clock["announced"] = True
+            if not announced:  # whoever started it by hand may wait for this line
+                announced.append(True)
                 print(f"{args.uav} stand-in: publishing {config.odometry.topic}", flush=True)
 
     def measure(now: float) -> None:

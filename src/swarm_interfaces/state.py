@@ -268,26 +268,8 @@ def quaternion_to_yaw(q: np.ndarray) -> np.ndarray:
 
 
 def yaw_through_quaternion(yaw: np.ndarray) -> np.ndarray:
-    """ψ after the round trip yaw -> quaternion -> yaw that a setpoint message imposes.
-
-    On the row path both conversions run in one loop, term for term as
-    :func:`yaw_to_quaternion` and :func:`quaternion_to_yaw` compute them (the same bits; the
-    in-process simulator calls this every step)."""
-    yaw = np.asarray(yaw, dtype=float)
-    values = yaw.ravel().tolist()
-    if len(values) > ROW_PATH_MAX_ROWS or not all(map(math.isfinite, values)):
-        return quaternion_to_yaw(yaw_to_quaternion(yaw))
-    out = []
-    cos, sin, atan2, sqrt = math.cos, math.sin, math.atan2, math.sqrt
-    for psi in values:
-        cy, sy = cos(0.5 * psi), sin(0.5 * psi)
-        qx, qy, qz, qw = 0.0 * cy - 0.0 * sy, 0.0 * cy + 0.0 * sy, sy - 0.0 * cy, cy + 0.0 * sy
-        if qx == 0.0 and qy == 0.0 and qz == 0.0 and qw == 0.0:
-            qw = 1.0
-        norm = sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
-        x, y, z, w = qx / norm, qy / norm, qz / norm, qw / norm
-        out.append(atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
-    return np.array(out, dtype=float).reshape(yaw.shape)
+    """ψ after the round trip yaw -> quaternion -> yaw that a setpoint message imposes."""
+    return quaternion_to_yaw(yaw_to_quaternion(yaw))
 
 
 @dataclass
