@@ -565,7 +565,8 @@ def test_preflight_passes_a_good_drone_and_refuses_each_bad_case():
     cases = {
         "no odometry": (
             [],
-            "uav3: odometry /uav3/mavros/local_position/odom: no odometry within 5 s",
+            "uav3: odometry /uav3/mavros/local_position/odom: no odometry within 5 s of its"
+            " publisher",
         ),
         "stale": (_window(lag=2.0), "stale, the newest stamp is 2.01 s old (max_age_s 0.5)"),
         "slow": (_window(rate=5.0, n=6), "5.0 Hz, expected 50 Hz"),
@@ -589,3 +590,9 @@ def test_preflight_passes_a_good_drone_and_refuses_each_bad_case():
         got = preflight_failure(cfg, window, now, expected)
         assert got is not None and reason in got, (name, got)
         assert got.startswith("uav3: ") and "\n" not in got
+    # no writer of the topic matched at all: the listener says so, with its discovery deadline
+    got = preflight_failure(cfg, [], 10.0, expected, publisher_found=False)
+    assert got == (
+        "uav3: odometry /uav3/mavros/local_position/odom: no publisher found within 10 s (is the"
+        " driver running, on this ROS domain, publishing nav_msgs/msg/Odometry?)"
+    )

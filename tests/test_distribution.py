@@ -11,7 +11,14 @@ from pathlib import Path
 
 import pytest
 
-from helpers import machine, max_position_difference, start_run, swarm, wait_for
+from helpers import (
+    assert_stopped_cleanly,
+    machine,
+    max_position_difference,
+    start_run,
+    swarm,
+    wait_for,
+)
 from swarm_analysis.bagdata import load_run
 from swarm_bringup import netlab
 from swarm_bringup.hosts import Placement, load_placement, parse_placement
@@ -103,11 +110,8 @@ def test_fire_across_three_network_namespaces_equals_the_one_host_run(three_host
     assert len(spread.plans) == len(alone.plans) > 0
     assert len(spread.leader_paths) == len(alone.leader_paths) > 0
     summary = json.loads((out / "summary.json").read_text())
-    assert (
-        summary["failure"] is None
-        and summary["exit_codes"]
-        and all(code == 0 for code in summary["exit_codes"].values())
-    )
+    assert set(summary["exit_codes"]) == set(expected)
+    assert_stopped_cleanly(summary)  # CI: once a DDS teardown was cut short by its watchdog
 
 
 # -- the placement file ---------------------------------------------------------------------------

@@ -118,15 +118,21 @@ def test_diamond_mavros_runs_through_the_whole_stack(tmp_path):
 
 
 def test_a_silent_standin_is_held_landed_and_lost_to_the_team(tmp_path):
-    """The stand-in stops sending odometry 6 s after its first setpoint: the adapter holds
-    (0.5 s later), declares uav3 lost (the supervisor takes it out of the plan), lands it after
-    the 2 s hold, blind, and says so; the drone comes down where it was."""
-    bridge = {**MAVROS["uavs"][3]["bridge"]}
+    """``diamond-mavros`` with its stand-in going silent 6 s after its first setpoint: the
+    adapter holds (0.5 s later), declares uav3 lost (the supervisor takes it out of the plan,
+    the simulated followers fly on in their slots), lands it after the 2 s hold, blind, and
+    says so; the drone comes down where it was."""
+    uavs = [dict(u) for u in MAVROS["uavs"]]
+    bridge = uavs[3]["bridge"] = {**uavs[3]["bridge"]}
     bridge["standin"] = {**bridge["standin"], "silent_after_s": 6.0}
-    mission = _pair(tmp_path / "silent.yaml", bridge, "pair-silent")
+    mission = tmp_path / "silent.yaml"
+    mission.write_text(
+        yaml.safe_dump({"extends": "diamond-mavros", "name": "diamond-mavros-silent", "uavs": uavs})
+    )
     out = tmp_path / "run"
-    swarm("run", str(mission), "--realtime", "--duration", "15", "--out", str(out), "--no-figures")
+    swarm("run", str(mission), "--realtime", "--duration", "20", "--out", str(out), "--no-figures")
     data = load_run(out / "bag")
+    assert data.uav_names == ["uav0", "uav1", "uav2", "uav3"]
     kinds = [e["kind"] for e in data.events if e["kind"].startswith("bridge.")]
     assert kinds == ["bridge.following", "bridge.holding", "bridge.landing", "bridge.landed"]
     holding = events_of(data, "bridge.holding")[0]
@@ -141,13 +147,27 @@ def test_a_silent_standin_is_held_landed_and_lost_to_the_team(tmp_path):
     assert (landed["stamp_ns"] - landing["stamp_ns"]) / 1e9 == pytest.approx(blind_s, abs=0.1)
     # the supervisor took uav3 out of the plan
     assert events_of(data, "ftcc.lost")
-    assert data.plans[-1].active.tolist() == [True, False]
+    assert data.plans[-1].active.tolist() == [True, True, True, False]
+    (reform,) = events_of(data, "ftcc.reform")
+    assert "uav1 to uav1's slot, uav2 to uav3's slot" in reform["message"]
+    # the simulated followers re-formed without it: back within the bound by the end (uav1's
+    # slot passes where uav3 was last heard, and the safety layer pushes it off that point)
+    for uav in ("uav1", "uav2"):
+        end = _follower_error(data, uav, 18.0)
+        assert len(end) > 0.5 * 50 * 2 and end.max() < BRIDGED_ERROR_M, (uav, end.max())
     # the drone, as the stand-in flew it: silent from 6 s after the first setpoint, held,
     # then down on the ground below where it was held
     truth = np.load(out / "standin_uav3.npz")
     silent = ~truth["publishing"]
     went_silent_s = truth["t"][np.argmax(silent)] - data.start_ns / 1e9
     assert silent.any() and 6.0 <= went_silent_s <= 6.0 + 0.3, went_silent_s
+    for uav in ("uav0", "uav1", "uav2"):  # and none came near the drone as it held and landed
+        odom_s = np.asarray(data.uavs[uav].odom_ns) / 1e9
+        drone = np.column_stack(
+            [np.interp(odom_s, truth["t"], truth["position"][:, k]) for k in range(3)]
+        )
+        gap = np.linalg.norm(np.asarray(data.uavs[uav].position) - drone, axis=1)
+        assert gap[odom_s >= truth["t"][np.argmax(silent)]].min() > 0.5, uav
     assert (holding["stamp_ns"] - data.start_ns) / 1e9 == pytest.approx(
         went_silent_s + 0.5, abs=0.15
     )
@@ -220,7 +240,7 @@ def _real_pair(tmp_path: Path, interface: str, **bridge) -> Path:
 @pytest.mark.parametrize(
     ("drone_args", "reason"),
     [
-        (None, "no odometry within 3 s"),
+        (None, "no publisher found within 10 s (is the driver running"),
         (("--stamp-lag", "2.0"), "stale, the newest stamp is 2.0"),
         (
             ("--frame", "ned", "--body", "frd"),

@@ -20,6 +20,10 @@ from drone_bridge.frames import up_tilt_rad, world_vector
 
 BELOW_GROUND_M = 0.3
 """An altitude below ``-BELOW_GROUND_M`` [m] is below the ground, not sensor noise."""
+DISCOVERY_S = 10.0
+"""Longest the listener waits for the driver's odometry writer to match [s]; each UAV's
+``preflight.timeout_s`` counts from that match. DDS discovery of a driver already publishing took
+over 3 s on a loaded machine, and a refusal for that would be the listener's fault."""
 
 
 def _other(name: str, pair: tuple[str, str]) -> str:
@@ -32,13 +36,15 @@ def preflight_failure(
     now_s: float,
     expected_position,
     rejected: dict[str, int] | None = None,
+    publisher_found: bool = True,
 ) -> str | None:
     """The reason the UAV of ``config`` may not fly (one line, starting with its name), or None.
 
     ``samples``: the odometry heard during the pre-flight window, oldest first, converted with
     the bridge's frames; ``now_s``: when the window ended [s, the stamps' clock];
     ``expected_position``: the mission's initial position (ENU) [m]; ``rejected``: messages on
-    the topic the adapter would reject, by reason."""
+    the topic the adapter would reject, by reason; ``publisher_found``: a writer of the topic
+    matched within ``DISCOVERY_S``."""
     odo, pre, lim = config.odometry, config.preflight, config.limits
     who = f"{config.uav}: odometry {odo.topic}"
     if not samples:
@@ -46,10 +52,10 @@ def preflight_failure(
         if rejected:
             reasons = ", ".join(f"{n} {why}" for why, n in sorted(rejected.items()))
             detail = f"; rejected: {reasons}"
-        return (
-            f"{who}: no odometry within {pre.timeout_s:g} s (is the driver running, on this ROS"
-            f" domain, publishing {config.odometry_type}?){detail}"
-        )
+        hint = f"(is the driver running, on this ROS domain, publishing {config.odometry_type}?)"
+        if not publisher_found:
+            return f"{who}: no publisher found within {DISCOVERY_S:g} s {hint}"
+        return f"{who}: no odometry within {pre.timeout_s:g} s of its publisher {hint}{detail}"
     newest = samples[-1]
     age = now_s - newest.stamp_s
     if age > pre.max_age_s:
