@@ -87,15 +87,16 @@ def _swarm(args, cwd, timeout, check) -> subprocess.CompletedProcess:
     return proc
 
 
-def assert_stopped_cleanly(summary: dict) -> None:
+def assert_stopped_cleanly(summary: dict, other_notes: int = 0) -> None:
     """A run's summary says every process ended on its own: exit code 0, or its teardown
-    watchdog (``TEARDOWN_SIGNAL``, after its files were closed) with a note that says so."""
+    watchdog (``TEARDOWN_SIGNAL``, after its files were closed) with a note that says so;
+    ``other_notes``: how many notes of another kind it holds (a restart's)."""
     from swarm_bringup.node_process import TEARDOWN_SIGNAL
 
     assert summary["failure"] is None, summary["failure"]
     cut_short = [p for p, code in summary["exit_codes"].items() if code == -TEARDOWN_SIGNAL]
     assert all(c in (0, -TEARDOWN_SIGNAL) for c in summary["exit_codes"].values()), summary
-    assert len(summary["notes"]) == len(cut_short), summary["notes"]
+    assert len(summary["notes"]) == len(cut_short) + other_notes, summary["notes"]
     for process in cut_short:
         assert any(f"process {process} " in note for note in summary["notes"])
 

@@ -15,14 +15,25 @@ publishes, stamped j:
 
 :func:`tick_messages` is the one definition of what a tick publishes; the in-process simulator's
 bag writer uses it too, so both bags hold the same messages.
+
+A restart (lockstep, ``--recover``): the fire model, the phases and the detections live only in
+this node, so every ``CHECKPOINT_TICKS`` ticks it saves its state (station, supervisor, the
+path and phase in force) to a file of the run's folder. A restart loads the newest, re-runs the
+ticks since on the UAVs' odometry and fault history (the base class's recovery: nothing
+published but the last second again, no events) and publishes from the first tick the
+followers still need; the run is the one it would have been.
 """
 
 from __future__ import annotations
 
+import os
+import pickle
+from pathlib import Path
+
 import numpy as np
 
 from fire_gcs.ground_station import FireGroundStation
-from ftcc_supervisor.node import SUPERVISOR, SupervisedPlannerNode
+from ftcc_supervisor.node import REPEAT_NS, SUPERVISOR, SupervisedPlannerNode
 from ftcc_supervisor.supervisor import FtccSupervisor
 from swarm_interfaces import conversions as cv
 from swarm_interfaces import topics
@@ -30,6 +41,14 @@ from swarm_interfaces.bag import message_class
 from swarm_interfaces.ros import qos
 
 SOURCE = "ground_station"
+CHECKPOINT_TICKS = 5
+"""Every this many planner ticks the ground station saves its state (``checkpoint_path``). A
+restart loads the newest saved at least ``REPEAT_NS`` before the clock's latest step, re-runs
+the ticks since from the odometry history the UAVs' writers keep (``topics.STEP_QOS``: 200
+steps, 2 s at 100 Hz) and so publishes the last second again; with 5 ticks (0.5 s at 10 Hz)
+that state is 1-1.5 s old."""
+CHECKPOINTS_KEPT = 4
+"""Saved states kept (2 s at 0.5 s each): the one a restart needs is among them."""
 
 
 def tick_messages(
@@ -105,14 +124,30 @@ class GroundStationNode(SupervisedPlannerNode):
         plan_period_steps: int,
         *,
         lockstep: bool = True,
+        recover: bool = False,
+        checkpoint_path: Path | None = None,
     ):
         super().__init__(
-            SOURCE, uavs, supervisor, control_period_ns, plan_period_steps, lockstep=lockstep
+            SOURCE,
+            uavs,
+            supervisor,
+            control_period_ns,
+            plan_period_steps,
+            lockstep=lockstep,
+            recover=recover,
         )
         self.station = station
         self.path_version: int | None = None
         self.path_stamp_ns = cv.NO_LEADER_PATH
         self.phase: str | None = None
+        self.checkpoint_path = checkpoint_path
+        """Where the state goes every ``CHECKPOINT_TICKS`` ticks (None: nowhere), as
+        ``<checkpoint_path>.<tick>``: files of the run's folder on the ground station's host,
+        not a topic, so a pickle is loaded only from there, never from the network."""
+        if self.recovering and not self._checkpoints():
+            raise RuntimeError(f"{SOURCE}: cannot recover: no saved state {checkpoint_path}.*")
+        if not self.recovering and checkpoint_path is not None:
+            self._save_checkpoint(0)
         self.pubs = {}
         for spec in topics.mission_topics(self.uavs, formation=True, fire=True):
             if spec.name in (
@@ -135,6 +170,50 @@ class GroundStationNode(SupervisedPlannerNode):
         kernels.warm_up()
         conversions.warm_up()  # a leader path of more than 32 points (path_to_msg)
 
+    # -- state across a restart -----------------------------------------------------------------
+    _STATE = ("station", "supervisor", "path_version", "path_stamp_ns", "phase")
+
+    def _checkpoints(self) -> dict[int, Path]:
+        """The saved states, by the tick they come before."""
+        if self.checkpoint_path is None:
+            return {}
+        found = self.checkpoint_path.parent.glob(self.checkpoint_path.name + ".*")
+        return {int(p.suffix[1:]): p for p in found if p.suffix[1:].isdigit()}
+
+    def _save_checkpoint(self, next_tick: int) -> None:
+        """The state before tick ``next_tick``, written whole or not at all (a rename); the
+        oldest beyond ``CHECKPOINTS_KEPT`` removed."""
+        state = {k: getattr(self, k) for k in self._STATE}
+        path = self.checkpoint_path.with_name(f"{self.checkpoint_path.name}.{next_tick}")
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_bytes(pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL))
+        os.replace(tmp, path)
+        saved = self._checkpoints()
+        for tick in sorted(saved)[:-CHECKPOINTS_KEPT]:
+            saved[tick].unlink(missing_ok=True)
+
+    def recovery_start_tick(self, first_heard: int) -> int:
+        """The newest saved state from at least ``REPEAT_NS`` before the clock's step (the
+        oldest the odometry history covers, if none is that old), loaded."""
+        saved = {t: p for t, p in self._checkpoints().items() if t >= first_heard}
+        if not saved:
+            raise RuntimeError(
+                f"{SOURCE}: cannot recover: no saved state from tick {first_heard} on, the"
+                " oldest the odometry history reaches back to"
+            )
+        bound = (self._clock_ns - self.period_ns - REPEAT_NS) // self.tick_ns
+        early = [t for t in saved if t <= bound]
+        tick = max(early) if early else min(saved)
+        state = pickle.loads(saved[tick].read_bytes())
+        for key in self._STATE:
+            setattr(self, key, state[key])
+        return tick
+
+    def close(self) -> None:
+        """At the end of the run the saved states are of no more use."""
+        for path in self._checkpoints().values():
+            path.unlink(missing_ok=True)
+
     def plan_tick(self, stamp_ns, t, positions, yaws, fault_factors, offset_ns=0) -> None:
         sup = self.supervisor
         team = sup.update_team(t, fault_factors, self.station.formation)
@@ -147,9 +226,15 @@ class GroundStationNode(SupervisedPlannerNode):
             path = (out.path_times, out.path_points)
         phase = self.station.phase if self.station.phase != self.phase else None
         self.phase = self.station.phase
-        self.publish_events(stamp_ns, team, SUPERVISOR)
-        self.publish_events(stamp_ns, out.events, None)
-        self.publish_events(stamp_ns, reform, SUPERVISOR)
+        # A restart catching up on ticks its predecessor published runs them for its state
+        # alone, and publishes again what the last second of them did (a reader such as the
+        # recorder may have missed it), events aside.
+        if self.replaying and not self.repeating:
+            return
+        if not self.replaying:
+            self.publish_events(stamp_ns, team, SUPERVISOR)
+            self.publish_events(stamp_ns, out.events, None)
+            self.publish_events(stamp_ns, reform, SUPERVISOR)
         for topic, msg in tick_messages(
             self.next_tick,
             stamp_ns,
@@ -164,3 +249,9 @@ class GroundStationNode(SupervisedPlannerNode):
             offset_ns,
         ):
             self.pubs[topic].publish(msg)
+        if (
+            self.checkpoint_path is not None
+            and not self.replaying
+            and (self.next_tick + 1) % CHECKPOINT_TICKS == 0
+        ):
+            self._save_checkpoint(self.next_tick + 1)

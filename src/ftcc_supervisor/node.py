@@ -183,11 +183,25 @@ class SupervisedPlannerNode(SwarmNode):
         if self._clock_ns < self._newest_odom_ns:
             return False
         oldest = max(self._first_odom[i] for i in waited)
-        self.next_tick = -(-oldest // self.tick_ns)
+        first_heard = -(-oldest // self.tick_ns)
+        start = self.recovery_start_tick(first_heard)
+        if start is not None and start < first_heard:
+            raise RuntimeError(
+                f"{self.get_name()}: cannot recover: its state is of tick {start}, the odometry"
+                f" history reaches back to tick {first_heard} only"
+            )
+        self.next_tick = first_heard if start is None else start
         for table in (self.odom, self.faults):
             for stamp in [s for s in table if s < self.next_tick * self.tick_ns]:
                 del table[stamp]
         return True
+
+    def recovery_start_tick(self, first_heard: int) -> int | None:
+        """The tick a restart runs first, its state then being that of the ticks before, or
+        None: ``first_heard``, the first every UAV's odometry history reaches back to (the
+        supervisor's state follows from the recent fault reports and odometry alone). Called
+        once, when the histories are in (the clock's latest step is ``_clock_ns``)."""
+        return None
 
     def _advance(self) -> None:
         if self.recovering and not self._recovered_start():

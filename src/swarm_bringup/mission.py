@@ -334,7 +334,8 @@ RELIABILITY = Obj(
 """Software faults (``docs/reliability.md``): a UAV whose processes stop asserting their DDS
 liveliness for ``lease_s`` is lost (gamma = 1) and the run goes on without it; a formation
 planner that dies is started again up to ``respawn_planner`` times (0: never), and recovers its
-state from the topics."""
+state from the topics; so is a fire mission's ground station in lockstep, from its saved state
+and the topics."""
 
 TOPIC = r"/?[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*"
 BRIDGE = Obj(
@@ -816,9 +817,9 @@ class Mission:
 
     @property
     def planner_respawns(self) -> int:
-        """How often the orchestrator starts a formation planner again that died (a fire
-        mission's ground station is not restarted: its fire model and phases live only in it)."""
-        return 0 if self.has_fire else int(self.data["reliability"]["respawn_planner"])
+        """How often the orchestrator starts the planner (the formation planner, or a fire
+        mission's ground station) again when it died."""
+        return int(self.data["reliability"]["respawn_planner"])
 
     def bridge(self, uav: str) -> bridge_cfg.BridgeConfig | None:
         """The bridge of a UAV flown by a real drone (or its stand-in); None: simulated."""

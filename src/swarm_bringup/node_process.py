@@ -27,6 +27,10 @@ CLOCK, RECORDER, PLANNER = "clock", "recorder", "planner"
 UAV_ROLES = ("dynamics", "controller", "reference")
 STOP_POLL_S = 0.1
 """Longest an idle process waits before it looks at a stop request [s]."""
+GROUND_STATION_CHECKPOINT = "ground_station.state"
+"""The fire mission's ground-station state in the run's folder (``<name>.<tick>``, the newest
+few), saved every ``fire_gcs.node.CHECKPOINT_TICKS`` ticks for a restart; removed at the end
+of the run."""
 TEARDOWN_S = 4.0
 """Longest a stopping process spends destroying its nodes once its files are closed [s]. Past it
 the kernel ends the process with SIGALRM (``TEARDOWN_SIGNAL``), which needs no Python thread and
@@ -135,6 +139,8 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool, recov
             period,
             mission.planner_period_steps,
             lockstep=lockstep,
+            recover=recover,
+            checkpoint_path=run_dir / GROUND_STATION_CHECKPOINT,
         )
     if role == PLANNER:
         return FormationPlannerNode(
