@@ -296,6 +296,42 @@ def test_safety_layer_never_commands_closer_than_min_separation():
     assert toward <= 1e-12
 
 
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+@pytest.mark.parametrize("height_m", [0.0, 0.3, -0.6])
+def test_a_follower_whose_slot_sweeps_through_a_uav_that_left_passes_over_it(backend, height_m):
+    """uav1 flies 2 m behind a leader at 1.5 m/s, its slot straight through the point where
+    uav2, which has left the team, was last heard (a silent bridged drone held there): the
+    safety layer lifts uav1 over it, never within the command separation (0.8 m; pushed
+    straight out, its command flipped from behind uav2 to in front as the slot passed, and it
+    flew by at 0.29 m), without a jump in the command, and it is back in its slot after."""
+    graph = np.array([[0, 1, 0], [0, 0, 0], [0, 0, 0]])
+    slots = np.array([[0.0, 0.0, 0.0], [-2.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    f = Formation(graph, slots, 0, np.array([True, True, False]))  # uav2 has left the team
+    gone = np.array([3.0, 0.001, 2.0 + height_m])  # on uav1's path, as near as noise puts it
+    positions = np.array([[0.0, 0.0, 2.0], [-2.0, 0.0, 2.0], gone])
+    ctrl = FormationController([1], positions, backend=backend)
+    state = initial_state(positions)
+    ctrl.set_formation(f, 0.0, odometry_from_state(state, 0.0))
+    dt, speed, closest, largest_step, previous = 0.01, 1.5, np.inf, 0.0, None
+    for k in range(800):
+        t = k * dt
+        state[0, 0], state[0, 6] = speed * t, speed  # the leader
+        sp = ctrl.compute(t, odometry_from_state(state, t))
+        if previous is not None and t > 1.0:
+            largest_step = max(largest_step, float(np.linalg.norm(sp.position[0] - previous)))
+        previous = sp.position[0].copy()
+        # uav1 tracks its setpoint as a first-order loop (0.5 s) would
+        velocity = sp.velocity[0] + 2.0 * (sp.position[0] - state[1, :3])
+        state[1, :3] += dt * velocity
+        state[1, 6:9] = velocity
+        closest = min(closest, float(np.linalg.norm(state[1, :3] - gone)))
+    assert closest >= ctrl.gains.command_separation_m - 0.01, closest
+    # the lift rises over 0.8 m of travel: at most 5 cm a step at 1.5 m/s (1.5 cm is the slot's)
+    assert largest_step < 0.05, largest_step
+    slot = state[0, :3] + np.array([-2.0, 0.0, 0.0])
+    assert np.linalg.norm(state[1, :3] - slot) < 0.05
+
+
 def test_formation_versions_only_apply_once():
     f = formation_from_specs(2, 0, {1: FollowerSpec((0,), (-2, 0, 0))}, names=NAMES[:2])
     positions = np.array([[0.0, 0.0, 2.0], [-2.0, 0.0, 2.0]])

@@ -236,7 +236,9 @@ def _deliver(node, readers: dict) -> None:
 def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path, monkeypatch):
     _discover_as_the_stack(monkeypatch)
     out = tmp_path / "ros"
-    proc = _start_hover(out, 10)
+    # 20 s of flight: under CI load a 10 s hover once ended before the controller had taken
+    # the garbage its reader had acknowledged (none counted in its last report)
+    proc = _start_hover(out, 20)
     info = _run_info(out)
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=info["domain_id"])
@@ -288,7 +290,7 @@ def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path, 
         rclpy.try_shutdown(context=context)
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
-    swarm("sim", "hover", "--duration", "10", "--out", str(tmp_path / "sim"), "--no-figures")
+    swarm("sim", "hover", "--duration", "20", "--out", str(tmp_path / "sim"), "--no-figures")
     assert max_position_difference(out / "bag", tmp_path / "sim" / "bag") < 1e-9
     ros = load_run(out / "bag")
     assert ros.foreign_frame_odometry == 1 and ros.non_finite_odometry == 2
@@ -572,6 +574,53 @@ def test_a_restarted_planner_publishes_from_the_clocks_step_even_if_its_history_
         node.on_fault(i, fault_msg(510 * PERIOD, 0.0, np.zeros(4)))
     assert plans[11:] == [510 * PERIOD] and len(events) == 1
     node.destroy_node()
+
+
+def test_a_restarted_ground_station_loads_the_state_it_needs(ros_context, monkeypatch, tmp_path):
+    """The fire ground station saves its state every 5 ticks, keeping the newest four. In
+    lockstep a restart loads the newest saved a second before the clock's step (so it repeats
+    that second) and no older than the odometry history; in realtime the newest. With nothing
+    saved it refuses to start, saying so."""
+    from fire_gcs.ground_station import FireGroundStation
+    from fire_gcs.node import CHECKPOINTS_KEPT, GroundStationNode
+    from swarm_bringup.mission import load_mission
+
+    monkeypatch.setattr(rclpy.node.Node, "__init__", _with_context(ros_context))
+    mission = load_mission("fire")
+    path = tmp_path / "ground_station.state"
+
+    def station(**kw):
+        return GroundStationNode(
+            mission.uav_names,
+            FireGroundStation(mission.fire_config(), mission.initial_positions()),
+            mission.supervisor(),
+            PERIOD,
+            10,
+            checkpoint_path=path,
+            **kw,
+        )
+
+    first = station()
+    for tick in range(0, 55, 5):
+        first.phase = f"before tick {tick}"  # a mark of which state a restart loads
+        first._save_checkpoint(tick)
+    assert sorted(first._checkpoints()) == [35, 40, 45, 50] and CHECKPOINTS_KEPT == 4
+    restart = station(recover=True)
+    restart._clock_ns = 500 * PERIOD  # step 500: plans up to tick 49 published
+    # ticks 36..49 a second before step 499 (tick 39.9): the newest from then is tick 35
+    assert restart.recovery_start_tick(31) == 35 and restart.phase == "before tick 35"
+    # the odometry history reaching back to tick 38 only: the oldest it covers
+    assert restart.recovery_start_tick(38) == 40 and restart.phase == "before tick 40"
+    with pytest.raises(RuntimeError, match="no saved state from tick 51 on"):
+        restart.recovery_start_tick(51)
+    realtime = station(recover=True, lockstep=False)
+    assert realtime.next_tick == 50 and realtime.phase == "before tick 50"
+    for node in (first, restart, realtime):
+        node.close()
+        node.destroy_node()
+    assert list(tmp_path.iterdir()) == []  # the end of the run removes them
+    with pytest.raises(RuntimeError, match="cannot recover: no saved state"):
+        station(recover=True)
 
 
 def _odom_msg_of(uav: str, stamp_ns: int, position) -> OdometryMsg:

@@ -151,7 +151,7 @@ def test_a_silent_standin_is_held_landed_and_lost_to_the_team(tmp_path):
     (reform,) = events_of(data, "ftcc.reform")
     assert "uav1 to uav1's slot, uav2 to uav3's slot" in reform["message"]
     # the simulated followers re-formed without it: back within the bound by the end (uav1's
-    # slot passes where uav3 was last heard, and the safety layer pushes it off that point)
+    # slot passes where uav3 was last heard, and the safety layer lifts it over that point)
     for uav in ("uav1", "uav2"):
         end = _follower_error(data, uav, 18.0)
         assert len(end) > 0.5 * 50 * 2 and end.max() < BRIDGED_ERROR_M, (uav, end.max())
@@ -161,13 +161,16 @@ def test_a_silent_standin_is_held_landed_and_lost_to_the_team(tmp_path):
     silent = ~truth["publishing"]
     went_silent_s = truth["t"][np.argmax(silent)] - data.start_ns / 1e9
     assert silent.any() and 6.0 <= went_silent_s <= 6.0 + 0.3, went_silent_s
-    for uav in ("uav0", "uav1", "uav2"):  # and none came near the drone as it held and landed
-        odom_s = np.asarray(data.uavs[uav].odom_ns) / 1e9
+    last_heard = np.asarray(data.uavs["uav3"].position)[-1]
+    for uav in ("uav0", "uav1", "uav2"):  # none came near the drone as it held and landed,
+        odom_s = np.asarray(data.uavs[uav].odom_ns) / 1e9  # nor near where it was last heard
         drone = np.column_stack(
             [np.interp(odom_s, truth["t"], truth["position"][:, k]) for k in range(3)]
         )
-        gap = np.linalg.norm(np.asarray(data.uavs[uav].position) - drone, axis=1)
-        assert gap[odom_s >= truth["t"][np.argmax(silent)]].min() > 0.5, uav
+        position = np.asarray(data.uavs[uav].position)
+        after = odom_s >= truth["t"][np.argmax(silent)]
+        assert np.linalg.norm(position - drone, axis=1)[after].min() > 0.5, uav
+        assert np.linalg.norm(position - last_heard, axis=1)[after].min() > 0.5, uav
     assert (holding["stamp_ns"] - data.start_ns) / 1e9 == pytest.approx(
         went_silent_s + 0.5, abs=0.15
     )

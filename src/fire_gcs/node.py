@@ -16,12 +16,15 @@ publishes, stamped j:
 :func:`tick_messages` is the one definition of what a tick publishes; the in-process simulator's
 bag writer uses it too, so both bags hold the same messages.
 
-A restart (lockstep, ``--recover``): the fire model, the phases and the detections live only in
-this node, so every ``CHECKPOINT_TICKS`` ticks it saves its state (station, supervisor, the
-path and phase in force) to a file of the run's folder. A restart loads the newest, re-runs the
-ticks since on the UAVs' odometry and fault history (the base class's recovery: nothing
-published but the last second again, no events) and publishes from the first tick the
-followers still need; the run is the one it would have been.
+A restart (``--recover``): the fire model, the phases and the detections live only in this
+node, so every ``CHECKPOINT_TICKS`` ticks it saves its state (station, supervisor, the path and
+phase in force) to a file of the run's folder. In lockstep a restart loads the newest from a
+second before the clock's step, re-runs the ticks since on the UAVs' odometry and fault history
+(the base class's recovery: nothing published but that last second again, no events) and
+publishes from the first tick the followers still need; the run is the one it would have been.
+In realtime it goes on from the newest state at the wall clock's next tick (the ticks while it
+was down are not run: the fire's front is a function of time, detections and alarms come at
+the next tick).
 """
 
 from __future__ import annotations
@@ -144,9 +147,13 @@ class GroundStationNode(SupervisedPlannerNode):
         """Where the state goes every ``CHECKPOINT_TICKS`` ticks (None: nowhere), as
         ``<checkpoint_path>.<tick>``: files of the run's folder on the ground station's host,
         not a topic, so a pickle is loaded only from there, never from the network."""
-        if self.recovering and not self._checkpoints():
+        saved = self._checkpoints()
+        if recover and not saved:
             raise RuntimeError(f"{SOURCE}: cannot recover: no saved state {checkpoint_path}.*")
-        if not self.recovering and checkpoint_path is not None:
+        if recover and not lockstep:  # realtime: on from the newest state, at the wall's tick
+            self.next_tick = max(saved)
+            self._load(saved[self.next_tick])
+        elif not recover and checkpoint_path is not None:
             self._save_checkpoint(0)
         self.pubs = {}
         for spec in topics.mission_topics(self.uavs, formation=True, fire=True):
@@ -204,10 +211,13 @@ class GroundStationNode(SupervisedPlannerNode):
         bound = (self._clock_ns - self.period_ns - REPEAT_NS) // self.tick_ns
         early = [t for t in saved if t <= bound]
         tick = max(early) if early else min(saved)
-        state = pickle.loads(saved[tick].read_bytes())
+        self._load(saved[tick])
+        return tick
+
+    def _load(self, path: Path) -> None:
+        state = pickle.loads(path.read_bytes())
         for key in self._STATE:
             setattr(self, key, state[key])
-        return tick
 
     def close(self) -> None:
         """At the end of the run the saved states are of no more use."""

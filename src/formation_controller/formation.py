@@ -26,10 +26,11 @@ tracks the setpoint ``(p*, v*, a_F, ψ_p)``.
 Reconfiguration: when a new formation version arrives, each follower blends from its old target
 to its new one with a minimum-jerk profile whose peak rate is at most
 ``max_reconfiguration_speed_m_s``; blends whose straight paths would bring two followers closer
-than the minimum separation are staggered (index order). Finally the safety layer pushes every
-commanded position at least ``min_separation_m`` away from every other UAV's current position
-and removes velocity and acceleration toward it: whatever the formation asks, no two UAVs are
-commanded closer.
+than the minimum separation are staggered (index order). Finally the safety layer lifts every
+commanded position near a UAV that has left the team over the point where it was last heard
+(:func:`_pass_over`), then pushes it at least ``min_separation_m`` (plus the margin) away from
+every other UAV's current position and removes velocity and acceleration toward it: whatever
+the formation asks, no two UAVs are commanded closer.
 
 A UAV that is the formation's leader (a follower promoted after a fault) or has left the team
 gets no formation setpoint from here: its row holds its current position and the caller
@@ -52,6 +53,7 @@ numpy (and numba); imports neither rclpy nor messages.
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -577,7 +579,7 @@ class FormationController:
         kin = self._kinematics(odom)
         if self.compiled:
             out = self._compute_rows(t, kin)
-            self._separate_compiled(out, kin["p"])
+            self._separate_compiled(out, self._pass_over_gone(out, kin["p"]))
         else:
             out = Setpoint.hold(t, kin["p"][self.followers], kin["yaw"][self.followers])
             g = self.gains.smc
@@ -595,7 +597,7 @@ class FormationController:
                 )
                 out.position[row], out.velocity[row], out.acceleration[row] = pos, vel, accel
                 out.yaw[row], out.yaw_rate[row] = yaw, yaw_rate
-            self._separate(out, kin["p"])
+            self._separate(out, self._pass_over_gone(out, kin["p"]))
         self._prev_velocity = kin["v"]
         self._prev_yaw_rate = kin["yaw_rate"]
         return out
@@ -687,6 +689,30 @@ class FormationController:
                         if toward < 0.0:
                             vec[row] = vec[row] - toward * unit
 
+    def _pass_over_gone(self, sp: Setpoint, positions: np.ndarray) -> np.ndarray:
+        """Safety layer, first part: each flown command near a UAV that has left the team is
+        lifted over it (:func:`_pass_over`); the positions the radial push (:meth:`_separate`)
+        then keeps commands from, those UAVs left out (moved ``FAR_M`` away).
+
+        A UAV that left the team stays where it was last heard (held, landing, or fallen), and
+        the team's slots sweep past that point. Pushed straight out from it, a command that
+        passes through it flips from behind to in front (no map of a ball onto its surface is
+        continuous), and a follower flew through the gap, 0.29 m from the point with 0.5 m of
+        minimum separation. Lifted over it, the command rises and comes down again smoothly,
+        and over is where a UAV coming down is not."""
+        gone = np.flatnonzero(~self.formation.active_mask)
+        if gone.size == 0:
+            return positions
+        sep = self.gains.command_separation_m
+        flown = self._table(self.formation).flown_set
+        for row, m in enumerate(self.followers):
+            if m in flown:
+                for j in gone:
+                    _pass_over(sp, row, positions[j], sep)
+        others = positions.copy()
+        others[gone] = FAR_M
+        return others
+
     def _separate_compiled(self, sp: Setpoint, positions: np.ndarray) -> None:
         """:meth:`_separate` by :func:`kernels.separate_rows`."""
         kernels.separate_rows(
@@ -698,3 +724,33 @@ class FormationController:
             positions,
             self.gains.command_separation_m,
         )
+
+
+FAR_M = 1e12
+"""Where the radial push of the safety layer sees a UAV that has left the team [m]: out of
+reach (it is passed over instead, :func:`_pass_over`)."""
+
+
+def _pass_over(sp: Setpoint, row: int, gone_position: np.ndarray, sep: float) -> None:
+    """Lift the command of ``sp`` row ``row`` over a UAV that left the team, at
+    ``gone_position`` [m]: ``sep`` [m] above it within ``sep`` of it horizontally, blended
+    smoothly (cosine) to no lift at ``2 sep``, and to no lift for commands from ``sep`` to
+    ``2 sep`` below it; continuous everywhere, and never within ``sep`` of it. The vertical
+    velocity follows the lift as the command moves; the vertical acceleration is scaled down
+    with the part of the command that is kept."""
+    r = sp.position[row] - gone_position
+    h = math.hypot(r[0], r[1])
+    lift = sep - r[2]
+    if h >= 2.0 * sep or lift <= 0.0 or r[2] <= -2.0 * sep:
+        return
+    if h <= sep:
+        across, d_across = 1.0, 0.0
+    else:
+        phase = math.pi * (h - sep) / sep
+        across, d_across = 0.5 * (1.0 + math.cos(phase)), -0.5 * math.pi / sep * math.sin(phase)
+    below = 1.0 if r[2] >= -sep else 0.5 * (1.0 + math.cos(math.pi * (-sep - r[2]) / sep))
+    weight = across * below
+    h_rate = (r[0] * sp.velocity[row, 0] + r[1] * sp.velocity[row, 1]) / h if h > 0.0 else 0.0
+    sp.position[row, 2] += weight * lift
+    sp.velocity[row, 2] = (1.0 - weight) * sp.velocity[row, 2] + below * d_across * h_rate * lift
+    sp.acceleration[row, 2] *= 1.0 - weight

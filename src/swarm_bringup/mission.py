@@ -334,8 +334,8 @@ RELIABILITY = Obj(
 """Software faults (``docs/reliability.md``): a UAV whose processes stop asserting their DDS
 liveliness for ``lease_s`` is lost (gamma = 1) and the run goes on without it; a formation
 planner that dies is started again up to ``respawn_planner`` times (0: never), and recovers its
-state from the topics; so is a fire mission's ground station in lockstep, from its saved state
-and the topics."""
+state from the topics; so is a fire mission's ground station, from its saved state and the
+topics."""
 
 TOPIC = r"/?[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*"
 BRIDGE = Obj(

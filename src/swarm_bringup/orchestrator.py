@@ -525,13 +525,6 @@ class Orchestrator:
         tmp.write_text(json.dumps(run_info, indent=2) + "\n")
         tmp.rename(self.out_dir / "processes.json")
 
-    @property
-    def _planner_respawns(self) -> int:
-        """A fire mission's ground station is started again in lockstep only: in realtime a
-        restart would start its fire model afresh (it recovers its saved state by re-running
-        the ticks since, which realtime cannot)."""
-        return 0 if self.realtime and self.mission.has_fire else self.mission.planner_respawns
-
     def _respawn(self, dead: ChildProcess, monitor, outcome: RunOutcome) -> None:
         """The planner died: start it again; it recovers its state from the topics (the
         followers hold their last plan meanwhile, and lockstep waits for the next one)."""
@@ -551,7 +544,7 @@ class Orchestrator:
         outcome.notes.append(
             f"process {dead.label} exited with code {dead.popen.returncode} at"
             f" t = {monitor.sim_ns / 1e9:.2f} s: started again ({restart} of"
-            f" {self._planner_respawns}), log {child.log_path}"
+            f" {self.mission.planner_respawns}), log {child.log_path}"
         )
 
     def _retire(self, uav: str, dead: list[ChildProcess]) -> None:
@@ -761,7 +754,7 @@ class Orchestrator:
                 and not monitor.done
                 and monitor.started_wall is not None
                 and dead.roles == [PLANNER]
-                and len(outcome.respawns) < self._planner_respawns
+                and len(outcome.respawns) < self.mission.planner_respawns
             ):
                 self._respawn(dead, monitor, outcome)
                 continue

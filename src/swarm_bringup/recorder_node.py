@@ -40,9 +40,14 @@ DRAIN_PERIOD_S = 0.01
 (``spec.qos`` depth, 200 on the step topics) holds seconds of them."""
 
 FLUSH_PERIOD_NS = 1_000_000_000
-"""In lockstep the bag is also flushed at every whole second of simulated time (the writer
-flushes every 0.5 s of wall time as well): a killed recorder loses at most a second of the run,
-however fast the run goes."""
+"""In lockstep the bag is flushed at every whole second of simulated time: a killed recorder
+loses at most a second of the run, however fast or slow the run goes."""
+LOCKSTEP_WALL_FLUSH_S = 5.0
+"""In lockstep the writer's own wall-clock flush (0.5 s in realtime) is only a backstop for a
+run whose simulated time stands still. Each flush closes an MCAP chunk, and the writer keeps
+every chunk's index (2.5 kB with 30 channels) for the summary it writes at the end: flushed
+every 0.5 s of wall time as well, a 5-UAV soak at 0.42x grew the recorder 7.3 % in 10 simulated
+minutes (3,600 chunks); one chunk per simulated second is 4.5 MB in 30 minutes."""
 
 
 class RecorderNode(SwarmNode):
@@ -61,7 +66,10 @@ class RecorderNode(SwarmNode):
     ):
         super().__init__(RECORDER_NODE, lockstep=lockstep)
         self.bag = BagWriter(
-            bag_dir, custom_data=custom_data or {}, metadata_records=metadata_records
+            bag_dir,
+            custom_data=custom_data or {},
+            metadata_records=metadata_records,
+            flush_period_s=LOCKSTEP_WALL_FLUSH_S if lockstep else 0.5,
         )
         self.period_ns = int(control_period_ns)
         self.latest_ns = 0
