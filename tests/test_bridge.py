@@ -340,20 +340,42 @@ def test_velocity_law_feeds_forward_and_corrects_position():
     ad.on_setpoint(_sp(0.0, p=(3.2, -4.0, 1.0), v=(0.5, 0.0, 0.0), a=(1.0, 0.0, 0.0)))
     cmd, events = ad.step(0.01)
     assert ad.mode == FOLLOWING and events[0]["kind"] == "bridge.following"
-    # v = v_r + tau a_r + k_p (p_r - p) = 0.5 + 0.3 * 1.0 + k_p * (0.2 - 0.01 s * 0 m/s)
+    # v = v_r + tau a_r + k_p (p_r + age v_r - p): the setpoint is 0.01 s old by now
     k_p = ad.config.setpoint.position_gain
-    assert cmd.velocity[0] == pytest.approx(0.5 + 0.3 + k_p * 0.2)
+    assert cmd.velocity[0] == pytest.approx(0.5 + 0.3 + k_p * (0.2 + 0.01 * 0.5))
     assert cmd.velocity[1:] == pytest.approx([0.0, 0.0])
 
 
 def test_the_drone_position_is_moved_on_by_its_velocity_for_the_odometry_age():
     ad = _adapter()
     ad.on_odometry(_odom(0.0, (3.0, -4.0, 1.0), v=(1.0, 0.0, 0.0)))
-    ad.on_setpoint(_sp(0.0, p=(3.1, -4.0, 1.0), v=(1.0, 0.0, 0.0)))
+    ad.on_setpoint(_sp(0.1, p=(3.1, -4.0, 1.0), v=(1.0, 0.0, 0.0)))
     cmd, _ = ad.step(0.1)  # 0.1 s old: the drone is at x = 3.1 by now, on its setpoint
     assert cmd.velocity[0] == pytest.approx(1.0)
+    ad.on_setpoint(_sp(0.45, p=(3.1, -4.0, 1.0), v=(1.0, 0.0, 0.0)))
     cmd, _ = ad.step(0.45)  # older than MAX_PREDICTION_S (0.2 s): moved on 0.2 s only
     assert cmd.velocity[0] == pytest.approx(1.0 - ad.config.setpoint.position_gain * 0.1)
+
+
+def test_a_late_setpoint_is_moved_on_with_its_velocity_not_flown_back_to():
+    """The stack not heard from for 0.3 s (a stalled formation node): the drone, which kept
+    pace with its slot, is commanded the slot's velocity, not pulled back to where the last
+    setpoint put it (that cost 0.22 m at 1.5 m/s); the heading turns on with its rate; the
+    extrapolation ends at the stack timeout, where the adapter holds."""
+    ad = _adapter()
+    ad.on_odometry(_odom(0.0, (3.0, -4.0, 1.0), v=(1.5, 0.0, 0.0)))
+    sp = _sp(0.0, p=(3.0, -4.0, 1.0), v=(1.5, 0.0, 0.0))
+    sp.yaw_rate = 0.2
+    ad.on_setpoint(sp)
+    ad.step(0.0)
+    ad.on_odometry(_odom(0.3, (3.45, -4.0, 1.0), v=(1.5, 0.0, 0.0)))
+    cmd, events = ad.step(0.3)
+    assert events == [] and ad.mode == FOLLOWING
+    assert cmd.velocity[0] == pytest.approx(1.5)
+    assert cmd.yaw_rate == pytest.approx(0.2 + ad.config.setpoint.yaw_gain * 0.2 * 0.3)
+    timeout = ad.config.silence.stack_timeout_s
+    position, yaw = ad.extrapolated(sp, 5.0)
+    assert position[0] == pytest.approx(3.0 + 1.5 * timeout) and yaw == pytest.approx(0.2 * timeout)
 
 
 def test_limits_clip_speed_climb_and_stop_at_the_geofence():

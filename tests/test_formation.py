@@ -332,6 +332,57 @@ def test_a_follower_whose_slot_sweeps_through_a_uav_that_left_passes_over_it(bac
     assert np.linalg.norm(state[1, :3] - slot) < 0.05
 
 
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+@pytest.mark.parametrize("role", ["l-psi", "l-l"])
+def test_realtime_finite_differences_span_the_time_between_samples(backend, role):
+    """Realtime, each UAV's latest sample is used at uneven times: jitter, a sample used twice
+    (nothing new from the leader), a 0.4 s stall of the formation node. The leader's sample is
+    moved on to the step's time by its velocity, and a leader accelerating at 0.5 m/s² is read
+    as 0.5 m/s² at every step, with the follower on its target: the setpoint's acceleration is
+    a* + (λ + k/ρ) ė (l-ψ: ė = 0; l-l, whose target velocity is a difference of positions,
+    lags half a step). Over the nominal period the stall read 10 m/s²."""
+    accel, period = 0.5, 0.02
+    slots = np.array([[0.0, 0.0, 0.0], [-np.sqrt(3.0), -1.0, 0.0], [0.0, -2.0, 0.0]])
+    if role == "l-psi":
+        graph = np.array([[0, 1, 0], [0, 0, 0], [0, 0, 0]])
+    else:  # uav1 at 2 m from uav0 and from uav2, which fly side by side
+        graph = np.array([[0, 1, 1], [0, 0, 0], [0, 1, 0]])
+    start = np.array([[0.0, 0.0, 2.0], [-np.sqrt(3.0), -1.0, 2.0], [0.0, -2.0, 2.0]])
+    ctrl = FormationController([1], start, control_period_s=period, backend=backend)
+    # in formation long before (the first formation's blend from the hold point is over)
+    ctrl.set_formation(
+        Formation(graph, slots, 0), -10.0, odometry_from_state(initial_state(start), -10.0)
+    )
+    rng = np.random.default_rng(3)
+    times = np.cumsum(period + rng.uniform(-0.008, 0.008, 60))
+    times[30:] += 0.4  # the stall
+    leader_stamp = previous_stamp = None
+    for k, t in enumerate(times):
+        if k % 7 != 3 or leader_stamp is None:  # every 7th step: no new sample from the leader
+            previous_stamp, leader_stamp = leader_stamp, t - 0.005
+        x, v = 0.5 * accel * leader_stamp**2, accel * leader_stamp
+        state = initial_state(np.zeros((3, 3)))
+        for i, y in ((0, 0.0), (2, -2.0)):
+            state[i, :3], state[i, 6] = (x, y, 2.0), v
+        # the follower on its target (moved on from the leader's sample by the target's
+        # velocity: l-l's is the mean over the time between the parents' samples), at the
+        # leader's velocity (e = 0)
+        half_step = 0.5 * (leader_stamp - previous_stamp) if k and role == "l-l" else 0.0
+        target_velocity = v - accel * half_step
+        moved_on = x + target_velocity * (t - leader_stamp)
+        state[1, :3], state[1, 6] = (moved_on - np.sqrt(3.0), -1.0, 2.0), v
+        odom = odometry_from_state(state, t)
+        sp = ctrl.compute(t, odom, np.array([leader_stamp, t, leader_stamp]))
+        lag = sp.velocity[0, 0] - v  # ė
+        if k >= 3:
+            np.testing.assert_allclose(ctrl.last_targets[0], state[1, :3], atol=1e-9)
+            g = ctrl.gains.smc
+            sliding = (g.slope + g.switching_gain / g.boundary_layer) * lag
+            assert sp.acceleration[0, 0] == pytest.approx(accel + sliding, abs=1e-9), k
+            assert np.abs(sp.acceleration[0, 1:]).max() < 1e-9
+            assert lag == pytest.approx(-accel * half_step, abs=1e-9), k
+
+
 def test_formation_versions_only_apply_once():
     f = formation_from_specs(2, 0, {1: FollowerSpec((0,), (-2, 0, 0))}, names=NAMES[:2])
     positions = np.array([[0.0, 0.0, 2.0], [-2.0, 0.0, 2.0]])

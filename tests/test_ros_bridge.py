@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import select
+import signal
 import subprocess
 import sys
 import time
@@ -19,7 +20,7 @@ import numpy as np
 import pytest
 import yaml
 
-from helpers import events_of, machine, swarm
+from helpers import events_of, machine, signal_when_recorded, start_run, swarm
 from swarm_analysis.bagdata import load_run
 from swarm_bringup.domains import allocate_domain
 from swarm_bringup.mission import builtin_missions
@@ -95,33 +96,64 @@ def test_a_bridged_follower_flies_in_formation_with_a_simulated_leader(tmp_path)
     assert failed == [], failed
 
 
-FULL_MISSION_MEDIAN_M, FULL_MISSION_ERROR_M = 0.25, 1.0
-"""The bounds for uav3 in the full mission within the suite. Alone on the machine it keeps the
-issue's 0.15 m (by hand, 3 runs: 0.060-0.071 m from 10 s); with the suite's in-process tests on
-the other core and a slow host, its loop fell into a limit cycle in 2 CI runs of 8 on
-2026-12-17 (median 0.167 m and peak 0.6 m; peak 0.25 m), the open defect of issue 9
-(``docs/bridging.md`` section 6). A wrong sign or frame diverges by metres."""
+FULL_MISSION_MEDIAN_M = 0.1
+STALLS, STALL_S, STALL_SPACING_S = 10, 0.35, 0.5
+"""The full mission's stalls: uav3's formation node and its adapter stopped (SIGSTOP) in turn,
+0.35 s each, 0.5 s apart (inside the 0.5 s lease), as a loaded host or a late packet does to a
+real bridge. Before the adapter moved a late setpoint on by its velocity and the formation node
+moved each UAV's latest sample on to the step's time, uav3 reached 0.150 m in this test (0.05 m
+since); without stalls on purpose, two CI runs of 8 on a slow host lost it to 0.25 and 0.6 m."""
+
+
+def _stall_in_turn(out: Path, roles: list[str], proc: subprocess.Popen) -> list[int]:
+    """Stop ``roles`` in turn for ``STALL_S`` each, ``STALL_SPACING_S`` apart, ``STALLS`` in
+    all, once the bag holds 7 s or so of the run (the sleeps are the stalls' timing); the wall
+    time [ns] each stall began."""
+    info = signal_when_recorded(out, roles[0], 450_000, proc, signal.SIGCONT)
+    began = []
+    for k in range(STALLS):
+        pid = info["processes"][roles[k % len(roles)]]
+        began.append(time.time_ns())
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            time.sleep(STALL_S)
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        time.sleep(STALL_SPACING_S)
+    return began
 
 
 def test_diamond_mavros_runs_through_the_whole_stack(tmp_path):
-    """The built-in mixed fleet, three simulated quadrotors and uav3 behind the adapter: the
-    run starts its stand-in, passes the pre-flight, flies to the end and records uav3 like any
-    other UAV, near its slot from 10 s on (see ``FULL_MISSION_ERROR_M``; the pair test holds
-    the bridged follower to the issue's 0.15 m)."""
+    """The built-in mixed fleet, three simulated quadrotors and uav3 behind the adapter, with
+    uav3's formation node and adapter stalled in turn (``STALLS``): the run starts its stand-in,
+    passes the pre-flight, flies to the end and records uav3 like any other UAV, within the
+    issue's 0.15 m of its slot from 10 s on through the stalls."""
     out = tmp_path / "run"
-    swarm(
-        "run", "diamond-mavros", "--realtime", "--duration", "16", "--out", str(out), "--no-figures"
-    )
+    with machine(exclusive=True):
+        proc = start_run(out, "diamond-mavros", "--realtime", "--duration", "20", "--no-figures")
+        try:
+            began_ns = _stall_in_turn(out, ["uav3/formation", "uav3/adapter"], proc)
+        finally:
+            _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
     data = load_run(out / "bag")
     assert data.uav_names == ["uav0", "uav1", "uav2", "uav3"]
+    # the stalls fell on the flight, at least two in the window judged (the run's wall clock)
+    began_s = (np.array(began_ns) - data.start_ns) / 1e9
+    assert began_s.min() > 5.0 and began_s.max() < 20.0 - STALL_S, began_s
+    assert np.count_nonzero(began_s >= 10.0) >= STALLS // 2, began_s
     settled = _follower_error(data, "uav3", 10.0)
-    assert len(settled) > 0.5 * 50 * 6
+    assert len(settled) > 0.5 * 50 * 10
     assert np.median(settled) < FULL_MISSION_MEDIAN_M, np.median(settled)
-    assert settled.max() < FULL_MISSION_ERROR_M, settled.max()
-    assert data.counts["/uav3/odom"] >= 0.8 * 50 * 16
+    assert settled.max() < BRIDGED_ERROR_M, settled.max()
+    assert data.counts["/uav3/odom"] >= 0.8 * 50 * 20
     assert int(_counters(data, "uav3_adapter")["rejected"]) == 0
+    # no node stopped mid-flight to compile a kernel (a realtime-only signature once did)
+    final = [d for d in data.diagnostics if d["values"].get("final") == "1"]
+    assert len(final) >= 14
+    assert all(d["values"]["kernels compiled after ready"] == "0" for d in final), final
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["failure"] is None
+    assert summary["failure"] is None and summary["lost_uavs"] == {}
     assert (out / "standin_uav3.npz").exists()
     assert summary["exit_codes"]["uav3/adapter"] == 0
 

@@ -8,7 +8,8 @@ odometry (p, v, ψ):
 
 - **velocity**: ``v = v_r + τ a_r + k_p (p_t - p)``, τ the drone's response time [s], k_p the
   position gain [1/s], p_t the setpoint held inside the limits, p the drone's position moved on
-  by its velocity for the odometry's age (at most ``MAX_PREDICTION_S``); then the geofence and the
+  by its velocity for the odometry's age (at most ``MAX_PREDICTION_S``), and the setpoint moved
+  on by v_r for its own age (:meth:`DroneAdapter.extrapolated`); then the geofence and the
   altitude floor and ceiling as velocity barriers (towards a wall at most ``k_p`` times its
   distance, so the drone stops on it and is pushed back from beyond it), the horizontal speed
   clipped to ``max_speed_m_s`` and the vertical to ``max_climb_m_s``. Yaw rate
@@ -300,15 +301,28 @@ class DroneAdapter:
         rate = yaw_rate_ff + self.config.setpoint.yaw_gain * wrap_angle(yaw - self.drone.yaw)
         return min(max(rate, -MAX_YAW_RATE_RAD_S), MAX_YAW_RATE_RAD_S)
 
+    def extrapolated(self, sp: StackSetpoint, now_s: float) -> tuple[np.ndarray, float]:
+        """Where the stack's setpoint is at ``now_s`` [m] and its heading [rad]: moved on by its
+        velocity and yaw rate for the time since it was received, at most the stack timeout
+        (after which the adapter holds). A stack that is not scheduled for a while (a loaded
+        host, a late packet) leaves the drone flying on with its slot: with the last position
+        held instead, a formation node stopped for 0.4 s at 1.5 m/s pulled the drone back
+        towards where its slot had been, and left it 0.22 m off once the setpoints came again.
+        The age is the adapter's own (from receipt), so a clock offset to the stack's host does
+        not shift the target."""
+        age = min(max(now_s - sp.received_s, 0.0), self.config.silence.stack_timeout_s)
+        return sp.position + age * sp.velocity, sp.yaw + age * sp.yaw_rate
+
     def _follow(self, sp: StackSetpoint) -> DroneCommand:
         cfg = self.config.setpoint
         kind = cfg.kind
+        position, yaw = self.extrapolated(sp, self._now_s)
         if kind == "pose":
-            return DroneCommand(kind, position=self._limited_target(sp.position), yaw=sp.yaw)
+            return DroneCommand(kind, position=self._limited_target(position), yaw=yaw)
         # the velocity interface leads the drone's lag; the attitude law feeds a_r forward itself
         lead = cfg.response_time_s if kind == "velocity" else 0.0
-        v = self.velocity_law(sp.position, sp.velocity + lead * sp.acceleration)
-        rate = self._yaw_rate(sp.yaw, sp.yaw_rate)
+        v = self.velocity_law(position, sp.velocity + lead * sp.acceleration)
+        rate = self._yaw_rate(yaw, sp.yaw_rate)
         if kind == "velocity":
             return DroneCommand(kind, velocity=v, yaw_rate=rate)
         return self._attitude(sp.acceleration + cfg.velocity_gain * (v - self.drone.velocity), rate)

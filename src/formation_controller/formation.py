@@ -13,7 +13,13 @@ odometry:
   intersection of the two circles on that side; v*, a* are its finite differences.
 
 ``a_p`` and ``ψ̈_p`` are the parent's acceleration and yaw acceleration, estimated as finite
-differences of its odometry velocity and yaw rate over one control period. The formation
+differences of its odometry velocity and yaw rate over one control period (lockstep, in-process),
+or, in realtime, over the time between the parent's own samples (``sample_stamps``: samples come
+unevenly there, and a node that was not scheduled for a while differs over several periods at
+once; over the nominal period a 0.4 s stall read the leader's 0.1 m/s² as 1.8 m/s²). Realtime,
+too, each UAV's latest sample is moved on to the step's time by its velocity and yaw rate (at
+most ``MAX_SAMPLE_AGE_S``) before the targets and the safety layer use it: a parent heard 0.4 s
+ago at 1.4 m/s is 0.55 m on from where it was heard. The formation
 error ``e = p* - p_F`` (eq 15, the world-frame image of ``d^d - d``) and its rate drive the
 sliding mode of eq (16) + (8)::
 
@@ -94,6 +100,12 @@ class FormationGains:
 
 
 MIN_JERK_PEAK = 1.875  # peak / mean speed of 10s³ - 15s⁴ + 6s⁵
+MIN_SAMPLE_STEP_FRACTION = 0.5
+"""Realtime finite differences are taken over at least this share of the control period (two
+samples of one UAV that arrive close together would otherwise amplify its noise)."""
+MAX_SAMPLE_AGE_S = 0.5
+"""Realtime: the longest a UAV's latest sample is moved on by its velocity [s] (the default
+lease, after which a follower holds while its parent is silent)."""
 
 
 def min_jerk(u: float) -> tuple[float, float, float]:
@@ -244,8 +256,15 @@ class FormationController:
         self.blends: dict[int, _Blend] = {}
         self._prev_velocity: np.ndarray | None = None
         self._prev_yaw_rate: np.ndarray | None = None
+        self._prev_stamps: np.ndarray | None = None
+        """Realtime: each UAV's sample stamp [s] at the last step (``sample_stamps``)."""
+        self._prev_accel: np.ndarray | None = None
+        self._prev_yaw_accel: np.ndarray | None = None
+        self._sample_times: np.ndarray | None = None
+        """This step's sample stamps [s] (None: the step's own time for every UAV)."""
+        self._step_time = 0.0
         self._prev_ll: dict[tuple[int, int], tuple] = {}
-        """l-l target of the last step per (follower, version): (t, p*, v*, a*)."""
+        """l-l target of the last step per (follower, version): (t, p*, v*, a*, the step [s])."""
         self.last_targets: np.ndarray = np.zeros((len(self.followers), 3))
         self.backend = backend or kernels.BACKEND
         if self.backend not in ("numba", "numpy"):
@@ -283,10 +302,18 @@ class FormationController:
         return table
 
     # -- formation changes ----------------------------------------------------------------------
-    def set_formation(self, formation: Formation, t: float, odom: Odometry) -> None:
-        """Switch to ``formation`` (T = H - G applied) at time ``t`` [s], blending smoothly."""
+    def set_formation(
+        self,
+        formation: Formation,
+        t: float,
+        odom: Odometry,
+        sample_stamps: np.ndarray | None = None,
+    ) -> None:
+        """Switch to ``formation`` (T = H - G applied) at time ``t`` [s], blending smoothly
+        (``sample_stamps`` as for :meth:`compute`)."""
         if self.formation is not None and formation.version == self.formation.version:
             return
+        self._use_samples(t, sample_stamps)
         kin = self._kinematics(odom)
         old = self.formation
         plans = []
@@ -460,17 +487,19 @@ class FormationController:
     # -- per-step -------------------------------------------------------------------------------
     def _kinematics(self, odom: Odometry) -> dict:
         euler = odom.euler()
+        steps, unchanged = self._sample_steps(odom.count)
         if self.compiled:
-            return self._kinematics_compiled(odom, euler)
+            kin = self._kinematics_compiled(odom, euler, steps)
+            return self._moved_on(self._keep_unchanged(kin, unchanged))
         rates = body_rates_to_euler_rates(euler, odom.angular_velocity)
         velocity = odom.world_velocity()
         if self._prev_velocity is None:
             accel = np.zeros_like(velocity)
             yaw_accel = np.zeros(len(velocity))
         else:
-            accel = (velocity - self._prev_velocity) / self.dt
-            yaw_accel = (rates[:, 2] - self._prev_yaw_rate) / self.dt
-        return {
+            accel = (velocity - self._prev_velocity) / steps[:, None]
+            yaw_accel = (rates[:, 2] - self._prev_yaw_rate) / steps
+        kin = {
             "p": odom.position,
             "v": velocity,
             "a": accel,
@@ -478,11 +507,13 @@ class FormationController:
             "yaw_rate": rates[:, 2],
             "yaw_accel": yaw_accel,
         }
+        return self._moved_on(self._keep_unchanged(kin, unchanged))
 
-    def _kinematics_compiled(self, odom: Odometry, euler: np.ndarray) -> dict:
+    def _kinematics_compiled(self, odom: Odometry, euler: np.ndarray, steps: np.ndarray) -> dict:
         """:meth:`_kinematics` by :func:`kernels.kinematics_rows`."""
         n = odom.count
-        out = {"p": odom.position, "yaw": euler[:, 2]}
+        # contiguous, as realtime's moved-on copy is (one compiled signature for both)
+        out = {"p": odom.position, "yaw": np.ascontiguousarray(euler[:, 2])}
         out["v"], out["a"] = np.empty((n, 3)), np.empty((n, 3))
         out["yaw_rate"], out["yaw_accel"] = np.empty(n), np.empty(n)
         none = self._prev_velocity is None
@@ -492,7 +523,7 @@ class FormationController:
             odom.angular_velocity,
             np.empty((0, 3)) if none else self._prev_velocity,
             np.empty(0) if none else self._prev_yaw_rate,
-            self.dt,
+            steps,
             out["v"],
             out["a"],
             out["yaw_rate"],
@@ -522,20 +553,33 @@ class FormationController:
         if role == L_L:
             a, b = table.parents[m]
             d_a, d_b, side, dz = table.ll_geometry(m)
-            xy = circle_intersection(kin["p"][a][:2], kin["p"][b][:2], d_a, d_b, side)
-            pos = np.array([xy[0], xy[1], 0.5 * (kin["p"][a][2] + kin["p"][b][2]) + dz])
+            # the target at its parents' samples (realtime: then moved on to the step's time)
+            p_a, p_b = kin["sampled"][a], kin["sampled"][b]
+            xy = circle_intersection(p_a[:2], p_b[:2], d_a, d_b, side)
+            pos = np.array([xy[0], xy[1], 0.5 * (p_a[2] + p_b[2]) + dz])
             key = (m, formation.version)
             memory = self._prev_ll.get(key)
-            if memory is not None and memory[0] == t:  # asked twice in one step
-                _, pos, vel, acc = memory
+            # the target's time: the step's, or (realtime) its newer parent sample's
+            times = self._sample_times
+            at = t if times is None else float(max(times[a], times[b]))
+            step = self.dt
+            if memory is not None and memory[0] == at:  # asked twice, or no new parent sample
+                _, pos, vel, acc, step = memory
             elif memory is not None:
-                _, prev_pos, prev_vel, _ = memory
-                vel = (pos - prev_pos) / self.dt
-                acc = (vel - prev_vel) / self.dt
+                prev_at, prev_pos, prev_vel, _, prev_step = memory
+                if times is None:
+                    vel = (pos - prev_pos) / step
+                    acc = (vel - prev_vel) / step
+                else:  # uneven steps: vel is the mean over a step, so a spans half of each
+                    step = max(at - prev_at, MIN_SAMPLE_STEP_FRACTION * self.dt)
+                    vel = (pos - prev_pos) / step
+                    acc = (vel - prev_vel) / (0.5 * (step + prev_step))
             else:
                 vel = 0.5 * (kin["v"][a] + kin["v"][b])
                 acc = np.zeros(3)
-            self._prev_ll[key] = (t, pos, vel, acc)
+            self._prev_ll[key] = (at, pos, vel, acc, step)
+            if times is not None:
+                pos = pos + min(max(t - at, 0.0), MAX_SAMPLE_AGE_S) * vel
             return pos, vel, acc, kin["yaw"][a], kin["yaw_rate"][a]
         raise ValueError(f"UAV {m} is the leader of this formation, not a follower")
 
@@ -572,10 +616,20 @@ class FormationController:
             acc = acc + np.array([0.0, 0.0, blend.climb_m * ddbump])
         return pos, vel, acc, new[3], new[4]
 
-    def compute(self, t: float, odom: Odometry) -> Setpoint:
-        """Setpoints of ``followers`` at time ``t`` [s] from every UAV's odometry (N rows)."""
+    def compute(
+        self, t: float, odom: Odometry, sample_stamps: np.ndarray | None = None
+    ) -> Setpoint:
+        """Setpoints of ``followers`` at time ``t`` [s] from every UAV's odometry (N rows).
+
+        ``sample_stamps``: each row's own odometry stamp [s] (realtime, where each UAV's latest
+        sample is used, and a row can be the same sample as at the last step): finite
+        differences are then taken between a UAV's distinct samples, over the time between them
+        (at least ``MIN_SAMPLE_STEP_FRACTION`` of the period); a row whose sample has not
+        changed keeps its last estimate. None: every call is one control period after the last
+        (lockstep, in-process)."""
         if self.formation is None:
             raise RuntimeError("no formation set")
+        self._use_samples(t, sample_stamps)
         kin = self._kinematics(odom)
         if self.compiled:
             out = self._compute_rows(t, kin)
@@ -600,7 +654,40 @@ class FormationController:
             self._separate(out, self._pass_over_gone(out, kin["p"]))
         self._prev_velocity = kin["v"]
         self._prev_yaw_rate = kin["yaw_rate"]
+        self._prev_accel, self._prev_yaw_accel = kin["a"], kin["yaw_accel"]
+        self._prev_stamps = self._sample_times
         return out
+
+    def _use_samples(self, t: float, sample_stamps: np.ndarray | None) -> None:
+        self._step_time = t
+        self._sample_times = None if sample_stamps is None else np.asarray(sample_stamps, float)
+
+    def _moved_on(self, kin: dict) -> dict:
+        """Realtime: every row moved on from its sample's stamp to the step's time by its
+        velocity and yaw rate (``kin["sampled"]``: the positions as sampled)."""
+        kin["sampled"] = kin["p"]
+        if self._sample_times is not None:
+            age = np.clip(self._step_time - self._sample_times, 0.0, MAX_SAMPLE_AGE_S)
+            kin["p"] = kin["p"] + age[:, None] * kin["v"]
+            kin["yaw"] = kin["yaw"] + age * kin["yaw_rate"]
+        return kin
+
+    def _sample_steps(self, count: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """The time [s] each row's finite difference is taken over, and the rows whose sample
+        is the one of the last step (None: none, as in lockstep)."""
+        stamps, prev = self._sample_times, self._prev_stamps
+        if stamps is None or prev is None or len(prev) != count:
+            return np.full(count, self.dt), None
+        steps = stamps - prev
+        unchanged = steps <= 0.0
+        return np.maximum(steps, MIN_SAMPLE_STEP_FRACTION * self.dt), unchanged
+
+    def _keep_unchanged(self, kin: dict, unchanged: np.ndarray | None) -> dict:
+        """Rows whose sample has not changed keep the last step's acceleration estimates."""
+        if unchanged is not None and unchanged.any() and self._prev_accel is not None:
+            kin["a"][unchanged] = self._prev_accel[unchanged]
+            kin["yaw_accel"][unchanged] = self._prev_yaw_accel[unchanged]
+        return kin
 
     def _compute_rows(self, t: float, kin: dict) -> Setpoint:
         """The loop of :meth:`compute` over all followers in :func:`kernels.formation_rows`;

@@ -177,8 +177,8 @@ def kinematics_rows(
 ):
     """``FormationController._kinematics`` of every UAV: world velocity
     (``Odometry.world_velocity``: ``R(φ, θ, ψ) v_body``), yaw rate ψ̇ (``body_rates_to_euler_rates``)
-    and their finite differences over ``dt`` from ``prev_velocity``, ``prev_yaw_rate`` (empty
-    arrays: none yet, zero)."""
+    and their finite differences over ``dt`` (one per row [s]) from ``prev_velocity``,
+    ``prev_yaw_rate`` (empty arrays: none yet, zero)."""
     has_prev = prev_velocity.shape[0] > 0
     for i in range(euler.shape[0]):
         cr, sr = math.cos(euler[i, 0]), math.sin(euler[i, 0])
@@ -194,8 +194,8 @@ def kinematics_rows(
         velocity[i, 2] = -sp * v0 + cp * sr * v1 + cp * cr * v2
         yaw_rate[i] = (sr * body_rates[i, 1] + cr * body_rates[i, 2]) / cp
         for j in range(3):
-            accel[i, j] = (velocity[i, j] - prev_velocity[i, j]) / dt if has_prev else 0.0
-        yaw_accel[i] = (yaw_rate[i] - prev_yaw_rate[i]) / dt if has_prev else 0.0
+            accel[i, j] = (velocity[i, j] - prev_velocity[i, j]) / dt[i] if has_prev else 0.0
+        yaw_accel[i] = (yaw_rate[i] - prev_yaw_rate[i]) / dt[i] if has_prev else 0.0
 
 
 def formation_rows(

@@ -302,6 +302,8 @@ class FormationNode(SwarmNode):
         # The leader's reference runs on mission time (realtime: since the run's start).
         t_ref = t if self.lockstep else (stamp_ns - (self.start_wall_ns or stamp_ns)) / 1e9
         odom = stack_odometry(samples, t)
+        # realtime: each UAV's latest sample is its own (finite differences between samples)
+        stamps = None if self.lockstep else np.array([s.stamp for s in samples])
         if plan is not None:
             formation, path_stamp = plan
             if self.planned is not None and (stamp_ns > 0 or not self.lockstep):
@@ -311,8 +313,8 @@ class FormationNode(SwarmNode):
                     m = self.follower
                     take_over = (odom.position[m], odom.world_velocity()[m])
                 self.planned.apply(path_stamp, formation.speed_factor, t_ref, take_over)
-            self.core.set_formation(formation, t, odom)
-        sp = self.core.compute(t, odom)
+            self.core.set_formation(formation, t, odom, stamps)
+        sp = self.core.compute(t, odom, stamps)
         if self.leading:
             sp = self.planned.setpoint(t_ref)
         self.pub.publish(setpoint_to_cdr(sp, 0, self.uav, stamp_ns))
