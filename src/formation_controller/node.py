@@ -7,7 +7,9 @@ tick and versioned); publishes the follower's ``/uavN/setpoint``.
 Lockstep: the setpoint of step k is computed once the odometry of every UAV stamped k is in and,
 at the first step after a planner tick j (k = j + 1), the plan stamped j (and, in fire missions,
 the leader path it names); step 0 uses the mission's initial formation. Realtime: computed on
-every own odometry sample with the latest odometry of the others and the latest plan.
+every own odometry sample with the latest odometry of the others (each moved on to the own
+sample's time by its velocity, :meth:`FormationController.compute` ``sample_stamps``) and the
+latest plan.
 
 Realtime, a follower that hears nothing from one of the UAVs it follows (its parents in the
 formation in force) for ``leader_timeout_s`` (the mission's ``reliability.lease_s``) holds where it
