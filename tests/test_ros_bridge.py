@@ -147,6 +147,9 @@ def test_diamond_mavros_runs_through_the_whole_stack(tmp_path):
     assert np.median(settled) < FULL_MISSION_MEDIAN_M, np.median(settled)
     assert settled.max() < BRIDGED_ERROR_M, settled.max()
     assert data.counts["/uav3/odom"] >= 0.8 * 50 * 20
+    # uav3's stack odometry is the run's, as a simulated UAV's (it went on for 3 s after it)
+    for uav in data.uav_names:
+        assert (data.uavs[uav].odom_ns.max() - data.start_ns) / 1e9 < 20.2, uav
     assert int(_counters(data, "uav3_adapter")["rejected"]) == 0
     # no node stopped mid-flight to compile a kernel (a realtime-only signature once did)
     final = [d for d in data.diagnostics if d["values"].get("final") == "1"]

@@ -87,8 +87,8 @@ class DroneAdapterNode(SwarmNode):
                 state.stamp_s, state.position, state.orientation
             )
         self.adapter.on_odometry(state)
-        if not self.started:
-            return  # the stack's odometry starts with the run (as a simulated UAV's)
+        if not self.started or self.ended:
+            return  # the stack's odometry is the run's (as a simulated UAV's)
         image = state.stack_odometry()
         self.odom_pub.publish(odometry_to_cdr(image, 0, self.uav, int(state.stamp_s * 1e9)))
 

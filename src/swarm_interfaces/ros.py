@@ -113,6 +113,8 @@ class SwarmNode(Node):
         self.lockstep = lockstep
         self.counters: Counter[str] = Counter()
         self.started = False
+        self.ended = False
+        """The run is over (``run.done`` heard): realtime nodes publish nothing more."""
         self.start_wall_ns: int | None = None
         self._ready_pub = self.create_publisher(String, topics.READY, qos(topics.EVENT_QOS))
         self._diag_pub = self.create_publisher(
@@ -179,6 +181,7 @@ class SwarmNode(Node):
                 self.start_wall_ns = int(event["values"].get("wall_start_ns", "0"))
                 self.on_start()
             elif event["kind"] == RUN_DONE:
+                self.ended = True
                 self.on_done(event["stamp_ns"])
             elif event["kind"] == topics.UAV_LOST:
                 uav = event["values"].get("uav", "")
