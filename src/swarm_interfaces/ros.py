@@ -114,7 +114,8 @@ class SwarmNode(Node):
         self.counters: Counter[str] = Counter()
         self.started = False
         self.ended = False
-        """The run is over (``run.done`` heard): realtime nodes publish nothing more."""
+        """The run is over (``run.done`` heard): nothing more of the run is published (a
+        node's final diagnostics aside)."""
         self.start_wall_ns: int | None = None
         self._ready_pub = self.create_publisher(String, topics.READY, qos(topics.EVENT_QOS))
         self._diag_pub = self.create_publisher(
