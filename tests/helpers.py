@@ -162,10 +162,8 @@ def start_run(out: Path, mission: str, *args: str) -> subprocess.Popen:
     )
 
 
-def signal_when_recorded(
-    out: Path, role: str, recorded_bytes: int, proc: subprocess.Popen, signum=signal.SIGKILL
-):
-    """Send ``signum`` to ``role`` once the run's bag holds ``recorded_bytes`` (the recorder
+def wait_until_recorded(out: Path, recorded_bytes: int, proc: subprocess.Popen) -> dict:
+    """The run's ``processes.json`` once its bag holds ``recorded_bytes`` (the recorder
     flushes every simulated second in lockstep, every 0.5 s of wall time in realtime)."""
     info = wait_for(
         lambda: (
@@ -181,6 +179,14 @@ def signal_when_recorded(
         f"{recorded_bytes} bytes recorded",
     )
     assert proc.poll() is None, proc.communicate()
+    return info
+
+
+def signal_when_recorded(
+    out: Path, role: str, recorded_bytes: int, proc: subprocess.Popen, signum=signal.SIGKILL
+) -> dict:
+    """Send ``signum`` to ``role`` once the run's bag holds ``recorded_bytes``."""
+    info = wait_until_recorded(out, recorded_bytes, proc)
     os.kill(info["processes"][role], signum)
     return info
 

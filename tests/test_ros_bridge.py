@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 import yaml
 
-from helpers import events_of, machine, signal_when_recorded, start_run, swarm
+from helpers import events_of, machine, start_run, swarm, wait_until_recorded
 from swarm_analysis.bagdata import load_run
 from swarm_bringup.domains import allocate_domain
 from swarm_bringup.mission import builtin_missions
@@ -109,7 +109,7 @@ def _stall_in_turn(out: Path, roles: list[str], proc: subprocess.Popen) -> list[
     """Stop ``roles`` in turn for ``STALL_S`` each, ``STALL_SPACING_S`` apart, ``STALLS`` in
     all, once the bag holds 7 s or so of the run (the sleeps are the stalls' timing); the wall
     time [ns] each stall began."""
-    info = signal_when_recorded(out, roles[0], 450_000, proc, signal.SIGCONT)
+    info = wait_until_recorded(out, 450_000, proc)
     began = []
     for k in range(STALLS):
         pid = info["processes"][roles[k % len(roles)]]

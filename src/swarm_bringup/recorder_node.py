@@ -31,7 +31,7 @@ from std_msgs.msg import Header
 
 from swarm_bringup.clock_node import RECORDER_NODE
 from swarm_interfaces import topics
-from swarm_interfaces.bag import BagWriter, message_class
+from swarm_interfaces.bag import FLUSH_PERIOD_S, BagWriter, message_class
 from swarm_interfaces.conversions import time_msg
 from swarm_interfaces.ros import QUIET_NODE_OPTIONS, SwarmNode, cdr_header_stamp_ns, qos
 
@@ -43,11 +43,11 @@ FLUSH_PERIOD_NS = 1_000_000_000
 """In lockstep the bag is flushed at every whole second of simulated time: a killed recorder
 loses at most a second of the run, however fast or slow the run goes."""
 LOCKSTEP_WALL_FLUSH_S = 5.0
-"""In lockstep the writer's own wall-clock flush (0.5 s in realtime) is only a backstop for a
-run whose simulated time stands still. Each flush closes an MCAP chunk, and the writer keeps
-every chunk's index (2.5 kB with 30 channels) for the summary it writes at the end: flushed
-every 0.5 s of wall time as well, a 5-UAV soak at 0.42x grew the recorder 7.3 % in 10 simulated
-minutes (3,600 chunks); one chunk per simulated second is 4.5 MB in 30 minutes."""
+"""In lockstep the writer's own wall-clock flush (``FLUSH_PERIOD_S`` in realtime) is only a
+backstop for a run whose simulated time stands still. Each flush closes an MCAP chunk, and the
+writer keeps every chunk's index (2.5 kB with 30 channels) for the summary it writes at the end:
+flushed every 0.5 s of wall time as well, a 5-UAV soak at 0.42x grew the recorder 7.3 % in 10
+simulated minutes (3,600 chunks); one chunk per simulated second is 4.5 MB in 30 minutes."""
 
 
 class RecorderNode(SwarmNode):
@@ -69,7 +69,7 @@ class RecorderNode(SwarmNode):
             bag_dir,
             custom_data=custom_data or {},
             metadata_records=metadata_records,
-            flush_period_s=LOCKSTEP_WALL_FLUSH_S if lockstep else 0.5,
+            flush_period_s=LOCKSTEP_WALL_FLUSH_S if lockstep else FLUSH_PERIOD_S,
         )
         self.period_ns = int(control_period_ns)
         self.latest_ns = 0

@@ -533,6 +533,10 @@ class _Topic:
     count: int = 0
 
 
+FLUSH_PERIOD_S = 0.5
+"""The writer's default wall-clock flush period [s] (what a killed writer loses at most)."""
+
+
 class BagWriter:
     """Write a rosbag2-compatible MCAP bag directory.
 
@@ -572,7 +576,7 @@ class BagWriter:
         self,
         bag_dir: Path | str,
         *,
-        flush_period_s: float = 0.5,
+        flush_period_s: float = FLUSH_PERIOD_S,
         chunk_size: int = 1 << 20,
         custom_data: dict[str, str] | None = None,
         metadata_records: Mapping[str, Mapping[str, str]] | None = None,
