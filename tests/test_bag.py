@@ -838,3 +838,83 @@ def test_nodes_wire_codec_equals_rclpy_messages():
         ):
             with pytest.raises(cv.MalformedMessageError, match="unreadable CDR"):
                 read(bad)
+
+
+def test_fixed_layout_reads_equal_the_general_readers():
+    """The nodes read their per-step inputs at fixed offsets when the strings are the ones their
+    topic's writers use (``cdr.FramedLayout``): the same images, bit for bit, as the general
+    readers, on what the nodes write and on rclpy's serialization; anything else (other
+    frames, other joint names, a message cut short, a setpoint without velocity) takes the
+    general path, with its result or its error."""
+    from rclpy.serialization import serialize_message
+    from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
+
+    from swarm_interfaces import cdr
+    from swarm_interfaces import conversions as cv
+    from swarm_interfaces.state import Odometry, Setpoint
+
+    rng = np.random.default_rng(5)
+    for uav in ("uav0", "uav12", "a_vehicle_with_a_long_name"):
+        odom_layout = cdr.odometry_layout("world", f"{uav}/base_link")
+        sp_layout = cdr.setpoint_layout("world", uav)
+        cmd_layout = cdr.wrench_layout(f"{uav}/base_link")
+        for _ in range(20):
+            stamp = int(rng.integers(0, 10**13))
+            odom = Odometry(stamp / 1e9, *(rng.normal(size=(1, n)) for n in (3, 4, 3, 3)))
+            sp = Setpoint(
+                stamp / 1e9,
+                *(rng.normal(size=(1, 3)) for _ in range(3)),
+                rng.uniform(-3, 3, size=1),
+                rng.normal(size=1),
+            )
+            inputs = rng.normal(size=(1, 4))
+            cases = (  # image, to CDR, to rclpy message, layout, fast reader, general reader
+                (odom, cv.odometry_to_cdr, cv.odometry_to_msg, odom_layout,
+                 lambda raw, uav=uav: cv.cdr_to_odometry(raw, uav), cv.cdr_to_odometry),
+                (sp, cv.setpoint_to_cdr, cv.setpoint_to_msg, sp_layout,
+                 lambda raw, uav=uav: cv.cdr_to_setpoint(raw, check_frame=True, joint=uav),
+                 lambda raw: cv.cdr_to_setpoint(raw, check_frame=True)),
+                (inputs, cv.wrench_to_cdr, cv.wrench_to_msg, cmd_layout,
+                 lambda raw, uav=uav: cv.cdr_to_wrench(raw, uav), cv.cdr_to_wrench),
+            )  # fmt: skip
+            for image, to_cdr, to_msg, layout, fast_read, general_read in cases:
+                for raw in (
+                    to_cdr(image, 0, uav, stamp),
+                    serialize_message(to_msg(image, 0, uav, stamp)),
+                ):
+                    assert layout.read(raw) is not None
+                    fast, general = fast_read(raw), general_read(raw)
+                    assert fast[0] == general[0] == stamp
+                    _assert_images_equal(general[1], fast[1])
+
+    # Another UAV's frames: the general path names them.
+    raw = cv.odometry_to_cdr(odom, 0, "uav1", 10)
+    with pytest.raises(cv.MalformedMessageError, match="child_frame_id 'uav1/base_link'"):
+        cv.cdr_to_odometry(raw, "uav2")
+    with pytest.raises(cv.MalformedMessageError, match="frame_id 'uav1/base_link'"):
+        cv.cdr_to_wrench(cv.wrench_to_cdr(inputs, 0, "uav1", 10), "uav2")
+    # Padding bytes are not compared (rclpy leaves them uninitialised); a string's are.
+    padded = bytearray(raw)
+    assert padded[22:24] == b"\x00\x00"  # after "world\0", before the child frame's length
+    padded[22:24] = b"\xaa\xaa"
+    assert cdr.odometry_layout("world", "uav1/base_link").read(bytes(padded)) is not None
+    _assert_images_equal(cv.cdr_to_odometry(raw)[1], cv.cdr_to_odometry(bytes(padded), "uav1")[1])
+    padded[20] = ord("e")  # "worle"
+    assert cdr.odometry_layout("world", "uav1/base_link").read(bytes(padded)) is None
+    with pytest.raises(cv.MalformedMessageError, match="frame_id 'worle', expected 'world'"):
+        cv.cdr_to_odometry(bytes(padded), "uav1")
+    # A setpoint of another joint name, one cut short, one without velocity or acceleration.
+    raw = cv.setpoint_to_cdr(sp, 0, "uav1", 10)
+    _assert_images_equal(
+        cv.cdr_to_setpoint(raw)[1], cv.cdr_to_setpoint(raw, check_frame=True, joint="uav2")[1]
+    )
+    assert cdr.setpoint_layout("world", "uav1").read(raw[:-1]) is None
+    with pytest.raises(cv.MalformedMessageError, match="shorter than its sequences"):
+        cv.cdr_to_setpoint(raw[:-1], joint="uav1")
+    msg = cv.setpoint_to_msg(sp, 0, "uav1", 10)
+    msg.points = [MultiDOFJointTrajectoryPoint(transforms=msg.points[0].transforms)]
+    raw = serialize_message(msg) + bytes(64)  # long enough for the fixed layout's struct
+    assert isinstance(msg, MultiDOFJointTrajectory)
+    fast = cv.cdr_to_setpoint(raw, joint="uav1")[1]
+    _assert_images_equal(cv.msg_to_setpoint(msg), fast)
+    assert fast.velocity.tolist() == [[0.0, 0.0, 0.0]]

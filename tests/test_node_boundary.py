@@ -628,3 +628,47 @@ def _odom_msg_of(uav: str, stamp_ns: int, position) -> OdometryMsg:
 
     state = initial_state(np.array([position]))
     return odometry_to_msg(odometry_from_state(state, stamp_ns / 1e9), 0, uav, stamp_ns)
+
+
+def test_the_one_pass_boundary_check_gives_the_verdicts_of_is_finite_and_within_limits():
+    """``read_sample`` checks a sample with ``row_problem`` (one pass over plain floats): on
+    garbage of every kind (NaN, inf, a finite 1e300, a quaternion off unit norm, values just
+    inside and just beyond each bound) its verdict is the one ``is_finite`` and
+    ``within_limits`` give."""
+    from swarm_interfaces import state as st
+
+    rng = np.random.default_rng(3)
+    specials = [math.nan, math.inf, -math.inf, 1e300, -1e300, 0.0]
+    bounds = [st.POSITION_LIMIT_M, st.SPEED_LIMIT_M_S, st.RATE_LIMIT_RAD_S]
+    bounds += [st.ACCEL_LIMIT_M_S2, st.WRENCH_LIMIT]
+    specials += [b * f for b in bounds for f in (1.0, -1.0, 1.0000001, -1.0000001)]
+
+    def garbled(shape):
+        values = rng.normal(scale=rng.choice([1.0, 1e3, 1e6]), size=shape)
+        for _ in range(int(rng.integers(0, 3))):
+            values.flat[int(rng.integers(0, values.size))] = rng.choice(specials)
+        return values
+
+    verdicts = {"non-finite": 0, "beyond physical limits": 0, None: 0}
+    for _ in range(3000):
+        quaternion = rng.normal(size=(1, 4))
+        if rng.random() < 0.7:  # mostly unit quaternions, some off by a little or by much
+            quaternion /= np.linalg.norm(quaternion) * rng.choice([1.0, 1.0, 1.0005, 1.002])
+        if rng.random() < 0.2:
+            quaternion.flat[int(rng.integers(0, 4))] = rng.choice(specials)
+        samples = [
+            st.Odometry(0.0, garbled((1, 3)), quaternion, garbled((1, 3)), garbled((1, 3))),
+            st.Setpoint(0.0, *(garbled((1, 3)) for _ in range(3)), garbled(1), garbled(1)),
+            st.Wrench(0.0, garbled((1, 4))),
+        ]
+        for sample in samples:
+            with np.errstate(invalid="ignore", over="ignore"):
+                if not sample.is_finite().all():
+                    expected = "non-finite"
+                elif not sample.within_limits():
+                    expected = "beyond physical limits"
+                else:
+                    expected = None
+            assert sample.row_problem() == expected, sample
+            verdicts[expected] += 1
+    assert min(verdicts.values()) > 500, verdicts  # every verdict was tested, many times

@@ -93,7 +93,9 @@ class DroneAdapterNode(SwarmNode):
         self.odom_pub.publish(odometry_to_cdr(image, 0, self.uav, int(state.stamp_s * 1e9)))
 
     def on_setpoint(self, data: bytes) -> None:
-        got = self.read_sample(topics.setpoint(self.uav), cdr_to_setpoint, data, check_frame=True)
+        got = self.read_sample(
+            topics.setpoint(self.uav), cdr_to_setpoint, data, check_frame=True, joint=self.uav
+        )
         if got is None:
             return
         _, sp = got

@@ -106,7 +106,7 @@ class ControllerNode(SwarmNode):
 
     def on_setpoint(self, data: bytes) -> None:
         topic = topics.setpoint(self.uav)
-        got = self.read_sample(topic, cdr_to_setpoint, data, check_frame=True)
+        got = self.read_sample(topic, cdr_to_setpoint, data, check_frame=True, joint=self.uav)
         if got is None:
             return
         stamp, sp = got

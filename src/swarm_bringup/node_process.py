@@ -224,6 +224,7 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
+    from rclpy.task import Future
 
     from swarm_interfaces.ros import INIT_ARGS
 
@@ -260,8 +261,12 @@ def main(argv: list[str] | None = None) -> int:
 
             profiler = cProfile.Profile()
             profiler.enable()
+        # One spin call runs every callback due for STOP_POLL_S, then the loop looks at stop
+        # requests: a call per callback (spin_once) cost each callback two rclpy.ok() checks and
+        # a return to Python (a --single-process ``fire`` used 12 % more CPU that way).
+        never = Future()
         while not stop_signals and rclpy.ok():
-            executor.spin_once(timeout_sec=STOP_POLL_S)
+            executor.spin_until_future_complete(never, timeout_sec=STOP_POLL_S)
         if profiler is not None:
             profiler.disable()
             name = "+".join(r.replace("/", "_") for r in args.roles)

@@ -153,21 +153,21 @@ _D6 = struct.Struct("<6d")
 _D7 = struct.Struct("<7d")
 
 
-def _pad(buf: bytearray, size: int) -> None:
-    buf += b"\x00" * (-(len(buf) - _HEAD) % size)
+def _pad(buf: bytearray, size: int, fill: bytes = b"\x00") -> None:
+    buf += fill * (-(len(buf) - _HEAD) % size)
 
 
-def _string(buf: bytearray, text: str) -> None:
+def _string(buf: bytearray, text: str, fill: bytes = b"\x00") -> None:
     raw = text.encode() + b"\x00"
-    _pad(buf, 4)
+    _pad(buf, 4, fill)
     buf += _U32.pack(len(raw))
     buf += raw
 
 
-def _start(stamp_ns: int, frame_id: str) -> bytearray:
+def _start(stamp_ns: int, frame_id: str, fill: bytes = b"\x00") -> bytearray:
     buf = bytearray(_ENCAPSULATION)
     buf += _TIME.pack(stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
-    _string(buf, frame_id)
+    _string(buf, frame_id, fill)
     return buf
 
 
@@ -209,6 +209,92 @@ def setpoint_bytes(stamp_ns, frame_id, joint, position, rotation, velocity, yaw_
     _pad(buf, 4)
     buf += _TIME.pack(0, 0)  # time_from_start
     return bytes(buf)
+
+
+class FramedLayout:
+    """Where the numbers of a per-step message sit when its strings are the ones expected.
+
+    The strings at the start of a stamped message (``frame_id``; Odometry's ``child_frame_id``;
+    a setpoint's joint name and sequence lengths) decide where its numbers start, and each node
+    knows which strings a topic's writers put there. Bytes that carry exactly these strings and
+    lengths have their numbers at one fixed offset: a few comparisons and one ``struct`` call
+    read them, where the general readers walk the strings (a --single-process ``fire`` spent
+    10 % of its CPU there). Padding bytes are not compared (rclpy's serializer leaves them
+    uninitialised). :meth:`read` returns None for anything else (other strings, a short
+    message): the caller then takes the general path, which reads every layout and names what
+    is wrong.
+    """
+
+    def __init__(self, head, numbers: struct.Struct):
+        """``head(fill)``: the message's bytes up to its numbers (any stamp), with padding bytes
+        ``fill``; ``numbers``: the struct of what follows."""
+        zeros, ones = head(b"\x00"), head(b"\xff")
+        same = [a == b for a, b in zip(zeros, ones, strict=True)]
+        self.parts: list[tuple[int, bytes]] = []
+        """``(offset, bytes)`` of every run of bytes that is not padding, after the stamp."""
+        start = None
+        for i in range(_HEAD + 8, len(zeros) + 1):
+            inside = i < len(zeros) and same[i]
+            if inside and start is None:
+                start = i
+            elif not inside and start is not None:
+                self.parts.append((start, bytes(zeros[start:i])))
+                start = None
+        self.offset = len(zeros)
+        self.numbers = numbers
+        self.size = self.offset + numbers.size
+
+    def read(self, data: bytes) -> tuple[int, tuple] | None:
+        """``(stamp_ns, numbers)``, or None when ``data`` does not have this layout."""
+        if len(data) < self.size or data[1] != 1:
+            return None
+        for offset, part in self.parts:
+            if not data.startswith(part, offset):
+                return None
+        sec, nanosec = _TIME.unpack_from(data, _HEAD)
+        return sec * 1_000_000_000 + nanosec, self.numbers.unpack_from(data, self.offset)
+
+
+def odometry_layout(frame_id: str, child_frame_id: str) -> FramedLayout:
+    """``nav_msgs/Odometry`` in these frames: pose (7), covariance skipped, twist (6)."""
+
+    def head(fill: bytes) -> bytearray:
+        buf = _start(0, frame_id, fill)
+        _string(buf, child_frame_id, fill)
+        _pad(buf, 8, fill)
+        return buf
+
+    return FramedLayout(head, struct.Struct("<7d288x6d"))
+
+
+def setpoint_layout(frame_id: str, joint: str) -> FramedLayout:
+    """One-point ``MultiDOFJointTrajectory`` with one joint named ``joint``: transform (7),
+    velocity count, velocity (6), acceleration count, acceleration (6), then ``time_from_start``
+    (skipped; the caller checks that both counts are 1)."""
+
+    def head(fill: bytes) -> bytearray:
+        buf = _start(0, frame_id, fill)
+        _pad(buf, 4, fill)
+        buf += _U32.pack(1)
+        _string(buf, joint, fill)
+        for count in (1, 1):  # points, transforms
+            _pad(buf, 4, fill)
+            buf += _U32.pack(count)
+        _pad(buf, 8, fill)
+        return buf
+
+    return FramedLayout(head, struct.Struct("<7dI4x6dI4x6d8x"))
+
+
+def wrench_layout(frame_id: str) -> FramedLayout:
+    """``geometry_msgs/WrenchStamped`` in this frame: force (3), torque (3)."""
+
+    def head(fill: bytes) -> bytearray:
+        buf = _start(0, frame_id, fill)
+        _pad(buf, 8, fill)
+        return buf
+
+    return FramedLayout(head, _D6_READ)
 
 
 def wrench_bytes(stamp_ns, frame_id, inputs) -> bytes:

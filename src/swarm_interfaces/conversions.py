@@ -11,6 +11,7 @@ way on both sides of the wire (:func:`ns_to_s`), so the ROS and in-process runs 
 
 from __future__ import annotations
 
+import functools
 import struct
 from dataclasses import dataclass
 
@@ -108,9 +109,15 @@ def cdr_to_odometry(data: bytes, uav: str | None = None) -> tuple[int, Odometry]
     """``(stamp_ns, one-row image)`` of a ``nav_msgs/Odometry``'s CDR bytes; the same numbers
     as :func:`msg_to_odometry` of the deserialized message. With ``uav`` its frames must be
     the stack's (``world``, ``<uav>/base_link``), else :class:`MalformedMessageError`."""
-    stamp, pose, twist = _read(cdr.read_odometry, data)
-    if uav is not None:
-        _check_frames(data, (WORLD_FRAME, base_link(uav)))
+    fast = None if uav is None else _layout(cdr.odometry_layout, WORLD_FRAME, base_link(uav))
+    got = None if fast is None else fast.read(data)
+    if got is not None:
+        stamp, values = got
+        pose, twist = values[:7], values[7:]
+    else:
+        stamp, pose, twist = _read(cdr.read_odometry, data)
+        if uav is not None:
+            _check_frames(data, (WORLD_FRAME, base_link(uav)))
     return stamp, Odometry(
         stamp=ns_to_s(stamp),
         position=np.array([pose[:3]]),
@@ -118,6 +125,12 @@ def cdr_to_odometry(data: bytes, uav: str | None = None) -> tuple[int, Odometry]
         linear_velocity=np.array([twist[:3]]),
         angular_velocity=np.array([twist[3:]]),
     )
+
+
+@functools.cache
+def _layout(make, *strings: str) -> cdr.FramedLayout:
+    """The :class:`~swarm_interfaces.cdr.FramedLayout` of a topic's messages (one per topic)."""
+    return make(*strings)
 
 
 def _check_frames(data: bytes, expected: tuple[str, ...]) -> None:
@@ -200,10 +213,26 @@ def setpoint_to_cdr(sp: Setpoint, row: int, uav: str, stamp_ns: int) -> bytes:
     )
 
 
-def cdr_to_setpoint(data: bytes, check_frame: bool = False) -> tuple[int, Setpoint]:
+def cdr_to_setpoint(
+    data: bytes, check_frame: bool = False, joint: str | None = None
+) -> tuple[int, Setpoint]:
     """``(stamp_ns, one-row image)`` of a setpoint's CDR bytes; the same numbers, and the same
     :class:`MalformedMessageError` for a wrong shape, as :func:`msg_to_setpoint`; with
-    ``check_frame`` also for a frame other than ``world``."""
+    ``check_frame`` also for a frame other than ``world``. ``joint``: the joint name the topic's
+    writers use (the UAV's), read at a fixed offset (a setpoint with another name, or none, is
+    read all the same, the general way)."""
+    fast = None if joint is None else _layout(cdr.setpoint_layout, WORLD_FRAME, joint)
+    got = None if fast is None else fast.read(data)
+    if got is not None and got[1][7] == 1 and got[1][14] == 1:
+        stamp, v = got
+        return stamp, Setpoint(
+            stamp=ns_to_s(stamp),
+            position=np.array([v[0:3]]),
+            velocity=np.array([v[8:11]]),
+            acceleration=np.array([v[15:18]]),
+            yaw=np.array([float(quaternion_to_yaw(np.array(v[3:7])))]),
+            yaw_rate=np.array([v[13]]),
+        )
     stamp, points = _read(cdr.read_trajectory, data)
     if len(points) != 1:
         raise MalformedMessageError(f"setpoint must carry exactly 1 point (got {len(points)})")
@@ -263,9 +292,13 @@ def wrench_to_cdr(inputs: np.ndarray, row: int, uav: str, stamp_ns: int) -> byte
 def cdr_to_wrench(data: bytes, uav: str | None = None) -> tuple[int, Wrench]:
     """``(stamp_ns, one-row image)`` of a ``geometry_msgs/WrenchStamped``'s CDR bytes; with
     ``uav`` its frame must be ``<uav>/base_link``, else :class:`MalformedMessageError`."""
-    stamp, (_fx, _fy, fz, tx, ty, tz) = _read(cdr.read_wrench, data)
-    if uav is not None:
-        _check_frames(data, (base_link(uav),))
+    got = None if uav is None else _layout(cdr.wrench_layout, base_link(uav)).read(data)
+    if got is not None:
+        stamp, (_fx, _fy, fz, tx, ty, tz) = got
+    else:
+        stamp, (_fx, _fy, fz, tx, ty, tz) = _read(cdr.read_wrench, data)
+        if uav is not None:
+            _check_frames(data, (base_link(uav),))
     return stamp, Wrench(stamp=ns_to_s(stamp), inputs=np.array([[fz, tx, ty, tz]]))
 
 

@@ -240,11 +240,9 @@ class SwarmNode(Node):
         except MalformedMessageError as exc:
             self.reject(topic, str(exc))
             return None
-        if not sample.is_finite().all():
-            self.reject(topic, "non-finite")
-            return None
-        if not sample.within_limits():
-            self.reject(topic, "beyond physical limits")
+        problem = sample.row_problem()
+        if problem is not None:
+            self.reject(topic, problem)
             return None
         return stamp, sample
 

@@ -55,6 +55,27 @@ def _within(values, limit: float) -> bool:
     return all(-limit <= v <= limit for v in values)
 
 
+def _row_problem(bounded: tuple[tuple[list, float], ...], quaternion: list | None = None):
+    """Why one vehicle's sample is not usable, in one pass over its numbers as plain floats:
+    ``"non-finite"`` (a value, or a quaternion norm off 1 by 1e-3), ``"beyond physical
+    limits"`` (a value beyond its bound), or None. The same verdicts as ``is_finite`` and
+    ``within_limits`` (``tests/test_node_boundary.py``) at a quarter of their cost: every node
+    checks every sample it reads."""
+    values = [v for part, _ in bounded for v in part]
+    if quaternion is not None:
+        values += quaternion
+    if not all(map(math.isfinite, values)):
+        return "non-finite"
+    if quaternion is not None:
+        x, y, z, w = quaternion
+        if not abs(math.sqrt(x * x + y * y + z * z + w * w) - 1.0) < 1e-3:
+            return "non-finite"
+    for part, limit in bounded:
+        if part and max(map(abs, part)) > limit:
+            return "beyond physical limits"
+    return None
+
+
 ROW_PATH_MAX_ROWS = 32
 """Up to this many vehicles the quaternion conversions compute row by row with :mod:`math`.
 
@@ -338,6 +359,17 @@ class Odometry:
             self.angular_velocity[idx],
         )
 
+    def row_problem(self) -> str | None:
+        """Why this one-vehicle sample is not usable (``_row_problem``), or None."""
+        return _row_problem(
+            (
+                (self.position[0].tolist(), POSITION_LIMIT_M),
+                (self.linear_velocity[0].tolist(), SPEED_LIMIT_M_S),
+                (self.angular_velocity[0].tolist(), RATE_LIMIT_RAD_S),
+            ),
+            self.orientation[0].tolist(),
+        )
+
     def within_limits(self) -> bool:
         """One vehicle's finite sample is physically possible: coordinates within
         :data:`POSITION_LIMIT_M`, velocities within :data:`SPEED_LIMIT_M_S`, body rates within
@@ -429,6 +461,18 @@ class Setpoint:
             self.yaw_rate[idx],
         )
 
+    def row_problem(self) -> str | None:
+        """Why this one-vehicle setpoint is not usable (``_row_problem``), or None."""
+        return _row_problem(
+            (
+                (self.position[0].tolist(), POSITION_LIMIT_M),
+                (self.velocity[0].tolist(), SPEED_LIMIT_M_S),
+                (self.acceleration[0].tolist(), ACCEL_LIMIT_M_S2),
+                (np.ravel(self.yaw_rate).tolist(), RATE_LIMIT_RAD_S),
+                (np.ravel(self.yaw).tolist(), math.inf),
+            )
+        )
+
     def within_limits(self) -> bool:
         """One vehicle's finite setpoint is physically possible (the limits of
         :meth:`Odometry.within_limits`, accelerations within :data:`ACCEL_LIMIT_M_S2`)."""
@@ -469,6 +513,10 @@ class Wrench:
     @property
     def count(self) -> int:
         return self.inputs.shape[0]
+
+    def row_problem(self) -> str | None:
+        """Why this one-vehicle command is not usable (``_row_problem``), or None."""
+        return _row_problem(((self.inputs[0].tolist(), WRENCH_LIMIT),))
 
     def within_limits(self) -> bool:
         """One vehicle's finite command asks for at most :data:`WRENCH_LIMIT`."""
