@@ -218,8 +218,9 @@ class FramedLayout:
     a setpoint's joint name and sequence lengths) decide where its numbers start, and each node
     knows which strings a topic's writers put there. Bytes that carry exactly these strings and
     lengths have their numbers at one fixed offset: a few comparisons and one ``struct`` call
-    read them, where the general readers walk the strings (a --single-process ``fire`` spent
-    10 % of its CPU there). Padding bytes are not compared (rclpy's serializer leaves them
+    read them, where the general readers walk the strings (with the one-pass check of
+    ``state._row_problem``, reading and checking an odometry sample went from 45 µs to 17 µs;
+    ``docs/performance.md``). Padding bytes are not compared (rclpy's serializer leaves them
     uninitialised). :meth:`read` returns None for anything else (other strings, a short
     message): the caller then takes the general path, which reads every layout and names what
     is wrong.

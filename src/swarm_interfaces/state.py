@@ -59,7 +59,7 @@ def _row_problem(bounded: tuple[tuple[list, float], ...], quaternion: list | Non
     """Why one vehicle's sample is not usable, in one pass over its numbers as plain floats:
     ``"non-finite"`` (a value, or a quaternion norm off 1 by 1e-3), ``"beyond physical
     limits"`` (a value beyond its bound), or None. The same verdicts as ``is_finite`` and
-    ``within_limits`` (``tests/test_node_boundary.py``) at a quarter of their cost: every node
+    ``within_limits`` (``tests/test_node_boundary.py``) at a third of their cost: every node
     checks every sample it reads."""
     values = [v for part, _ in bounded for v in part]
     if quaternion is not None:
