@@ -215,9 +215,12 @@ def test_a_silent_standin_is_held_landed_and_lost_to_the_team(tmp_path):
         after = odom_s >= truth["t"][np.argmax(silent)]
         assert np.linalg.norm(position - drone, axis=1)[after].min() > 0.5, uav
         assert np.linalg.norm(position - last_heard, axis=1)[after].min() > 0.5, uav
-    assert (holding["stamp_ns"] - data.start_ns) / 1e9 == pytest.approx(
-        went_silent_s + 0.5, abs=0.15
-    )
+    # The hold comes the odometry timeout (0.5 s) after the last sample the adapter read, never
+    # sooner; later by as long as the adapter's process waited for the CPU (its silence watch
+    # skips ticks it was starved for): 0.99 s after the silence in one CI run on a slow host,
+    # beside another worker's in-process runs, 0.5-0.6 s on a quiet one.
+    held_after_s = (holding["stamp_ns"] - data.start_ns) / 1e9 - went_silent_s
+    assert 0.5 - 0.15 <= held_after_s <= 0.5 + 0.7, held_after_s
     hold = np.array([float(holding["values"][k]) for k in "xyz"])
     assert truth["position"][-1, 2] < 0.05
     # it flew on for the timeout (0.5 s) at its speed when it fell silent, then stopped within
