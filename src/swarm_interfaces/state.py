@@ -55,7 +55,9 @@ def _within(values, limit: float) -> bool:
     return all(-limit <= v <= limit for v in values)
 
 
-def _row_problem(bounded: tuple[tuple[list, float], ...], quaternion: list | None = None):
+def _row_problem(
+    bounded: tuple[tuple[list, float], ...], quaternion: list | None = None
+) -> str | None:
     """Why one vehicle's sample is not usable, in one pass over its numbers as plain floats:
     ``"non-finite"`` (a value, or a quaternion norm off 1 by 1e-3), ``"beyond physical
     limits"`` (a value beyond its bound), or None. The same verdicts as ``is_finite`` and
