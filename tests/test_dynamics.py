@@ -218,7 +218,7 @@ def test_images_are_finite_exactly_when_every_value_is_and_the_quaternion_is_uni
 
 
 def test_samples_beyond_physical_limits_are_told_apart_from_finite_ones():
-    """A finite sample can still be garbage (1e300 m): ``within_limits`` holds exactly up to
+    """A finite sample can still be garbage (1e300 m): ``row_problem`` passes it exactly up to
     each limit, on each field, for one vehicle as every node receives it."""
     from swarm_interfaces.state import (
         ACCEL_LIMIT_M_S2,
@@ -231,6 +231,8 @@ def test_samples_beyond_physical_limits_are_told_apart_from_finite_ones():
         Wrench,
     )
 
+    BEYOND = "beyond physical limits"
+
     def odom(field, value):
         o = Odometry.at_rest(0.0, np.zeros((1, 3)))
         getattr(o, field)[0, 1] = value
@@ -241,9 +243,11 @@ def test_samples_beyond_physical_limits_are_told_apart_from_finite_ones():
         ("linear_velocity", SPEED_LIMIT_M_S),
         ("angular_velocity", RATE_LIMIT_RAD_S),
     ):
-        assert odom(field, limit).within_limits() and odom(field, -limit).within_limits()
-        assert not odom(field, np.nextafter(limit, np.inf)).within_limits()
-        assert not odom(field, -1e300).within_limits() and odom(field, 1e300).is_finite()[0]
+        assert (
+            odom(field, limit).row_problem() is None and odom(field, -limit).row_problem() is None
+        )
+        assert odom(field, np.nextafter(limit, np.inf)).row_problem() == BEYOND
+        assert odom(field, -1e300).row_problem() == BEYOND and odom(field, 1e300).is_finite()[0]
     for field, limit in (
         ("position", POSITION_LIMIT_M),
         ("velocity", SPEED_LIMIT_M_S),
@@ -251,11 +255,11 @@ def test_samples_beyond_physical_limits_are_told_apart_from_finite_ones():
     ):
         sp = Setpoint.hold(0.0, np.zeros((1, 3)), np.zeros(1))
         getattr(sp, field)[0, 2] = limit
-        assert sp.within_limits()
+        assert sp.row_problem() is None
         getattr(sp, field)[0, 2] = 2 * limit
-        assert not sp.within_limits() and sp.is_finite()[0]
+        assert sp.row_problem() == BEYOND and sp.is_finite()[0]
     sp = Setpoint.hold(0.0, np.zeros((1, 3)), np.zeros(1))
     sp.yaw_rate[0] = 2 * RATE_LIMIT_RAD_S
-    assert not sp.within_limits()
-    assert Wrench(0.0, np.array([[WRENCH_LIMIT, 0.0, 0.0, -WRENCH_LIMIT]])).within_limits()
-    assert not Wrench(0.0, np.array([[1e300, 0.0, 0.0, 0.0]])).within_limits()
+    assert sp.row_problem() == BEYOND
+    assert Wrench(0.0, np.array([[WRENCH_LIMIT, 0.0, 0.0, -WRENCH_LIMIT]])).row_problem() is None
+    assert Wrench(0.0, np.array([[1e300, 0.0, 0.0, 0.0]])).row_problem() == BEYOND

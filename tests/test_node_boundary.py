@@ -630,11 +630,11 @@ def _odom_msg_of(uav: str, stamp_ns: int, position) -> OdometryMsg:
     return odometry_to_msg(odometry_from_state(state, stamp_ns / 1e9), 0, uav, stamp_ns)
 
 
-def test_the_one_pass_boundary_check_gives_the_verdicts_of_is_finite_and_within_limits():
+def test_the_one_pass_boundary_check_gives_the_verdicts_of_numpy_and_the_bounds():
     """``read_sample`` checks a sample with ``row_problem`` (one pass over plain floats): on
     garbage of every kind (NaN, inf, a finite 1e300, a quaternion off unit norm, values just
-    inside and just beyond each bound) its verdict is the one ``is_finite`` and
-    ``within_limits`` give."""
+    inside and just beyond each bound) its verdict is ``is_finite``'s (numpy), then each
+    field's bound."""
     from swarm_interfaces import state as st
 
     rng = np.random.default_rng(3)
@@ -648,6 +648,22 @@ def test_the_one_pass_boundary_check_gives_the_verdicts_of_is_finite_and_within_
         for _ in range(int(rng.integers(0, 3))):
             values.flat[int(rng.integers(0, values.size))] = rng.choice(specials)
         return values
+
+    def bounded(sample):
+        if isinstance(sample, st.Odometry):
+            return [
+                (sample.position, st.POSITION_LIMIT_M),
+                (sample.linear_velocity, st.SPEED_LIMIT_M_S),
+                (sample.angular_velocity, st.RATE_LIMIT_RAD_S),
+            ]
+        if isinstance(sample, st.Setpoint):
+            return [
+                (sample.position, st.POSITION_LIMIT_M),
+                (sample.velocity, st.SPEED_LIMIT_M_S),
+                (sample.acceleration, st.ACCEL_LIMIT_M_S2),
+                (sample.yaw_rate, st.RATE_LIMIT_RAD_S),
+            ]
+        return [(sample.inputs, st.WRENCH_LIMIT)]
 
     verdicts = {"non-finite": 0, "beyond physical limits": 0, None: 0}
     for _ in range(3000):
@@ -665,7 +681,7 @@ def test_the_one_pass_boundary_check_gives_the_verdicts_of_is_finite_and_within_
             with np.errstate(invalid="ignore", over="ignore"):
                 if not sample.is_finite().all():
                     expected = "non-finite"
-                elif not sample.within_limits():
+                elif any(np.abs(f).max() > limit for f, limit in bounded(sample)):
                     expected = "beyond physical limits"
                 else:
                     expected = None

@@ -3,7 +3,7 @@
 Each ``*_to_msg`` writes one vehicle row of a :mod:`swarm_interfaces.state` image into a message,
 each ``msg_to_*`` reads it back as an image with one row; float64 fields are copied, so a value
 crosses ROS unchanged. Readers raise :class:`MalformedMessageError` on wrong sizes; finiteness is
-checked by the caller (``image.is_finite()``) so that it can count rejections.
+checked by the caller (``image.row_problem()``) so that it can count rejections.
 
 Time is integer nanoseconds on the wire and ``ns / 1e9`` seconds in the core, computed the same
 way on both sides of the wire (:func:`ns_to_s`), so the ROS and in-process runs agree bit for bit.

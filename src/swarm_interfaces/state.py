@@ -51,18 +51,14 @@ WRENCH_LIMIT = 1e6
 """Largest thrust [N] or torque [N m] a command may ask for (the rotors saturate far below)."""
 
 
-def _within(values, limit: float) -> bool:
-    return all(-limit <= v <= limit for v in values)
-
-
 def _row_problem(
     bounded: tuple[tuple[list, float], ...], quaternion: list | None = None
 ) -> str | None:
     """Why one vehicle's sample is not usable, in one pass over its numbers as plain floats:
     ``"non-finite"`` (a value, or a quaternion norm off 1 by 1e-3), ``"beyond physical
-    limits"`` (a value beyond its bound), or None. The same verdicts as ``is_finite`` and
-    ``within_limits`` (``tests/test_node_boundary.py``) at a third of their cost: every node
-    checks every sample it reads."""
+    limits"`` (a value beyond its bound, inclusive), or None. Finiteness as ``is_finite``
+    judges it (``tests/test_node_boundary.py``), at a third of numpy's cost on one row: every
+    node checks every sample it reads."""
     values = [v for part, _ in bounded for v in part]
     if quaternion is not None:
         values += quaternion
@@ -362,7 +358,10 @@ class Odometry:
         )
 
     def row_problem(self) -> str | None:
-        """Why this one-vehicle sample is not usable (``_row_problem``), or None."""
+        """Why this one-vehicle sample is not usable (``_row_problem``), or None: it is
+        physically possible with coordinates within :data:`POSITION_LIMIT_M`, velocities within
+        :data:`SPEED_LIMIT_M_S` and body rates within :data:`RATE_LIMIT_RAD_S` (a finite 1e300
+        is garbage all the same)."""
         return _row_problem(
             (
                 (self.position[0].tolist(), POSITION_LIMIT_M),
@@ -372,27 +371,9 @@ class Odometry:
             self.orientation[0].tolist(),
         )
 
-    def within_limits(self) -> bool:
-        """One vehicle's finite sample is physically possible: coordinates within
-        :data:`POSITION_LIMIT_M`, velocities within :data:`SPEED_LIMIT_M_S`, body rates within
-        :data:`RATE_LIMIT_RAD_S` (a finite 1e300 is garbage all the same)."""
-        return (
-            _within(self.position[0].tolist(), POSITION_LIMIT_M)
-            and _within(self.linear_velocity[0].tolist(), SPEED_LIMIT_M_S)
-            and _within(self.angular_velocity[0].tolist(), RATE_LIMIT_RAD_S)
-        )
-
     def is_finite(self) -> np.ndarray:
         """``(N,)`` bool: every field of the row is finite and the quaternion has a norm near 1."""
         fields = (self.position, self.orientation, self.linear_velocity, self.angular_velocity)
-        if self.position.shape[0] == 1:
-            # Every node checks every sample it receives, one vehicle each: plain floats are
-            # 10x faster than numpy on 13 numbers.
-            values = [v for f in fields for v in f[0].tolist()]
-            if not all(map(math.isfinite, values)):
-                return np.zeros(1, dtype=bool)
-            x, y, z, w = values[3:7]
-            return np.array([abs(math.sqrt(x * x + y * y + z * z + w * w) - 1.0) < 1e-3])
         # The rows that are not finite fail the norm test as well, so it needs no masking.
         ok = np.isfinite(np.concatenate(fields, axis=1)).all(axis=1)
         q = self.orientation
@@ -464,7 +445,8 @@ class Setpoint:
         )
 
     def row_problem(self) -> str | None:
-        """Why this one-vehicle setpoint is not usable (``_row_problem``), or None."""
+        """Why this one-vehicle setpoint is not usable (``_row_problem``), or None: the bounds
+        of :meth:`Odometry.row_problem`, accelerations within :data:`ACCEL_LIMIT_M_S2`."""
         return _row_problem(
             (
                 (self.position[0].tolist(), POSITION_LIMIT_M),
@@ -475,21 +457,8 @@ class Setpoint:
             )
         )
 
-    def within_limits(self) -> bool:
-        """One vehicle's finite setpoint is physically possible (the limits of
-        :meth:`Odometry.within_limits`, accelerations within :data:`ACCEL_LIMIT_M_S2`)."""
-        return (
-            _within(self.position[0].tolist(), POSITION_LIMIT_M)
-            and _within(self.velocity[0].tolist(), SPEED_LIMIT_M_S)
-            and _within(self.acceleration[0].tolist(), ACCEL_LIMIT_M_S2)
-            and _within(np.ravel(self.yaw_rate).tolist(), RATE_LIMIT_RAD_S)
-        )
-
     def is_finite(self) -> np.ndarray:
         fields = (self.position, self.velocity, self.acceleration)
-        if self.position.shape[0] == 1:  # one vehicle (every node's input): plain floats
-            values = [v for f in (*fields, self.yaw, self.yaw_rate) for v in f.ravel().tolist()]
-            return np.array([all(map(math.isfinite, values))])
         return (
             np.isfinite(np.concatenate(fields, axis=1)).all(axis=1)
             & np.isfinite(self.yaw)
@@ -517,12 +486,9 @@ class Wrench:
         return self.inputs.shape[0]
 
     def row_problem(self) -> str | None:
-        """Why this one-vehicle command is not usable (``_row_problem``), or None."""
+        """Why this one-vehicle command is not usable (``_row_problem``), or None: it asks for
+        at most :data:`WRENCH_LIMIT`."""
         return _row_problem(((self.inputs[0].tolist(), WRENCH_LIMIT),))
-
-    def within_limits(self) -> bool:
-        """One vehicle's finite command asks for at most :data:`WRENCH_LIMIT`."""
-        return _within(self.inputs[0].tolist(), WRENCH_LIMIT)
 
     def is_finite(self) -> np.ndarray:
         return np.all(np.isfinite(self.inputs), axis=1)
