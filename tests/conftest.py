@@ -29,6 +29,17 @@ LONGEST_FIRST = (
 )
 
 
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """Every test holds the CPU shared (``helpers.cpu_share``) through its set-up, call and
+    tear-down (module fixtures included, which run in-process missions too), so that one that
+    needs the machine alone can have it."""
+    from helpers import cpu_share
+
+    with cpu_share():
+        yield
+
+
 @pytest.fixture
 def shared_machine():
     """Holds the machine shared for a test that starts ROS runs itself (``helpers.machine``)."""

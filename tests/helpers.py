@@ -37,28 +37,83 @@ faults:
 FIRE_LEADER_FAULT_EARLY_S = 40.0
 
 
+_CPU_SHARES: list = []
+"""The files through which this process holds the CPU lock shared (:func:`cpu_share`)."""
+
+
+def _flock(file, mode: int, timeout: float, what: str) -> None:
+    def take() -> bool:
+        try:
+            fcntl.flock(file, mode | fcntl.LOCK_NB)
+            return True
+        except BlockingIOError:
+            return False
+
+    wait_for(take, timeout, what, 0.05)
+
+
 @contextmanager
-def machine(exclusive: bool = False, timeout: float = 1800.0):
-    """Hold the machine for a ROS run: shared by lockstep runs (they only share the CPU), alone
-    for a realtime run, whose deadlines a dozen other busy node processes would break. A file
-    lock, so every pytest-xdist worker (and any other test session of this user) takes part.
-    The realtime test runs first (``conftest.LONGEST_FIRST``), so it seldom waits."""
+def _lock_file(name: str, mode: int, timeout: float, what: str):
     _MACHINE_LOCKS.mkdir(exist_ok=True)
-    with open(_MACHINE_LOCKS / "runs", "a") as runs:
-        mode = fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH
+    with open(_MACHINE_LOCKS / name, "a") as file:
+        _flock(file, mode, timeout, what)
+        try:
+            yield file
+        finally:
+            fcntl.flock(file, fcntl.LOCK_UN)
 
-        def take() -> bool:
-            try:
-                fcntl.flock(runs, mode | fcntl.LOCK_NB)
-                return True
-            except BlockingIOError:
-                return False
 
-        wait_for(take, timeout, "the machine for a ROS run", 0.05)
+@contextmanager
+def cpu_share(timeout: float = 1800.0):
+    """Every test holds the CPU lock shared while it runs (``conftest``), so that a test that
+    must have the machine alone (:func:`machine`, ``alone``) can wait for the other
+    pytest-xdist worker's current test to end and keep its next one from starting. A test
+    waits at the gate while such a test is waiting or running, so that it is not starved by
+    tests that start one after another."""
+    _MACHINE_LOCKS.mkdir(exist_ok=True)
+    with open(_MACHINE_LOCKS / "cpu", "a") as cpu:
+        with _lock_file("gate", fcntl.LOCK_SH, timeout, "the gate of the CPU lock"):
+            _flock(cpu, fcntl.LOCK_SH, timeout, "the CPU lock, shared")
+        _CPU_SHARES.append(cpu)
         try:
             yield
         finally:
-            fcntl.flock(runs, fcntl.LOCK_UN)
+            _CPU_SHARES.remove(cpu)
+            fcntl.flock(cpu, fcntl.LOCK_UN)
+
+
+@contextmanager
+def _cpu_alone(timeout: float):
+    """The CPU lock exclusive: no other test runs. This process's own shares are given up while
+    it waits (else it would wait for itself) and taken again before the gate opens."""
+    mine = list(_CPU_SHARES)
+    for file in mine:
+        fcntl.flock(file, fcntl.LOCK_UN)
+    with _lock_file("gate", fcntl.LOCK_EX, timeout, "the gate of the CPU lock, alone"):
+        try:
+            with _lock_file("cpu", fcntl.LOCK_EX, timeout, "the CPU lock, alone"):
+                yield
+        finally:
+            for file in mine:
+                _flock(file, fcntl.LOCK_SH, timeout, "the CPU lock, shared again")
+
+
+@contextmanager
+def machine(exclusive: bool = False, timeout: float = 1800.0, alone: bool = False):
+    """Hold the machine for a ROS run: shared by lockstep runs (they only share the CPU),
+    ``exclusive`` for a realtime run, whose deadlines a dozen other busy node processes would
+    break. A file lock, so every pytest-xdist worker (and any other test session of this user)
+    takes part. The realtime tests run first (``conftest.LONGEST_FIRST``), so they seldom wait.
+    ``alone``: exclusive, and no other test runs either (:func:`cpu_share`): for the realtime
+    run that needs both cores (the in-process tests on the other worker starved its adapter
+    for 0.2 s at a time and cost 0.2-0.4 m of formation error in 2 CI runs of 3)."""
+    if alone:
+        with _cpu_alone(timeout), machine(exclusive=True, timeout=timeout):
+            yield
+        return
+    mode = fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH
+    with _lock_file("runs", mode, timeout, "the machine for a ROS run"):
+        yield
 
 
 def swarm(

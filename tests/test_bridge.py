@@ -20,6 +20,7 @@ from drone_bridge.adapter import (
     WAITING,
     DroneAdapter,
     DroneState,
+    SenderClock,
     StackSetpoint,
 )
 from drone_bridge.messages import (
@@ -340,9 +341,11 @@ def test_velocity_law_feeds_forward_and_corrects_position():
     ad.on_setpoint(_sp(0.0, p=(3.2, -4.0, 1.0), v=(0.5, 0.0, 0.0), a=(1.0, 0.0, 0.0)))
     cmd, events = ad.step(0.01)
     assert ad.mode == FOLLOWING and events[0]["kind"] == "bridge.following"
-    # v = v_r + tau a_r + k_p (p_r + age v_r - p): the setpoint is 0.01 s old by now
+    # v = v_r + age a_r + tau a_r + k_p (p_r + age v_r + age² a_r / 2 - p): the setpoint is
+    # 0.01 s old by now
     k_p = ad.config.setpoint.position_gain
-    assert cmd.velocity[0] == pytest.approx(0.5 + 0.3 + k_p * (0.2 + 0.01 * 0.5))
+    v_r, p_r = 0.5 + 0.01 * 1.0, 0.2 + 0.01 * 0.5 + 0.5 * 0.01**2 * 1.0
+    assert cmd.velocity[0] == pytest.approx(v_r + 0.3 + k_p * p_r, rel=1e-12)
     assert cmd.velocity[1:] == pytest.approx([0.0, 0.0])
 
 
@@ -374,8 +377,56 @@ def test_a_late_setpoint_is_moved_on_with_its_velocity_not_flown_back_to():
     assert cmd.velocity[0] == pytest.approx(1.5)
     assert cmd.yaw_rate == pytest.approx(0.2 + ad.config.setpoint.yaw_gain * 0.2 * 0.3)
     timeout = ad.config.silence.stack_timeout_s
-    position, yaw = ad.extrapolated(sp, 5.0)
+    position, velocity, yaw = ad.extrapolated(sp, 5.0)
     assert position[0] == pytest.approx(3.0 + 1.5 * timeout) and yaw == pytest.approx(0.2 * timeout)
+    assert velocity.tolist() == [1.5, 0.0, 0.0]
+
+
+def test_a_setpoint_read_late_is_moved_on_from_when_it_was_made():
+    """The adapter not scheduled for 0.15 s reads the stack's newest setpoint only then: moved
+    on from its stamp (mapped by the least delay), not from its receipt, by its velocity and
+    acceleration (in a CI run, the receipt's age put the target 0.15 s behind the slot at 1.25
+    m/s and the drone 0.22 m off)."""
+    ad = _adapter()
+    clock = SenderClock()
+    offset = -7.25  # the stack's clock, 7.25 s behind the adapter's: they need not agree
+    for k in range(50):  # 50 Hz with 1-3 ms of transport delay
+        made = 0.02 * k
+        clock.made_s(made + offset, made + 0.001 + 0.002 * RNG.random())
+    made, received = 1.0, 1.15
+    sp = _sp(received, p=(3.0, -4.0, 2.0), v=(1.25, 0.0, 0.0), a=(0.5, 0.0, 0.0))
+    sp.made_s = clock.made_s(made + offset, received)
+    assert sp.made_s == pytest.approx(made, abs=0.003)
+    position, velocity, _ = ad.extrapolated(sp, received)
+    age = received - sp.made_s
+    assert position[0] == pytest.approx(3.0 + 1.25 * age + 0.25 * age**2, rel=1e-12)
+    assert velocity[0] == pytest.approx(1.25 + 0.5 * age, rel=1e-12)
+
+
+def test_the_sender_clock_follows_drift_and_a_stepped_clock():
+    """The least delay takes a sender 50 ppm slow over 20 minutes in its stride (within its
+    drift allowance); a sender clock stepped back by 3 s (a restart on another host) makes its
+    samples look 3 s late for ``RESEAT_AFTER`` samples, then the least delay is taken again;
+    one stepped forward is taken at once; a sample is never made after its receipt."""
+    from drone_bridge.adapter import RESEAT_AFTER
+
+    clock = SenderClock()
+    errors = []
+    for k in range(60_000):  # 20 min at 50 Hz, the sender's clock 50 ppm slow
+        made = 0.02 * k
+        received = made + 0.001 + 0.002 * RNG.random()
+        got = clock.made_s(made * (1 - 50e-6) + 2.0, received)
+        assert got <= received
+        errors.append(got - made)
+    assert max(np.abs(errors[100:])) < 0.004
+    step_back = [
+        clock.made_s(1200.0 + 0.02 * k - 3.0 + 2.0, 1200.0 + 0.02 * k + 0.001)
+        for k in range(RESEAT_AFTER + 1)
+    ]
+    late = [1200.0 + 0.02 * k - m for k, m in enumerate(step_back)]
+    assert min(late[: RESEAT_AFTER - 1]) > 2.9 and abs(late[RESEAT_AFTER]) < 0.004
+    ahead = clock.made_s(1300.0 + 4.0, 1300.0 + 0.001)
+    assert ahead == pytest.approx(1300.0 + 0.001, abs=1e-9)
 
 
 def test_limits_clip_speed_climb_and_stop_at_the_geofence():

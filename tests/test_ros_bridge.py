@@ -129,7 +129,7 @@ def test_diamond_mavros_runs_through_the_whole_stack(tmp_path):
     passes the pre-flight, flies to the end and records uav3 like any other UAV, within the
     issue's 0.15 m of its slot from 10 s on through the stalls."""
     out = tmp_path / "run"
-    with machine(exclusive=True):
+    with machine(alone=True):  # 4 UAVs and a stand-in in real time need both cores
         proc = start_run(out, "diamond-mavros", "--realtime", "--duration", "20", "--no-figures")
         try:
             began_ns = _stall_in_turn(out, ["uav3/formation", "uav3/adapter"], proc)

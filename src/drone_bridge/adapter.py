@@ -9,7 +9,8 @@ odometry (p, v, ψ):
 - **velocity**: ``v = v_r + τ a_r + k_p (p_t - p)``, τ the drone's response time [s], k_p the
   position gain [1/s], p_t the setpoint held inside the limits, p the drone's position moved on
   by its velocity for the odometry's age (at most ``MAX_PREDICTION_S``), and the setpoint moved
-  on by v_r for its own age (:meth:`DroneAdapter.extrapolated`); then the geofence and the
+  on by v_r and a_r for its own age (:meth:`DroneAdapter.extrapolated`; the age from its stamp,
+  :class:`SenderClock`); then the geofence and the
   altitude floor and ceiling as velocity barriers (towards a wall at most ``k_p`` times its
   distance, so the drone stops on it and is pushed back from beyond it), the horizontal speed
   clipped to ``max_speed_m_s`` and the vertical to ``max_climb_m_s``. Yaw rate
@@ -56,6 +57,54 @@ MAX_PREDICTION_S = 0.2
 """Longest the adapter moves the drone's last odometry on by its velocity [s]."""
 MIN_THRUST_FRACTION = 0.3
 """The attitude law never asks for less than this share of the hover thrust in flight."""
+CLOCK_DRIFT = 1e-4
+"""How fast a sender's clock may drift from this process's [s/s] (quartz: 10-50 ppm)."""
+RESEAT_LATE_S, RESEAT_AFTER = 0.1, 20
+"""``RESEAT_AFTER`` samples in a row each later than the least delay by ``RESEAT_LATE_S`` [s]
+are not late: the sender's clock stepped (a restart on another host), and the least delay is
+taken again from them."""
+
+
+class SenderClock:
+    """When a sender's samples were made, on this process's clock: the sample's stamp plus the
+    least delay (receipt - stamp) seen so far, the delay of a sample that waited for nothing.
+
+    A process that was not scheduled for a while (stopped, or starved of CPU on a loaded host)
+    reads the newest sample only when it runs again: its receipt then says the sample is new,
+    and a setpoint moved on from its receipt lagged its slot by the wait (0.15 s at 1.25 m/s:
+    0.22 m of formation error in a CI run). The stamp says when it was made; the least delay
+    maps the sender's clock onto this one whatever their offset, so another host's clock need
+    not be synchronised. The least delay may grow by ``CLOCK_DRIFT`` per second (drift), and is
+    taken again when the sender's clock steps (``RESEAT_AFTER``).
+    """
+
+    def __init__(self) -> None:
+        self.least_delay_s: float | None = None
+        self._last_received_s = 0.0
+        self._late_run = 0
+        self._late_run_least_s = math.inf
+
+    def made_s(self, stamp_s: float, received_s: float) -> float:
+        """When the sample stamped ``stamp_s`` [s, sender's clock] and received at
+        ``received_s`` [s, this clock] was made [s, this clock]; never after its receipt."""
+        delay = received_s - stamp_s
+        least = self.least_delay_s
+        if least is not None:
+            least += CLOCK_DRIFT * max(received_s - self._last_received_s, 0.0)
+        self._last_received_s = received_s
+        if least is None or delay <= least:
+            least = delay
+            self._late_run, self._late_run_least_s = 0, math.inf
+        elif delay - least > RESEAT_LATE_S:
+            self._late_run += 1
+            self._late_run_least_s = min(self._late_run_least_s, delay)
+            if self._late_run >= RESEAT_AFTER:
+                least = self._late_run_least_s
+                self._late_run, self._late_run_least_s = 0, math.inf
+        else:
+            self._late_run, self._late_run_least_s = 0, math.inf
+        self.least_delay_s = least
+        return min(stamp_s + least, received_s)
 
 
 @dataclass
@@ -90,7 +139,8 @@ class DroneState:
 @dataclass
 class StackSetpoint:
     """``/uavN/setpoint``: position [m], velocity [m/s], feed-forward acceleration [m/s²] in
-    world ENU, heading ψ_r [rad], yaw rate [rad/s]; when it was received [s]."""
+    world ENU, heading ψ_r [rad], yaw rate [rad/s]; when it was received and when it was made
+    [s, this process's clock] (:class:`SenderClock`; None: as received)."""
 
     received_s: float
     position: np.ndarray
@@ -98,6 +148,7 @@ class StackSetpoint:
     acceleration: np.ndarray
     yaw: float
     yaw_rate: float
+    made_s: float | None = None
 
 
 @dataclass
@@ -301,27 +352,32 @@ class DroneAdapter:
         rate = yaw_rate_ff + self.config.setpoint.yaw_gain * wrap_angle(yaw - self.drone.yaw)
         return min(max(rate, -MAX_YAW_RATE_RAD_S), MAX_YAW_RATE_RAD_S)
 
-    def extrapolated(self, sp: StackSetpoint, now_s: float) -> tuple[np.ndarray, float]:
-        """Where the stack's setpoint is at ``now_s`` [m] and its heading [rad]: moved on by its
-        velocity and yaw rate for the time since it was received, at most the stack timeout
-        (after which the adapter holds). A stack that is not scheduled for a while (a loaded
-        host, a late packet) leaves the drone flying on with its slot: with the last position
-        held instead, a formation node stopped for 0.4 s at 1.5 m/s pulled the drone back
-        towards where its slot had been, and left it 0.22 m off once the setpoints came again.
-        The age is the adapter's own (from receipt), so a clock offset to the stack's host does
-        not shift the target."""
-        age = min(max(now_s - sp.received_s, 0.0), self.config.silence.stack_timeout_s)
-        return sp.position + age * sp.velocity, sp.yaw + age * sp.yaw_rate
+    def extrapolated(self, sp: StackSetpoint, now_s: float) -> tuple[np.ndarray, np.ndarray, float]:
+        """Where the stack's setpoint is at ``now_s``: position [m] and velocity [m/s] moved on
+        by its velocity and acceleration, heading [rad] by its yaw rate, for the time since it
+        was made (:class:`SenderClock`), at most the stack timeout (after which the adapter
+        holds). A stack that is not scheduled for a while (a loaded host, a late packet) leaves
+        the drone flying on with its slot: with the last position held instead, a formation node
+        stopped for 0.4 s at 1.5 m/s pulled the drone back towards where its slot had been, and
+        left it 0.22 m off once the setpoints came again."""
+        made = sp.received_s if sp.made_s is None else sp.made_s
+        age = min(max(now_s - made, 0.0), self.config.silence.stack_timeout_s)
+        a = sp.acceleration
+        return (
+            sp.position + age * sp.velocity + 0.5 * age * age * a,
+            sp.velocity + age * a,
+            sp.yaw + age * sp.yaw_rate,
+        )
 
     def _follow(self, sp: StackSetpoint) -> DroneCommand:
         cfg = self.config.setpoint
         kind = cfg.kind
-        position, yaw = self.extrapolated(sp, self._now_s)
+        position, velocity, yaw = self.extrapolated(sp, self._now_s)
         if kind == "pose":
             return DroneCommand(kind, position=self._limited_target(position), yaw=yaw)
         # the velocity interface leads the drone's lag; the attitude law feeds a_r forward itself
         lead = cfg.response_time_s if kind == "velocity" else 0.0
-        v = self.velocity_law(position, sp.velocity + lead * sp.acceleration)
+        v = self.velocity_law(position, velocity + lead * sp.acceleration)
         rate = self._yaw_rate(yaw, sp.yaw_rate)
         if kind == "velocity":
             return DroneCommand(kind, velocity=v, yaw_rate=rate)

@@ -17,7 +17,15 @@ import numpy as np
 from nav_msgs.msg import Odometry as OdometryMsg
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from drone_bridge.adapter import FOLLOWING, HOLDING, LANDED, LANDING, DroneAdapter, StackSetpoint
+from drone_bridge.adapter import (
+    FOLLOWING,
+    HOLDING,
+    LANDED,
+    LANDING,
+    DroneAdapter,
+    SenderClock,
+    StackSetpoint,
+)
 from drone_bridge.config import BridgeConfig
 from drone_bridge.messages import command_to_msg, odometry_from_msg
 from drone_bridge.velocity import VelocityEstimator
@@ -43,6 +51,7 @@ class DroneAdapterNode(SwarmNode):
         self.config = config
         self.uav = config.uav
         self.adapter = DroneAdapter(config, gravity_m_s2)
+        self.stack_clock = SenderClock()
         self.velocity = VelocityEstimator() if config.odometry.message == "pose" else None
         self.odom_pub = self.create_publisher(
             OdometryMsg, topics.odom(self.uav), qos(topics.STEP_QOS)
@@ -98,15 +107,17 @@ class DroneAdapterNode(SwarmNode):
         )
         if got is None:
             return
-        _, sp = got
+        stamp_ns, sp = got
+        now = self._now_s()
         self.adapter.on_setpoint(
             StackSetpoint(
-                received_s=self._now_s(),
+                received_s=now,
                 position=sp.position[0],
                 velocity=sp.velocity[0],
                 acceleration=sp.acceleration[0],
                 yaw=float(sp.yaw[0]),
                 yaw_rate=float(sp.yaw_rate[0]),
+                made_s=self.stack_clock.made_s(stamp_ns / 1e9, now),
             )
         )
 
