@@ -3,15 +3,15 @@
 Prints each target with its measured figure and pass/short, and writes its section of
 ``docs/performance.md`` (other sections, e.g. the fault sweeps, are kept): the in-process
 simulator (3-UAV ``fire``, 100 and 1,000 UAVs in one formation), ROS 2 lockstep one process per
-node and ``--single-process`` (3-UAV ``fire``, 5 and 20 UAVs), ROS 2 realtime (5 UAVs: missed
-control deadlines, odometry-to-command latency from the bag's stamps), peak memory per node
-process, bag size per UAV-minute; the scaling curves (``docs/img/scaling.png``: simulated
-seconds per wall second against N, the in-process step split into physics, control, formation,
-planner and recording, and the CPU of a ROS 2 lockstep step split into the same parts plus
-messaging); the per-step cost of controller and dynamics; the controller comparison. Each
-figure is the median of ``--repeats`` runs with its spread (min..max).
-Peers (RotorPy, crazyflow, gym-pybullet-drones, Crazyswarm2) are quoted from the issue's
-measurements on this machine unless installed (none is, by default).
+node and ``--single-process`` (3-UAV ``fire``, 5 and 20 UAVs), ROS 2 realtime (5 UAVs, one
+process per node and ``--process-per-uav``: missed control deadlines, odometry-to-command latency
+from the bag's stamps), peak memory per node process, bag size per UAV-minute; the scaling
+curves (``docs/img/scaling.png``: simulated seconds per wall second against N, the in-process
+step split into physics, control, formation, planner and recording, and the CPU of a ROS 2
+lockstep step split into the same parts plus messaging); the per-step cost of controller and
+dynamics; the controller comparison. Each figure is the median of ``--repeats`` runs with its
+spread (min..max). Peers (RotorPy, crazyflow, gym-pybullet-drones, Crazyswarm2) are quoted
+from the issue's measurements on this machine unless installed (none is, by default).
 """
 
 from __future__ import annotations
@@ -217,7 +217,13 @@ def in_process_subprocess(n: int, duration: float, timeout: float) -> float | No
     return float(proc.stdout.strip().splitlines()[-1])
 
 
-def ros(mission, repeats: int, single_process: bool = False, realtime: bool = False) -> list:
+def ros(
+    mission,
+    repeats: int,
+    single_process: bool = False,
+    realtime: bool = False,
+    process_per_uav: bool = False,
+) -> list:
     """``repeats`` ROS 2 runs: ``(real-time factor, outcome, bag metrics)`` each."""
     from swarm_analysis.bagdata import load_run
     from swarm_analysis.metrics import uav_metrics
@@ -232,6 +238,7 @@ def ros(mission, repeats: int, single_process: bool = False, realtime: bool = Fa
                 run_dir,
                 realtime=realtime,
                 single_process=single_process,
+                process_per_uav=process_per_uav,
                 progress=False,
             ).run()
             if outcome.failure:
@@ -515,25 +522,31 @@ def main() -> int:
             ros_curve[n] = runs[0][0]
             if runs[0][0] is not None:
                 ros_splits[n] = ros_step_split(runs[0][1], mission, splits[n])
-        runs = ros(grid_mission(5, duration_s=20.0 * scale), repeats, realtime=True)
-        runs = [r for r in runs if r[2] is not None]
-        missed = [100.0 * i["deadlines"][0] / max(1, i["deadlines"][1]) for _, _, i in runs]
-        add(
-            "ROS 2 realtime, 5 UAVs at 100 Hz: odometry samples no command answered",
-            missed,
-            "%",
-            0.1,
-            at_least=False,
-            fmt="{:.3f}",
-        )
-        # From the DDS source timestamps the recorder keeps as publish times.
-        latencies = [i["latency_p99_ms"] for _, _, i in runs if i["latency_p99_ms"] is not None]
-        name = "ROS 2 realtime, 5 UAVs: odometry-to-command latency p99"
-        if latencies:
-            add(name, latencies, "ms", 5.0, at_least=False, fmt="{:.2f}")
-        else:
-            rows.append((name, "-", "-", "ms", "< 5", "not measured", "-"))
-            print(f"{name:62s} not measured", flush=True)
+        for per_uav, how in ((False, ""), (True, " --process-per-uav")):
+            runs = ros(
+                grid_mission(5, duration_s=20.0 * scale),
+                repeats,
+                realtime=True,
+                process_per_uav=per_uav,
+            )
+            runs = [r for r in runs if r[2] is not None]
+            missed = [100.0 * i["deadlines"][0] / max(1, i["deadlines"][1]) for _, _, i in runs]
+            add(
+                f"ROS 2 realtime{how}, 5 UAVs at 100 Hz: odometry samples no command answered",
+                missed,
+                "%",
+                0.1,
+                at_least=False,
+                fmt="{:.3f}",
+            )
+            # From the DDS source timestamps the recorder keeps as publish times.
+            latencies = [i["latency_p99_ms"] for _, _, i in runs if i["latency_p99_ms"] is not None]
+            name = f"ROS 2 realtime{how}, 5 UAVs: odometry-to-command latency p99"
+            if latencies:
+                add(name, latencies, "ms", 5.0, at_least=False, fmt="{:.2f}")
+            else:
+                rows.append((name, "-", "-", "ms", "< 5", "not measured", "-"))
+                print(f"{name:62s} not measured", flush=True)
     add(
         "controller step (LQR + SMC, 1 UAV)", bench_controller_us(5000, repeats), "µs", fmt="{:.1f}"
     )

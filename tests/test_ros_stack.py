@@ -20,8 +20,12 @@ from mcap.reader import make_reader
 from helpers import (
     SWARM,
     assert_stopped_cleanly,
+    machine,
     max_position_difference,
     pid_alive,
+    positions_by_stamp,
+    signal_when_recorded,
+    start_run,
     swarm,
     wait_for,
 )
@@ -189,3 +193,63 @@ def test_single_process_equals_in_process(tmp_path):
     # The noise is there: the reported hover wanders by millimetres, not 1e-6.
     z = load_run(tmp_path / "sim" / "bag").uavs["uav0"].position[300:, 2]
     assert 1e-3 < np.std(z) < 0.05
+
+
+def test_a_process_per_uav_equals_in_process_and_loses_only_its_uav(tmp_path):
+    """Each UAV's nodes composed in one process (``--process-per-uav``, one per drone as on its
+    onboard computer): one process per UAV beside the clock, recorder and planner, each named
+    by its roles in ``processes.json``; the diamond flies the in-process numbers until uav2's
+    process is killed, then uav2 alone is lost and the run goes on without it."""
+    common = ("--duration", "6", "--no-figures")
+    out = tmp_path / "per-uav"
+    uav2 = "uav2/dynamics+uav2/controller+uav2/formation"
+    with machine():
+        proc = start_run(out, "diamond", "--process-per-uav", *common)
+        try:
+            info = signal_when_recorded(out, uav2, 250_000, proc)
+        finally:
+            _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    assert sorted(info["processes"]) == sorted(
+        [
+            "clock",
+            "recorder",
+            "planner",
+            "uav0/dynamics+uav0/controller+uav0/reference",
+            uav2.replace("2", "1"),
+            uav2,
+            uav2.replace("2", "3"),
+        ]
+    )
+    assert sorted(p.name for p in (out / "logs").iterdir()) == sorted(
+        ["clock.log", "recorder.log", "planner.log", *(f"uav{i}.log" for i in range(4))]
+    )
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["processes"] == 7 and summary["failure"] is None
+    assert list(summary["lost_uavs"]) == ["uav2"]
+    assert summary["lost_uavs"]["uav2"]["process"] == uav2
+    killed_ns = int(summary["lost_uavs"]["uav2"]["t_s"] * 1e9)
+    assert killed_ns > 1e9
+    swarm("sim", "diamond", "--out", str(tmp_path / "sim"), *common)
+    ros, sim = positions_by_stamp(out / "bag"), positions_by_stamp(tmp_path / "sim" / "bag")
+    for uav in ("uav0", "uav1", "uav2", "uav3"):
+        (stamps, positions), (sim_stamps, sim_positions) = ros[uav], sim[uav]
+        before = stamps < killed_ns - 100_000_000  # the steps before the kill
+        assert np.count_nonzero(before) >= 100, uav
+        np.testing.assert_array_equal(stamps[before], sim_stamps[: np.count_nonzero(before)])
+        assert np.abs(positions[before] - sim_positions[: len(positions[before])]).max() < 1e-9
+    # the others flew to the end, uav2 stopped where its process died
+    assert all(ros[u][0].max() >= 5.9e9 for u in ("uav0", "uav1", "uav3"))
+    assert ros["uav2"][0].max() <= killed_ns + 200_000_000
+    # composing one way excludes the other, refused before anything starts
+    refused = swarm(
+        "run",
+        "diamond",
+        "--process-per-uav",
+        "--single-process",
+        "--out",
+        str(tmp_path / "both"),
+        check=False,
+    )
+    assert refused.returncode == 2 and not (tmp_path / "both").exists()
+    assert "--single-process and --process-per-uav exclude each other" in refused.stderr

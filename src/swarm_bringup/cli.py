@@ -1,6 +1,7 @@
 """``swarm``: the command line of the stack.
 
-    swarm run MISSION [--out DIR] [--realtime] [--duration S] [--single-process]
+    swarm run MISSION [--out DIR] [--realtime] [--duration S]
+              [--single-process | --process-per-uav]
     swarm sim MISSION [--out DIR] [--duration S]
     swarm sweep MISSION [--set PATH=V1,V2,...]... [--seeds N] [--jobs N] [--cluster ADDRESS]
     swarm inspect BAG [--json]
@@ -127,6 +128,7 @@ def cmd_run(args) -> int:
         out,
         realtime=args.realtime,
         single_process=args.single_process,
+        process_per_uav=args.process_per_uav,
         progress=not args.no_progress,
         placement=placement,
         domain_id=args.domain,
@@ -137,6 +139,7 @@ def cmd_run(args) -> int:
         "runner": "ros2",
         "mode": "realtime" if args.realtime else "lockstep",
         "single_process": bool(args.single_process),
+        "process_per_uav": bool(args.process_per_uav),
         "processes": outcome.processes,
         "domain_id": outcome.domain_id,
         "sim_time_s": outcome.sim_time_s,
@@ -472,6 +475,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--single-process", action="store_true", help="compose every node into one process"
+    )
+    p.add_argument(
+        "--process-per-uav",
+        action="store_true",
+        help="compose each UAV's nodes into one process (one per drone, as on its onboard "
+        "computer); the clock, recorder and planner keep one each",
     )
     p.add_argument(
         "--hosts",

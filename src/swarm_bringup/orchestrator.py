@@ -1,12 +1,13 @@
 """Launching a mission through the ROS 2 stack: processes, readiness, progress, clean stop.
 
-Each role of :func:`~swarm_bringup.node_process.plan_roles` runs as its own process (or all in
-one with ``single_process``), on a DDS domain of its own with localhost-only discovery. The
-orchestrator watches the run from a small rclpy node of its own: readiness and start from
-``/swarm/ready`` and ``/swarm/events``, progress from the recorder's acknowledgements on
-``/swarm/lockstep_ack`` (lockstep) or the wall clock (realtime), the end from the clock's
-``run.done`` event and the recorder's final acknowledgement. Nothing is synchronised with
-sleeps: every wait is on a condition with a deadline.
+Each role of :func:`~swarm_bringup.node_process.plan_roles` runs as its own process (or each
+UAV's nodes in one process with ``process_per_uav``, or all in one with ``single_process``), on
+a DDS domain of its own with localhost-only discovery. The orchestrator watches the run from a
+small rclpy node of its own: readiness and start from ``/swarm/ready`` and ``/swarm/events``,
+progress from the recorder's acknowledgements on ``/swarm/lockstep_ack`` (lockstep) or the wall
+clock (realtime), the end from the clock's ``run.done`` event and the recorder's final
+acknowledgement. Nothing is synchronised with sleeps: every wait is on a condition with a
+deadline.
 
 Stopping (at the end, on Ctrl-C, or when a process dies): SIGINT to every node process but the
 recorder, then to the recorder (it finalises the bag), SIGKILL for anything still alive after
@@ -328,6 +329,9 @@ class Orchestrator:
     out_dir : output folder (must not exist yet); gets ``mission.yaml``, ``bag/``, ``logs/``.
     realtime : wall-clock timers instead of lockstep.
     single_process : compose every node into one process.
+    process_per_uav : compose each UAV's nodes (dynamics, controller, formation or reference
+        node; a bridged UAV's adapter and formation node) into one process, as on one onboard
+        computer per drone; the clock, recorder and planner keep one each.
     progress : draw a progress bar on stderr.
     placement : which host (machine or network namespace) runs each role
         (:mod:`swarm_bringup.hosts`); None: every process on this host, localhost discovery.
@@ -341,12 +345,19 @@ class Orchestrator:
         *,
         realtime: bool = False,
         single_process: bool = False,
+        process_per_uav: bool = False,
         progress: bool = True,
         placement: Placement | None = None,
         domain_id: int | None = None,
     ):
         self._check_bridges(mission, realtime, domain_id)
         self.fixed_domain = domain_id
+        if single_process and process_per_uav:
+            raise MissionError("--single-process and --process-per-uav exclude each other")
+        if placement is not None and process_per_uav:
+            raise MissionError(
+                f"{placement.source}: --hosts and --process-per-uav exclude each other"
+            )
         if placement is not None:
             if single_process:
                 raise MissionError(
@@ -371,6 +382,7 @@ class Orchestrator:
         self.out_dir = Path(out_dir)
         self.realtime = realtime
         self.single_process = single_process
+        self.process_per_uav = process_per_uav
         self.progress = progress
         self.children: list[ChildProcess] = []
         self.drones: list[ChildProcess] = []
@@ -441,7 +453,11 @@ class Orchestrator:
 
     def _spawn(self, roles: list[str], env: dict[str, str], restart: int = 0) -> ChildProcess:
         logs = self.out_dir / "logs"
-        name = "stack" if len(roles) > 1 else roles[0].replace("/", "_")
+        owners = {role.split("/")[0] for role in roles}
+        if len(roles) == 1:
+            name = roles[0].replace("/", "_")
+        else:
+            name = owners.pop() if len(owners) == 1 and "/" in roles[0] else "stack"
         log_path = logs / (f"{name}.{restart}.log" if restart else f"{name}.log")
         cmd = [
             sys.executable,
@@ -463,6 +479,17 @@ class Orchestrator:
             if host.netns is not None:
                 cmd = ["ip", "netns", "exec", host.netns, *cmd]
         return _start(cmd, env, roles, log_path)
+
+    def _process_groups(self, roles: list[str]) -> list[list[str]]:
+        """The roles of each process to start, in the order of ``roles``."""
+        if self.single_process:
+            return [roles]
+        if not self.process_per_uav:
+            return [[role] for role in roles]
+        groups: dict[str, list[str]] = {}
+        for role in roles:
+            groups.setdefault(role.split("/")[0] if "/" in role else role, []).append(role)
+        return list(groups.values())
 
     def _dead_child(self) -> ChildProcess | None:
         for child in self.children:
@@ -667,10 +694,7 @@ class Orchestrator:
             executor.add_node(monitor)
             self._spawn_standins(env)
             self._preflight(monitor, executor)
-            if self.single_process:
-                self.children = [self._spawn(roles, env)]
-            else:
-                self.children = [self._spawn([r], env) for r in roles]
+            self.children = [self._spawn(group, env) for group in self._process_groups(roles)]
             outcome.processes = len(self.children)
             self._domain_id = lease.domain_id
             self._write_processes()
