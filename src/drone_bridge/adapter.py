@@ -8,12 +8,12 @@ odometry (p, v, ψ):
 
 - **velocity**: ``v = v_r + τ a_r + k_p (p_t - p)``, τ the drone's response time [s], k_p the
   position gain [1/s], p_t the setpoint held inside the limits, p the drone's position moved on
-  by its velocity for the odometry's age (at most ``MAX_PREDICTION_S``), and the setpoint moved
-  on by v_r and a_r for its own age (:meth:`DroneAdapter.extrapolated`; the age from its stamp,
-  :class:`SenderClock`); then the geofence and the
-  altitude floor and ceiling as velocity barriers (towards a wall at most ``k_p`` times its
-  distance, so the drone stops on it and is pushed back from beyond it), the horizontal speed
-  clipped to ``max_speed_m_s`` and the vertical to ``max_climb_m_s``. Yaw rate
+  by its velocity for the odometry's age (at most ``MAX_PREDICTION_S``), and the setpoint (p_r,
+  v_r) moved on by v_r and a_r for its own age (:meth:`DroneAdapter.extrapolated`; the age from
+  its stamp, :class:`SenderClock`); then the geofence and the altitude floor and ceiling as
+  velocity barriers (towards a wall at most ``k_p`` times its distance, so the drone stops on it
+  and is pushed back from beyond it), the horizontal speed clipped to ``max_speed_m_s`` and the
+  vertical to ``max_climb_m_s``. Yaw rate
   ``ψ̇_r + k_ψ (ψ_r - ψ)``.
 - **pose**: p_t and ψ_r (the autopilot's own position loop flies it).
 - **attitude** (thrust vector): ``a = a_r + k_v (v - v_drone)`` with v the velocity law's
