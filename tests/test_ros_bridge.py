@@ -98,7 +98,7 @@ def test_a_bridged_follower_flies_in_formation_with_a_simulated_leader(tmp_path)
 
 FULL_MISSION_MEDIAN_M = 0.1
 STALLS, STALL_S, STALL_SPACING_S = 10, 0.35, 0.5
-"""The full mission's stalls: uav3's formation node and its adapter stopped (SIGSTOP) in turn,
+"""The full mission's stalls: uav3's process (its adapter and formation node) stopped (SIGSTOP)
 0.35 s each, 0.5 s apart (inside the 0.5 s lease), as a loaded host or a late packet does to a
 real bridge. Before the adapter moved a late setpoint on by its velocity and the formation node
 moved each UAV's latest sample on to the step's time, uav3 reached 0.150 m in this test (0.05 m
@@ -124,15 +124,27 @@ def _stall_in_turn(out: Path, roles: list[str], proc: subprocess.Popen) -> list[
 
 
 def test_diamond_mavros_runs_through_the_whole_stack(tmp_path):
-    """The built-in mixed fleet, three simulated quadrotors and uav3 behind the adapter, with
-    uav3's formation node and adapter stalled in turn (``STALLS``): the run starts its stand-in,
-    passes the pre-flight, flies to the end and records uav3 like any other UAV, within the
-    issue's 0.15 m of its slot from 10 s on through the stalls."""
+    """The built-in mixed fleet, three simulated quadrotors and uav3 behind the adapter, one
+    process per drone (``--process-per-uav``, as on their onboard computers), with uav3's
+    process stalled (``STALLS``): the run starts its stand-in, passes the pre-flight, flies to
+    the end and records uav3 like any other UAV, within the issue's 0.15 m of its slot from 10 s
+    on through the stalls. (One process per node, 15 processes in real time, saturate the 2
+    cores of a slow host: the recorder heard the odometry 0.1-0.25 s late, uav3's formation node
+    answered 12-47 of its 50 samples a second, and uav3 left its slot by 0.34 m in a CI run.)"""
     out = tmp_path / "run"
+    uav3 = "uav3/adapter+uav3/formation"
     with machine(alone=True):  # 4 UAVs and a stand-in in real time need both cores
-        proc = start_run(out, "diamond-mavros", "--realtime", "--duration", "20", "--no-figures")
+        proc = start_run(
+            out,
+            "diamond-mavros",
+            "--realtime",
+            "--process-per-uav",
+            "--duration",
+            "20",
+            "--no-figures",
+        )
         try:
-            began_ns = _stall_in_turn(out, ["uav3/formation", "uav3/adapter"], proc)
+            began_ns = _stall_in_turn(out, [uav3], proc)
         finally:
             _, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
@@ -158,7 +170,7 @@ def test_diamond_mavros_runs_through_the_whole_stack(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["failure"] is None and summary["lost_uavs"] == {}
     assert (out / "standin_uav3.npz").exists()
-    assert summary["exit_codes"]["uav3/adapter"] == 0
+    assert summary["exit_codes"][uav3] == 0
 
 
 def test_a_silent_standin_is_held_landed_and_lost_to_the_team(tmp_path):

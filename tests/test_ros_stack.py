@@ -238,6 +238,11 @@ def test_a_process_per_uav_equals_in_process_and_loses_only_its_uav(tmp_path):
         assert np.count_nonzero(before) >= 100, uav
         np.testing.assert_array_equal(stamps[before], sim_stamps[: np.count_nonzero(before)])
         assert np.abs(positions[before] - sim_positions[: len(positions[before])]).max() < 1e-9
+    # no step waited for the compiler, counted per process from the run's start (at each node's
+    # ready, the nodes warmed up after it in the same process counted: 3-8 per node)
+    from swarm_analysis.metrics import late_compiles
+
+    assert late_compiles(load_run(out / "bag")) == {}
     # the others flew to the end, uav2 stopped where its process died
     assert all(ros[u][0].max() >= 5.9e9 for u in ("uav0", "uav1", "uav3"))
     assert ros["uav2"][0].max() <= killed_ns + 200_000_000

@@ -2,8 +2,11 @@
 
 Every node compiles (or loads from numba's on-disk cache) the kernels it runs before it announces
 ready (``warm_up``); a kernel compiled later stalls a step for seconds. Each node reports
-``compiled_kernel_count() - count at ready`` in its diagnostics (``kernels compiled after
-ready``), so a run shows whether any step waited for the compiler.
+``compiled_kernel_count() - count at the run's start`` in its diagnostics (``kernels compiled
+after ready``), so a run shows whether any step waited for the compiler. The count is taken
+again at the run's start, when every node of a process of several (``--process-per-uav``,
+``--single-process``) has warmed up: the count is per process, and the nodes warm up one after
+another.
 """
 
 from __future__ import annotations

@@ -179,6 +179,10 @@ class SwarmNode(Node):
         for event in event_fields(msg):
             if event["kind"] == RUN_START and not self.started:
                 self.started = True
+                # Every node of this process has warmed up by now (the run starts once all are
+                # ready): counted from here, another node's warm-up is not this one's late
+                # compile (in a process of several nodes it was, 3-8 per node).
+                self._kernels_at_ready = compiled_kernel_count()
                 self.start_wall_ns = int(event["values"].get("wall_start_ns", "0"))
                 self.on_start()
             elif event["kind"] == RUN_DONE:
