@@ -24,6 +24,7 @@ from helpers import events_of, machine, start_run, swarm, wait_until_recorded
 from swarm_analysis.bagdata import load_run
 from swarm_bringup.domains import allocate_domain
 from swarm_bringup.mission import builtin_missions
+from swarm_bringup.node_process import TEARDOWN_SIGNAL
 
 MAVROS = yaml.safe_load(builtin_missions()["diamond-mavros"].read_text())
 BRIDGED_ERROR_M = 0.15
@@ -170,7 +171,7 @@ def test_diamond_mavros_runs_through_the_whole_stack(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["failure"] is None and summary["lost_uavs"] == {}
     assert (out / "standin_uav3.npz").exists()
-    assert summary["exit_codes"][uav3] == 0
+    assert summary["exit_codes"][uav3] in (0, -TEARDOWN_SIGNAL)  # stopped, not killed
 
 
 def test_a_silent_standin_is_held_landed_and_lost_to_the_team(tmp_path):
@@ -244,7 +245,7 @@ def test_a_silent_standin_is_held_landed_and_lost_to_the_team(tmp_path):
     assert summary["failure"] is None
     assert summary["lost_uavs"]["uav3"]["declared_by"] == "uav3_adapter"
     # the adapter stayed to land it; uav3's formation node was stopped
-    assert summary["exit_codes"]["uav3/adapter"] == 0
+    assert summary["exit_codes"]["uav3/adapter"] in (0, -TEARDOWN_SIGNAL)  # stopped, not killed
 
 
 @contextmanager

@@ -8,6 +8,7 @@ import signal
 import numpy as np
 
 from helpers import (
+    assert_stopped_cleanly,
     machine,
     max_position_difference,
     signal_when_recorded,
@@ -39,7 +40,10 @@ def test_lockstep_diamond_gust_reproduces_in_process_run_through_a_planner_resta
     assert respawn["process"] == "planner" and respawn["exit_code"] == -signal.SIGKILL
     assert 2.0 < respawn["t_s"] < 30.0
     assert "process planner exited with code -9 at t = " in err and "started again (1 of 3)" in err
-    assert set(summary["exit_codes"].values()) == {0}  # the restart stopped cleanly at the end
+    assert summary["exit_codes"]["planner"] == 0  # the restart stopped cleanly at the end
+    # the others too, or after their files were closed (the teardown watchdog, with a note: a
+    # controller's rclpy logging teardown once hung 4 s on a loaded host)
+    assert_stopped_cleanly(summary, other_notes=1)
     assert (out / "logs" / "planner.1.log").is_file()
     restarted = json.loads((out / "processes.json").read_text())["processes"]["planner"]
     assert restarted != info["processes"]["planner"]
