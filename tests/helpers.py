@@ -117,11 +117,16 @@ def machine(exclusive: bool = False, timeout: float = 1800.0, alone: bool = Fals
 
 
 def swarm(
-    *args: str, cwd: Path | None = None, timeout: float = 600.0, check: bool = True
+    *args: str,
+    cwd: Path | None = None,
+    timeout: float = 600.0,
+    check: bool = True,
+    alone: bool = False,
 ) -> subprocess.CompletedProcess:
-    """Run the CLI; a ``run`` holds the machine (:func:`machine`), alone with ``--realtime``."""
+    """Run the CLI; a ``run`` holds the machine (:func:`machine`), exclusive with
+    ``--realtime``, with no other test running either if ``alone``."""
     if args and args[0] == "run":
-        with machine(exclusive="--realtime" in args):
+        with machine(exclusive="--realtime" in args, alone=alone):
             return _swarm(args, cwd, timeout, check)
     return _swarm(args, cwd, timeout, check)
 

@@ -76,7 +76,19 @@ def test_a_bridged_follower_flies_in_formation_with_a_simulated_leader(tmp_path)
     0.15 m once converged, along the first leg (up to 1.5 m/s) and into the turn."""
     mission = _pair(tmp_path / "pair.yaml", MAVROS["uavs"][3]["bridge"])
     out = tmp_path / "run"
-    swarm("run", str(mission), "--realtime", "--duration", "26", "--out", str(out), "--no-figures")
+    # alone: with in-process tests on the other core, the stand-in's odometry reached the bag
+    # at 37 Hz of its 50 (a CI run on a slow host)
+    swarm(
+        "run",
+        str(mission),
+        "--realtime",
+        "--duration",
+        "26",
+        "--out",
+        str(out),
+        "--no-figures",
+        alone=True,
+    )
     data = load_run(out / "bag")
     settled = _follower_error(data, "uav3", 15.0)
     assert len(settled) > 0.5 * 50 * 10
@@ -159,7 +171,8 @@ def test_diamond_mavros_runs_through_the_whole_stack(tmp_path):
     assert len(settled) > 0.5 * 50 * 10
     assert np.median(settled) < FULL_MISSION_MEDIAN_M, np.median(settled)
     assert settled.max() < BRIDGED_ERROR_M, settled.max()
-    assert data.counts["/uav3/odom"] >= 0.8 * 50 * 20
+    # the stand-in's 50 Hz, republished while the adapter ran (3.5 s of the 20 stopped)
+    assert data.counts["/uav3/odom"] >= 0.8 * 50 * (20 - STALLS * STALL_S)
     # uav3's stack odometry is the run's, as a simulated UAV's (it went on for 3 s after it)
     for uav in data.uav_names:
         assert (data.uavs[uav].odom_ns.max() - data.start_ns) / 1e9 < 20.2, uav
