@@ -161,6 +161,7 @@ class LockstepClockNode(SwarmNode):
                 RUN_START,
                 "all nodes ready",
                 wall_start_ns=wall,
+                wall_end_ns=wall + self.last_step * self.period_ns,
                 nodes=len(self.ready),
             )
             if self.lockstep:

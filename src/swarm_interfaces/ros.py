@@ -128,6 +128,8 @@ class SwarmNode(Node):
             DiagnosticArray, topics.EVENTS, self._on_event, qos(topics.EVENT_QOS)
         )
         self.last_stamp_ns = 0
+        self.end_wall_ns: int | None = None
+        """When the run ends [ns, wall clock] (realtime; from ``run.start``)."""
         self._kernels_at_ready = compiled_kernel_count()
         self._step_timers: list = []
         self.lost_uavs: set[str] = set()
@@ -184,6 +186,7 @@ class SwarmNode(Node):
                 # compile (in a process of several nodes it was, 3-8 per node).
                 self._kernels_at_ready = compiled_kernel_count()
                 self.start_wall_ns = int(event["values"].get("wall_start_ns", "0"))
+                self.end_wall_ns = int(event["values"].get("wall_end_ns", "0")) or None
                 self.on_start()
             elif event["kind"] == RUN_DONE:
                 self.ended = True
@@ -222,9 +225,16 @@ class SwarmNode(Node):
         self.publish_diagnostics(stamp_ns, final=True)
 
     def create_step_timer(self, period_s: float, callback):
-        """A realtime wall-clock timer that runs until the run is over (cancelled at
-        ``run.done``, so nothing is published past the mission's end)."""
-        timer = self.create_timer(period_s, callback)
+        """A realtime wall-clock timer that runs until the run is over: it does nothing from
+        the run's end on (``wall_end_ns`` of ``run.start``) and is cancelled at ``run.done``, so
+        nothing is published past the mission's end. (Cancelled at ``run.done`` alone, a
+        dynamics node whose process was busy heard of the end late and published 0.2 s past it.)"""
+
+        def tick() -> None:
+            if self.end_wall_ns is None or self.now_ns() < self.end_wall_ns:
+                callback()
+
+        timer = self.create_timer(period_s, tick)
         self._step_timers.append(timer)
         return timer
 
