@@ -30,6 +30,7 @@ from helpers import (
     wait_for,
 )
 from swarm_analysis.bagdata import load_run
+from swarm_analysis.metrics import late_compiles
 from swarm_interfaces.bag import BagReader
 
 
@@ -240,8 +241,6 @@ def test_a_process_per_uav_equals_in_process_and_loses_only_its_uav(tmp_path):
         assert np.abs(positions[before] - sim_positions[: len(positions[before])]).max() < 1e-9
     # no step waited for the compiler, counted per process from the run's start (at each node's
     # ready, the nodes warmed up after it in the same process counted: 3-8 per node)
-    from swarm_analysis.metrics import late_compiles
-
     assert late_compiles(load_run(out / "bag")) == {}
     # the others flew to the end, uav2 stopped where its process died
     assert all(ros[u][0].max() >= 5.9e9 for u in ("uav0", "uav1", "uav3"))
