@@ -171,7 +171,17 @@ def test_diamond_gust_recovers_within_10_s_and_reports_peak(tmp_path):
     assert gust["recovered_after_s"] == pytest.approx(last_above - 22.0) and last_above < 32.0
     assert min_separation(data)["distance_m"] >= 0.5
     # Cut 2 s after the gust, still outside 5 cm: not recovered, and the check says so.
-    swarm("sim", "diamond-gust", "--duration", "24", "--out", str(tmp_path / "cut"), "--no-figures")
+    cut_run = swarm(
+        "sim",
+        "diamond-gust",
+        "--duration",
+        "24",
+        "--out",
+        str(tmp_path / "cut"),
+        "--no-figures",
+        check=False,
+    )
+    assert cut_run.returncode == 3 and "3 of 12 checks failed" in cut_run.stderr, cut_run.stderr
     cut = json.loads((tmp_path / "cut" / "summary.json").read_text())["metrics"]
     assert errors["uav1"][np.searchsorted(t, 24.0)] >= 0.05
     assert cut["formation"]["uav1"]["gusts"][0]["recovered_after_s"] is None

@@ -1,6 +1,8 @@
 """Bad input beyond the battery of ``test_bad_missions.py``: unknown missions, the output
 folder, ``--duration`` and ``SWARM_EXECUTOR``; one line, exit 2, nothing started or written."""
 
+import json
+
 import pytest
 
 from helpers import swarm
@@ -75,3 +77,44 @@ def test_executor_choice(monkeypatch):
     assert executor_kind() == "single"
     monkeypatch.setenv("SWARM_EXECUTOR", "events")
     assert executor_kind() == "events"
+
+
+def test_a_run_that_fails_a_check_exits_3_naming_it(tmp_path):
+    """A finished run that misses a tolerance is not a success: exit 3, one line naming the
+    failed check, and the summary and bag written all the same. The same run within its
+    tolerances exits 0."""
+
+    def run(name: str, tracking_rms_m: float):
+        path = tmp_path / f"{name}.yaml"
+        path.write_text(
+            f"extends: hover\nname: {name}\nduration_s: 3.0\n"
+            f"tolerances: {{transient_s: 1.0, tracking_rms_m: {tracking_rms_m:.1e},"
+            " hover_altitude_error_m: 10.0}\n"
+        )
+        out = tmp_path / name
+        proc = swarm(
+            "sim",
+            str(path),
+            "--out",
+            str(out),
+            "--no-figures",
+            "--no-progress",
+            check=False,
+            timeout=120,
+        )
+        assert (out / "summary.json").exists(), proc.stderr
+        return proc, json.loads((out / "summary.json").read_text())["metrics"]["checks"]
+
+    proc, checks = run("strict", 1.0e-9)
+    assert proc.returncode == 3, proc.stderr
+    failed = [c for c in checks if not c["passed"]]
+    assert [c["name"] for c in failed] == ["uav0 tracking RMS after 1 s [m]"]
+    assert failed[0]["value"] > 1e-9 and len(checks) == 3
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+    assert errors == [f"error: 1 of 3 checks failed: {failed[0]['name']}"]
+    assert (tmp_path / "strict" / "bag" / "metadata.yaml").exists()
+
+    proc, checks = run("loose", 10.0)
+    assert proc.returncode == 0, proc.stderr
+    assert len(checks) == 3 and all(c["passed"] for c in checks)
+    assert "error:" not in proc.stderr

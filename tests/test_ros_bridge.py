@@ -299,8 +299,9 @@ def _drone(mission: Path, domain_id: int, *args: str, log: Path | None = None):
         assert proc.returncode == 0, proc.stdout.read()
 
 
-def _real_pair(tmp_path: Path, interface: str, **bridge) -> Path:
-    """The pair with uav3 a real drone (no stand-in block): the test runs its driver."""
+def _real_pair(tmp_path: Path, interface: str, error_m: float = BRIDGED_ERROR_M, **bridge) -> Path:
+    """The pair with uav3 a real drone (no stand-in block): the test runs its driver; the
+    mission's formation tolerance is ``error_m``."""
     base = {
         "interface": interface,
         "limits": {
@@ -310,7 +311,12 @@ def _real_pair(tmp_path: Path, interface: str, **bridge) -> Path:
         "preflight": {"timeout_s": 3.0},
         **bridge,
     }
-    return _pair(tmp_path / f"real-{interface}.yaml", base, f"real-{interface}")
+    return _pair(
+        tmp_path / f"real-{interface}.yaml",
+        base,
+        f"real-{interface}",
+        tolerances={"formation_error_m": error_m},
+    )
 
 
 @pytest.mark.parametrize(
@@ -364,7 +370,13 @@ def test_a_real_crazyswarm2_drone_on_the_users_domain_flies_in_formation(tmp_pat
     cmd_vel_legacy), its driver started outside the run on the user's domain (``--domain``):
     it passes the pre-flight, follows its leader, and the adapter estimates its velocity from
     the poses."""
-    mission = _real_pair(tmp_path, "crazyswarm2", namespace="/cf3", odometry={"rate_hz": 100.0})
+    mission = _real_pair(
+        tmp_path,
+        "crazyswarm2",
+        CRAZYFLIE_ERROR_M,  # the mission's check: the bound below
+        namespace="/cf3",
+        odometry={"rate_hz": 100.0},
+    )
     out = tmp_path / "run"
     with allocate_domain() as lease:
         with (

@@ -31,6 +31,7 @@ from helpers import (
 )
 from swarm_analysis.bagdata import load_run
 from swarm_analysis.metrics import late_compiles
+from swarm_bringup.orchestrator import run_start_monotonic
 from swarm_interfaces.bag import BagReader
 
 
@@ -194,6 +195,22 @@ def test_single_process_equals_in_process(tmp_path):
     # The noise is there: the reported hover wanders by millimetres, not 1e-6.
     z = load_run(tmp_path / "sim" / "bag").uavs["uav0"].position[300:, 2]
     assert 1e-3 < np.std(z) < 0.05
+
+
+def test_the_run_starts_when_its_start_event_was_sent_not_when_it_was_heard():
+    """Stepping time counts from the clock's ``wall_start_ns``: an event heard 1.8 s late
+    (the one busy process of a ``--single-process`` run) moves the start back by 1.8 s; a
+    stamp from a clock ahead or far behind this host's is kept within the spawn and the
+    hearing."""
+    now_wall = 1_800_000_000_000_000_000
+    # sent 1.8 s before it was heard, 6 s after the spawn
+    assert run_start_monotonic(now_wall - 1_800_000_000, 100.0, now_wall, 94.0) == 98.2
+    # a clock ahead of this one: no earlier than heard
+    assert run_start_monotonic(now_wall + 500_000_000, 100.0, now_wall, 94.0) == 100.0
+    # a clock 1 h behind: no earlier than the spawn
+    assert run_start_monotonic(now_wall - 3_600_000_000_000, 100.0, now_wall, 94.0) == 94.0
+    # not stamped: when heard
+    assert run_start_monotonic(0, 100.0, now_wall, 94.0) == 100.0
 
 
 def test_a_process_per_uav_equals_in_process_and_loses_only_its_uav(tmp_path):

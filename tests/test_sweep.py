@@ -62,9 +62,19 @@ def test_a_row_equals_the_single_run_of_its_case(local, tmp_path):
         f"extends: {mission}\nuavs: [{{name: uav0, initial_position: [0.0, 0.0, 0.0],"
         " airframe: {mass_kg: 1.6}}]\nnoise: {seed: 1}\n"
     )
-    swarm("sim", str(single), "--out", str(tmp_path / "run"), "--no-progress", "--no-figures")
+    proc = swarm(
+        "sim",
+        str(single),
+        "--out",
+        str(tmp_path / "run"),
+        "--no-progress",
+        "--no-figures",
+        check=False,
+    )
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     want = case_row(summary)
+    # the heavy airframe misses its tolerances: the single run says so by its exit code
+    assert not want["passed"] and proc.returncode == 3, proc.stderr
     (got,) = [r for r in pq.read_table(out / "sweep.parquet").to_pylist() if r["case"] == 3]
     for key, value in want.items():
         if key != "real_time_factor":

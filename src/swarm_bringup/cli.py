@@ -28,7 +28,37 @@ from pathlib import Path
 from swarm_bringup.mission import Mission, builtin_missions, load_mission, parse_mission
 from swarm_bringup.schema import MissionError
 
-EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_CHECKS_FAILED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+_OK_HELP = "exit codes: 0 the run finished and passed every check; "
+_CHECKS_HELP = (
+    "2 bad input (nothing started, nothing written); 3 it finished but failed a check (the checks"
+    " are in summary.json and the report)"
+)
+EXIT_CODES_SIM = _OK_HELP + _CHECKS_HELP
+EXIT_CODES_RUN = (
+    _OK_HELP
+    + "1 it failed (a process died or was killed, a node did not come up); "
+    + _CHECKS_HELP
+    + "; 130 interrupted (every process stopped, the bag finalised)"
+)
+
+
+def failed_checks(summary: dict | None) -> list[str]:
+    """Names of the checks a run's summary failed (none without a summary)."""
+    if summary is None:
+        return []
+    return [c["name"] for c in summary["metrics"]["checks"] if not c["passed"]]
+
+
+def _checks_verdict(summary: dict | None) -> int:
+    """``EXIT_CHECKS_FAILED`` and one line on stderr naming them when a check failed, else
+    ``EXIT_OK``."""
+    failed = failed_checks(summary)
+    if not failed:
+        return EXIT_OK
+    total = len(summary["metrics"]["checks"])
+    print(f"error: {len(failed)} of {total} checks failed: {'; '.join(failed)}", file=sys.stderr)
+    return EXIT_CHECKS_FAILED
 
 
 def _default_out(mission: Mission) -> Path:
@@ -171,6 +201,8 @@ def cmd_run(args) -> int:
     elif outcome.failure:
         print(f"error: {outcome.failure}", file=sys.stderr)
         code = EXIT_FAILED
+    else:
+        code = _checks_verdict(summary)
     if orch.teardown_hung:
         # Everything is written; a thread is stuck in Fast DDS's teardown and the interpreter's
         # own teardown would wait on it.
@@ -208,8 +240,9 @@ def cmd_sim(args) -> int:
         "wall_time_s": result.wall_time_s,
         "real_time_factor": result.real_time_factor,
     }
-    _print_result(out, _write_summary(out, mission, info, not args.no_figures))
-    return EXIT_OK
+    summary = _write_summary(out, mission, info, not args.no_figures)
+    _print_result(out, summary)
+    return _checks_verdict(summary)
 
 
 def cmd_sweep(args) -> int:
@@ -444,6 +477,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="swarm",
         description="ROS 2 swarm stack for quadrotor formation flight over forest fires.",
+        epilog=EXIT_CODES_RUN,
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -466,7 +500,11 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--no-progress", action="store_true", help="no progress bar")
             p.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
 
-    p = sub.add_parser("run", help="run a mission through the ROS 2 stack (one process per node)")
+    p = sub.add_parser(
+        "run",
+        help="run a mission through the ROS 2 stack (one process per node)",
+        epilog=EXIT_CODES_RUN,
+    )
     mission_args(p)
     p.add_argument(
         "--realtime",
@@ -497,7 +535,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=cmd_run)
 
-    p = sub.add_parser("sim", help="run a mission in the in-process simulator (no ROS)")
+    p = sub.add_parser(
+        "sim",
+        help="run a mission in the in-process simulator (no ROS)",
+        epilog=EXIT_CODES_SIM,
+    )
     mission_args(p)
     p.add_argument(
         "--vehicle-by-vehicle",

@@ -176,6 +176,25 @@ def peak_rss_mb(pid: int, field: str = "VmHWM") -> float | None:
     return None
 
 
+def run_start_monotonic(
+    wall_start_ns: int, now_monotonic_s: float, now_wall_ns: int, spawned_monotonic_s: float
+) -> float:
+    """When the run started [s, this process's monotonic clock], from the clock node's
+    ``wall_start_ns`` (its system clock when it published ``run.start``), heard at
+    ``now_monotonic_s`` / ``now_wall_ns``.
+
+    The moment the event is heard is late by however long it took to arrive: the process of a
+    ``--single-process`` run starts stepping at once, and its event reached the monitor 1.8 s
+    late in a 5 s run (12x reported, 2.3x flown). The event's own stamp says when it was sent.
+    The delay it gives is kept within [0, time since the processes were spawned], so a clock
+    on another host that disagrees with this one cannot move the start before the spawn or
+    after the event was heard."""
+    if wall_start_ns <= 0:  # not stamped: the moment it was heard
+        return now_monotonic_s
+    delay_s = (now_wall_ns - int(wall_start_ns)) / 1e9
+    return now_monotonic_s - min(max(delay_s, 0.0), max(now_monotonic_s - spawned_monotonic_s, 0.0))
+
+
 def _monitor_node(context):
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.node import Node
@@ -197,6 +216,9 @@ def _monitor_node(context):
             super().__init__("swarm_orchestrator", context=context, **QUIET_NODE_OPTIONS)
             self.ready: set[str] = set()
             self.started_wall: float | None = None
+            """When the run started [s, monotonic] (:func:`run_start_monotonic`)."""
+            self.spawned = time.monotonic()
+            """When the node processes were started (set again just before)."""
             self.done = False
             self.final_ack = False
             self.sim_ns = 0
@@ -281,7 +303,12 @@ def _monitor_node(context):
                 if ev["kind"].startswith("phase."):
                     self.phase = ev["kind"][len("phase.") :]
                 if ev["kind"] == RUN_START and self.started_wall is None:
-                    self.started_wall = time.monotonic()
+                    self.started_wall = run_start_monotonic(
+                        int(ev["values"].get("wall_start_ns", "0")),
+                        time.monotonic(),
+                        time.time_ns(),
+                        self.spawned,
+                    )
                 elif ev["kind"] == RUN_DONE:
                     self.done = True
                 elif ev["kind"] == topics.UAV_LOST:
@@ -694,6 +721,7 @@ class Orchestrator:
             executor.add_node(monitor)
             self._spawn_standins(env)
             self._preflight(monitor, executor)
+            monitor.spawned = time.monotonic()
             self.children = [self._spawn(group, env) for group in self._process_groups(roles)]
             outcome.processes = len(self.children)
             self._domain_id = lease.domain_id
