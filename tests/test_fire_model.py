@@ -266,3 +266,34 @@ def test_compiled_loop_cut_finds_the_same_crossing(monkeypatch):
     assert sum(len(c) < 60 for c in compiled) >= 10  # loops were cut
     for a, b in zip(compiled, reference, strict=True):
         assert np.array_equal(a, b)
+
+
+def test_the_suppression_kernel_skips_only_releases_that_round_to_one():
+    """Releases beyond ``NEGLIGIBLE_D2`` are skipped, and the factors stay bit for bit those of
+    every release evaluated (a plain loop over ``math.exp``): a far release's term is exactly
+    1.0, which cannot lower the minimum."""
+    import math
+
+    from fire_gcs import kernels
+
+    rng = np.random.default_rng(11)
+    points = rng.uniform(-60.0, 60.0, (400, 2))
+    centres = rng.uniform(-60.0, 60.0, (50, 2))
+    radii = rng.uniform(1.0, 8.0, 50)
+    slows = np.concatenate([[0.0, 1.0], rng.uniform(0.0, 1.0, 48)])
+    got = np.empty(len(points))
+    kernels.suppression_rows(points, centres, radii, slows, got)
+    want, skipped = np.empty(len(points)), 0
+    for i, (x, y) in enumerate(points):
+        terms = []
+        for (cx, cy), r, slow in zip(centres, radii, slows, strict=True):
+            d2 = ((x - cx) * (x - cx) + (y - cy) * (y - cy)) / (r * r)
+            term = 1.0 - (1.0 - slow) * math.exp(-d2)
+            if d2 > kernels.NEGLIGIBLE_D2:
+                assert term == 1.0  # what makes the skip exact
+                skipped += 1
+            terms.append(term)
+        want[i] = min(1.0, min(terms))
+    assert skipped > 0.8 * points.shape[0] * centres.shape[0]  # most pairs are far
+    assert np.array_equal(got, want)
+    assert np.sum(got < 1.0) > 50  # and the near ones do slow vertices

@@ -88,14 +88,25 @@ def first_crossing(points):
     return -1, -1
 
 
+NEGLIGIBLE_D2 = 38.0
+"""Beyond ``|p - centre|² / radius² = 38`` a release cannot slow a vertex: for a factor in
+[0, 1], ``(1 - factor)·exp(-38) < 3.2e-17`` is under half the spacing of doubles below 1, so
+``1 - (1 - factor)·exp(-d²)`` rounds to exactly 1.0, which never lowers the minimum. Skipping
+its ``exp`` changes no bit (in a ``fire`` run most releases lie that far from most vertices)."""
+
+
 def suppression_rows(points, centres, radii, slows, out):
-    """``out[i] = min(1, min_k 1 - (1 - slow_k) exp(-|p_i - centre_k|² / radius_k²))``."""
+    """``out[i] = min(1, min_k 1 - (1 - slow_k) exp(-|p_i - centre_k|² / radius_k²))``; a
+    release with a factor in [0, 1] that lies beyond ``NEGLIGIBLE_D2`` contributes exactly 1.0
+    and is skipped."""
     for i in range(points.shape[0]):
         lowest = np.inf
         for k in range(centres.shape[0]):
             dx = points[i, 0] - centres[k, 0]
             dy = points[i, 1] - centres[k, 1]
             d2 = (dx * dx + dy * dy) / (radii[k] * radii[k])
+            if d2 > NEGLIGIBLE_D2 and 0.0 <= slows[k] <= 1.0:
+                continue
             value = 1.0 - (1.0 - slows[k]) * math.exp(-d2)
             if value < lowest:
                 lowest = value
