@@ -522,7 +522,8 @@ def main() -> int:
             ros_curve[n] = runs[0][0]
             if runs[0][0] is not None:
                 ros_splits[n] = ros_step_split(runs[0][1], mission, splits[n])
-        for per_uav, how in ((False, ""), (True, " --process-per-uav")):
+        # one process per UAV is `swarm run --realtime`'s layout; one per node for comparison
+        for per_uav, how in ((True, ""), (False, " --process-per-node")):
             runs = ros(
                 grid_mission(5, duration_s=20.0 * scale),
                 repeats,

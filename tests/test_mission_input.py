@@ -118,3 +118,13 @@ def test_a_run_that_fails_a_check_exits_3_naming_it(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert len(checks) == 3 and all(c["passed"] for c in checks)
     assert "error:" not in proc.stderr
+
+
+@pytest.mark.parametrize("other", ["--process-per-uav", "--single-process"])
+def test_one_process_per_node_excludes_the_other_layouts(tmp_path, other):
+    out = tmp_path / "run"
+    proc = swarm("run", "hover", "--process-per-node", other, "--out", str(out), check=False,
+                 timeout=60)  # fmt: skip
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    assert f"--process-per-node and {other} exclude each other" in proc.stderr
+    assert not out.exists()

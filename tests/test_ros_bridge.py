@@ -257,8 +257,9 @@ def test_a_silent_standin_is_held_landed_and_lost_to_the_team(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["failure"] is None
     assert summary["lost_uavs"]["uav3"]["declared_by"] == "uav3_adapter"
-    # the adapter stayed to land it; uav3's formation node was stopped
-    assert summary["exit_codes"]["uav3/adapter"] in (0, -TEARDOWN_SIGNAL)  # stopped, not killed
+    # the adapter stayed to land it (realtime's default layout: uav3's adapter and formation
+    # node in one process, which the orchestrator left running to the end)
+    assert summary["exit_codes"]["uav3/adapter+uav3/formation"] in (0, -TEARDOWN_SIGNAL)
 
 
 @contextmanager

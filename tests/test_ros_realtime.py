@@ -59,6 +59,13 @@ def test_realtime_hover_takes_off_and_holds(tmp_path):
     assert abs(track.position[-1, 2] - 2.0) < 0.05
     summary = json.loads((tmp_path / "rt" / "summary.json").read_text())
     assert_stopped_cleanly(summary)
+    # realtime's default layout: the UAV's nodes in one process, beside the clock and recorder
+    assert summary["process_per_uav"] is True and summary["processes"] == 3
+    assert sorted(summary["exit_codes"]) == [
+        "clock",
+        "recorder",
+        "uav0/dynamics+uav0/controller+uav0/reference",
+    ]
     assert summary["metrics"]["kernels_compiled_after_ready"] == {}
     # The bag's publish times are the DDS source timestamps: each command was sent after the
     # odometry it answers, and no later than the control period on most samples (the benchmark
@@ -83,7 +90,8 @@ def test_killing_a_follower_in_realtime_is_declared_at_once(tmp_path):
     mission = _pair_mission(tmp_path / "pair.yaml")
     out = tmp_path / "run"
     with machine(exclusive=True):
-        proc = start_run(out, str(mission), "--realtime")
+        # one process per node: the controller dies alone, the UAV's other nodes fly on
+        proc = start_run(out, str(mission), "--realtime", "--process-per-node")
         info = signal_when_recorded(out, "uav1/controller", 150_000, proc)
         _, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err

@@ -135,6 +135,20 @@ def _print_result(out: Path, summary: dict) -> None:
         print(f"check:    {check['name']}: {shown} ({op} {limit:g}) {verdict}")
 
 
+def process_per_uav(args) -> bool:
+    """Whether ``swarm run`` composes each UAV's nodes into one process: asked for with
+    ``--process-per-uav``, and the default in realtime, where one process per node costs the
+    deadlines (3-UAV ``fire`` on 2 cores: 12 % of samples unanswered against 0.1-0.4 %); one
+    process per node with ``--process-per-node`` or ``--hosts`` (which places each role), and
+    in lockstep. MissionError for flags that exclude each other."""
+    if args.process_per_node and (args.process_per_uav or args.single_process):
+        other = "--process-per-uav" if args.process_per_uav else "--single-process"
+        raise MissionError(f"--process-per-node and {other} exclude each other")
+    if args.process_per_uav:
+        return True
+    return bool(args.realtime and not (args.single_process or args.hosts or args.process_per_node))
+
+
 def cmd_run(args) -> int:
     from swarm_bringup.node_process import executor_kind
     from swarm_bringup.orchestrator import Orchestrator
@@ -153,12 +167,13 @@ def cmd_run(args) -> int:
     if args.domain is not None and not 0 <= args.domain <= 232:
         raise MissionError(f"--domain: a ROS domain id is 0..232 (got {args.domain})")
     out = Path(args.out) if args.out else _default_out(mission)
+    per_uav = process_per_uav(args)
     orch = Orchestrator(
         mission,
         out,
         realtime=args.realtime,
         single_process=args.single_process,
-        process_per_uav=args.process_per_uav,
+        process_per_uav=per_uav,
         progress=not args.no_progress,
         placement=placement,
         domain_id=args.domain,
@@ -169,7 +184,7 @@ def cmd_run(args) -> int:
         "runner": "ros2",
         "mode": "realtime" if args.realtime else "lockstep",
         "single_process": bool(args.single_process),
-        "process_per_uav": bool(args.process_per_uav),
+        "process_per_uav": per_uav,
         "processes": outcome.processes,
         "domain_id": outcome.domain_id,
         "sim_time_s": outcome.sim_time_s,
@@ -502,7 +517,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "run",
-        help="run a mission through the ROS 2 stack (one process per node)",
+        help="run a mission through the ROS 2 stack (lockstep: one process per node; realtime:"
+        " one per UAV)",
         epilog=EXIT_CODES_RUN,
     )
     mission_args(p)
@@ -518,7 +534,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--process-per-uav",
         action="store_true",
         help="compose each UAV's nodes into one process (one per drone, as on its onboard "
-        "computer); the clock, recorder and planner keep one each",
+        "computer); the clock, recorder and planner keep one each (the realtime default)",
+    )
+    p.add_argument(
+        "--process-per-node",
+        action="store_true",
+        help="one process per node (the lockstep default; in realtime it lets one node of a"
+        " UAV be stopped or killed alone)",
     )
     p.add_argument(
         "--hosts",

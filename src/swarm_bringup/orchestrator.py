@@ -603,11 +603,12 @@ class Orchestrator:
 
     def _retire(self, uav: str, dead: list[ChildProcess]) -> None:
         """Stop the processes of a lost UAV (a frozen one is killed after the grace). A bridged
-        UAV's adapter stays: it holds, then lands the real drone."""
+        UAV's adapter stays, and with it the rest of its process (``--process-per-uav``: its
+        formation node): it holds, then lands the real drone."""
         rest = [
             c
             for c in self.children
-            if c not in dead and self._uav_of(c) == uav and c.roles != [f"{uav}/adapter"]
+            if c not in dead and self._uav_of(c) == uav and f"{uav}/adapter" not in c.roles
         ]
         for child in [*dead, *rest]:
             self._lost_processes.add(child.label)
