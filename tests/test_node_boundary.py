@@ -386,7 +386,8 @@ def test_garbage_plans_fault_reports_and_leader_paths_in_a_running_fire_mission(
     rejected = rejected_inputs(ros)
     for follower in ("uav1_formation", "uav2_formation"):
         assert rejected[follower] >= 4 + 2, rejected  # 4 plans, 2 paths
-    assert rejected["uav0_reference"] >= 2 + 2, rejected  # speed and layout; 2 paths
+    # the 4 plans (the wrong UAVs and the cycle too: it refuses what the followers refuse); 2 paths
+    assert rejected["uav0_reference"] >= 4 + 2, rejected
     assert rejected["ground_station"] >= 3, rejected  # 3 fault reports
 
 

@@ -285,3 +285,22 @@ def formation_from_specs(
     formation = Formation(graph=graph, slots=slots, version=version)
     formation.validate(names, min_separation)
     return formation
+
+
+def planned_formation(plan, uavs: list[str]) -> Formation:
+    """The formation a decoded ``/swarm/formation`` message (``conversions.PlanMessage``)
+    carries, checked as every reader of the plan checks it: for the team ``uavs`` in that
+    order, and a valid graph (no cycle, every follower's parents there; slot spacing is the
+    planner's business). GraphError naming what is wrong otherwise, so the reference node and
+    the formation nodes accept or refuse the same messages."""
+    if list(plan.uavs) != list(uavs):
+        raise GraphError(f"formation for UAVs {plan.uavs}, not {list(uavs)}")
+    formation = Formation(
+        graph=plan.graph.astype(int),
+        slots=plan.slots,
+        version=plan.version,
+        active=plan.active,
+        speed_factor=plan.speed_factor,
+    )
+    formation.validate(list(uavs), min_separation=0.0)
+    return formation

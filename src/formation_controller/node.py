@@ -35,7 +35,7 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from formation_controller.formation import FormationController, FormationGains
-from formation_controller.graph import Formation, GraphError
+from formation_controller.graph import Formation, GraphError, planned_formation
 from quad_controller.leader import PlannedLeader
 from quad_controller.references import Reference
 from swarm_interfaces import topics
@@ -186,16 +186,7 @@ class FormationNode(SwarmNode):
     def on_plan(self, msg: Float64MultiArray) -> None:
         try:
             got = msg_to_formation(msg)
-            if got.uavs != self.uavs:
-                raise MalformedMessageError(f"formation for UAVs {got.uavs}, not {self.uavs}")
-            formation = Formation(
-                graph=got.graph.astype(int),
-                slots=got.slots,
-                version=got.version,
-                active=got.active,
-                speed_factor=got.speed_factor,
-            )
-            formation.validate(self.uavs, min_separation=0.0)
+            formation = planned_formation(got, self.uavs)
         except (MalformedMessageError, GraphError) as exc:
             self.reject(topics.FORMATION, str(exc))
             return

@@ -192,6 +192,7 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool, recov
             lockstep=lockstep,
             plan_period_steps=mission.planner_period_steps if mission.has_formation else None,
             planned_paths=mission.has_fire,
+            team=mission.uav_names,
         )
     if kind == "formation":
         return FormationNode(

@@ -19,6 +19,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
+from formation_controller.graph import GraphError, planned_formation
 from quad_controller.leader import PlannedLeader
 from quad_controller.references import Reference
 from swarm_interfaces import topics
@@ -41,9 +42,13 @@ class ReferenceNode(SwarmNode):
         lockstep: bool = True,
         plan_period_steps: int | None = None,
         planned_paths: bool = False,
+        team: list[str] | None = None,
     ):
+        """``team``: the mission's UAVs in order; a plan for another team, or with a graph no
+        follower would take, is refused (its speed factor and path are not applied)."""
         super().__init__(f"{uav}_reference", lockstep=lockstep)
         self.uav = uav
+        self.team = None if team is None else list(team)
         self.planned = PlannedLeader(reference, retime=not planned_paths)
         self.period_ns = int(control_period_ns)
         self.plan_period = plan_period_steps
@@ -73,7 +78,9 @@ class ReferenceNode(SwarmNode):
     def on_plan(self, msg: Float64MultiArray) -> None:
         try:
             plan = msg_to_formation(msg)
-        except MalformedMessageError as exc:
+            if self.team is not None:
+                planned_formation(plan, self.team)  # refused as the followers refuse it
+        except (MalformedMessageError, GraphError) as exc:
             self.reject(topics.FORMATION, str(exc))
             return
         if self.lockstep and plan.stamp_ns < (self.next_step - 1) * self.period_ns:
