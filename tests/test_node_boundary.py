@@ -434,7 +434,12 @@ def test_swarm_fault_fails_a_rotor_of_a_running_mission(tmp_path):
     sent = swarm("fault", str(out), "uav0", "--rotor", "2", "--gamma", "0.3")
     assert "sent" in sent.stdout
     _, err = proc.communicate(timeout=300)
-    assert proc.returncode == 0, err
+    # The lost thrust may cost the hover its 1 mm altitude tolerance (the run then says so by
+    # exit code 3); no other check.
+    summary = json.loads((out / "summary.json").read_text())
+    failed = [c["name"] for c in summary["metrics"]["checks"] if not c["passed"]]
+    assert set(failed) <= {"uav0 hover altitude error after 10 s [m]"}, failed
+    assert proc.returncode == (3 if failed else 0), err
     data = load_run(out / "bag")
     injected = [e for e in data.events if e["kind"] == "fault.injected"]
     detected = [e for e in data.events if e["kind"] == "fault.detected"]

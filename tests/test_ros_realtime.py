@@ -5,6 +5,7 @@ and reports it. Each run holds the machine alone while it
 flies (``helpers.machine``); the module runs first in the suite."""
 
 import json
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -110,6 +111,41 @@ def test_killing_a_follower_in_realtime_is_declared_at_once(tmp_path):
     assert ftcc_lost["values"]["uav"] == "uav1"
     assert 0.0 <= (ftcc_lost["stamp_ns"] - lost["stamp_ns"]) / 1e9 <= 0.3
     # The leader flew the mission to its end, alone.
+    assert (leader.odom_ns[-1] - data.start_ns) / 1e9 > 9.0
+    assert data.plans[-1].active.tolist() == [True, False]
+
+
+def test_a_frozen_follower_in_realtime_is_declared_lost_by_the_clock(tmp_path):
+    """SIGSTOP uav1's process (its three nodes: realtime's layout) mid-flight. It does not
+    exit, so the orchestrator sees nothing; its DDS liveliness lapses, and its health reports
+    (sent with a command every planner tick: the clock's sign that its commands flow) stop with
+    it. The clock declares it lost within a few leases, the orchestrator stops the process, and
+    the leader flies the mission to its end."""
+    mission = _pair_mission(tmp_path / "pair.yaml")
+    out = tmp_path / "run"
+    uav1 = "uav1/dynamics+uav1/controller+uav1/formation"
+    with machine(exclusive=True):
+        proc = start_run(out, str(mission), "--realtime")
+        info = signal_when_recorded(out, uav1, 150_000, proc, signal.SIGSTOP)
+        _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    summary = assert_lost(out, err, {"uav1": None}, info)
+    assert summary["lost_uavs"]["uav1"]["declared_by"] == "lockstep_clock"
+    assert "uav1 declared lost by lockstep_clock (liveliness)" in err
+
+    data = load_run(out / "bag")
+    follower, leader = data.uavs["uav1"], data.uavs["uav0"]
+    (lost,) = events_of(data, "uav.lost")
+    assert lost["values"]["uav"] == "uav1" and lost["source"] == "lockstep_clock"
+    # liveliness lapses a lease (0.5 s) after the freeze; the clock looks again a lease later
+    # and finds no health report for a lease: 1-1.5 s, up to a lease more on a loaded host
+    # (its commands resume for a moment after: the SIGCONT that lets it stop lets it answer
+    # what queued up first; the freeze is the gap before them)
+    cmd_ns = np.asarray(follower.cmd_ns, dtype=np.int64)
+    frozen = int(np.argmax(np.diff(cmd_ns)))
+    frozen_for_s = (lost["stamp_ns"] - int(cmd_ns[frozen])) / 1e9
+    assert 0.5 <= frozen_for_s <= 2.5, frozen_for_s
+    assert (cmd_ns[frozen] - data.start_ns) / 1e9 < 9.0  # frozen mid-flight
     assert (leader.odom_ns[-1] - data.start_ns) / 1e9 > 9.0
     assert data.plans[-1].active.tolist() == [True, False]
 

@@ -256,7 +256,8 @@ def fault_figure(data: RunData, path: Path | None = None):
     ax.set_ylabel("formation error |d^d - d| [m]")
     ax.set_xlabel("time [s]")
     ax.grid(True, alpha=0.3, which="both")
-    ax.legend(loc="lower right", fontsize=8)
+    if ax.get_legend_handles_labels()[0]:  # a team: one curve per follower
+        ax.legend(loc="lower right", fontsize=8)
     axes[0].set_title("Faults: each UAV's own estimates vs what was injected; the team's response")
     fig.tight_layout()
     if path is not None:

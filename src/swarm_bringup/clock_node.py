@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry as OdometryMsg
 from rclpy.event_handler import SubscriptionEventCallbacks
@@ -43,7 +44,12 @@ class LockstepClockNode(SwarmNode):
         recorder: bool = True,
         lease_s: float = 0.5,
         bridged: tuple[str, ...] = (),
+        health_topics: bool = False,
     ):
+        """``health_topics``: realtime, the controllers send ``/uavN/health`` with the first
+        command of every planner tick (team missions; for a tick under half the lease): the
+        silence watch hears that instead of every command, a tenth of the deliveries (at 100 Hz
+        the clock spent 8-9 % of a core on the 5 UAVs' commands)."""
         super().__init__("lockstep_clock", lockstep=lockstep)
         self.expected = set(expected_nodes)
         self.ready: set[str] = set()
@@ -64,11 +70,18 @@ class LockstepClockNode(SwarmNode):
             # A bridged UAV (a real drone behind its adapter, realtime only) sends no commands:
             # its odometry is what shows it is still flying.
             bridged_uav = uav in bridged and not lockstep
+            if bridged_uav:
+                msg_type, topic, profile = OdometryMsg, topics.odom(uav), topics.LATEST_QOS
+            elif health_topics and not lockstep:
+                msg_type, topic, profile = DiagnosticArray, topics.health(uav), topics.EVENT_QOS
+            else:
+                msg_type, topic = WrenchStamped, topics.cmd(uav)
+                profile = topics.STEP_QOS if lockstep else topics.LATEST_QOS
             self.create_subscription(
-                OdometryMsg if bridged_uav else WrenchStamped,
-                topics.odom(uav) if bridged_uav else topics.cmd(uav),
+                msg_type,
+                topic,
                 lambda data, uav=uav: self.on_cmd(uav, data),
-                qos(topics.STEP_QOS if lockstep else topics.LATEST_QOS),
+                qos(profile),
                 raw=True,
             )
         if lockstep:
@@ -113,7 +126,8 @@ class LockstepClockNode(SwarmNode):
     def _silent(self, uav: str) -> bool:
         """The UAV's commands stopped too: in lockstep it is behind the barrier (every other
         UAV has answered the step), in realtime none came for a lease (a bridged UAV's odometry,
-        which its adapter publishes, stands for its commands). A writer whose
+        which its adapter publishes, stands for its commands; in a team mission, its health
+        reports, which its controller sends with a command every planner tick). A writer whose
         liveliness lapsed while its commands flow is alive: seen in realtime on 2 cores, when
         another UAV's process died, for 0.7 s."""
         if self.lockstep:

@@ -109,6 +109,9 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool, recov
             lockstep=lockstep,
             lease_s=mission.lease_s,
             bridged=tuple(mission.bridged_uavs),
+            # health comes every planner tick: a sign of life only at under half the lease
+            health_topics=mission.has_formation
+            and 2 * mission.planner_period_steps * period <= mission.lease_s * 1e9,
         )
     if role == RECORDER:
         reporters = [node_name(r, mission) for r in roles]
