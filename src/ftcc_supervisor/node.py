@@ -8,7 +8,8 @@ factor of every UAV, the FTCC supervisor around the mission's own planner.
 are one ``/swarm/formation`` message per tick, so the supervisor runs in the node that publishes
 it (a separate process would add a hop to every tick and a second writer of the plan).
 
-Subscribes every ``/uavN/odom`` (raw: only planner-tick samples are deserialized in lockstep)
+Subscribes every UAV's odometry (raw): in lockstep ``/uavN/tick_odom``, the samples stamped at a
+planner tick, which its dynamics node publishes besides ``/uavN/odom``; in realtime ``/uavN/odom``;
 and ``/uavN/fault``. Lockstep: tick j runs once the odometry and the fault report of every UAV
 stamped j are in. Realtime: a timer at the planner rate ticks with the latest of each.
 Subclasses implement :meth:`plan_tick`.
@@ -81,10 +82,13 @@ class SupervisedPlannerNode(SwarmNode):
                 Clock, topics.CLOCK, self._on_clock, qos(topics.STEP_QOS), raw=True
             )
         step = qos(topics.STEP_QOS)
-        for i, name_i in enumerate(self.uavs):
+        # Lockstep: the tick samples only (``topics.tick_odom``); realtime: the newest of all.
+        odom_topic = topics.tick_odom if lockstep else topics.odom
+        self.odom_topics = [odom_topic(name_i) for name_i in self.uavs]
+        for i, (name_i, topic) in enumerate(zip(self.uavs, self.odom_topics, strict=True)):
             self.create_subscription(
                 OdometryMsg,
-                topics.odom(name_i),
+                topic,
                 lambda data, i=i: self.on_odom(i, data),
                 step,
                 raw=True,
@@ -111,7 +115,7 @@ class SupervisedPlannerNode(SwarmNode):
         return True
 
     def on_odom(self, index: int, data: bytes) -> None:
-        topic = topics.odom(self.uavs[index])
+        topic = self.odom_topics[index]
         stamp = cdr_header_stamp_ns(data)
         if stamp is None:
             self.reject(topic, "unreadable")

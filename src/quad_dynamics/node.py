@@ -43,7 +43,10 @@ class DynamicsNode(SwarmNode):
         odometry_noise: OdometryNoise | None = None,
         index: int = 0,
         lockstep: bool = True,
+        plan_period_steps: int | None = None,
     ):
+        """``plan_period_steps``: a team mission's planner period [steps]; in lockstep every
+        sample stamped at a tick goes out on ``topics.tick_odom`` too (the planner's input)."""
         super().__init__(f"{uav}_dynamics", lockstep=lockstep)
         self.disturbances = disturbances or DisturbanceSchedule()
         self.faults = faults or FaultSchedule()
@@ -63,6 +66,10 @@ class DynamicsNode(SwarmNode):
         self.next_tick_ns: list[int] = []
         step = qos(topics.STEP_QOS)
         self.odom_pub = self.create_publisher(OdometryMsg, topics.odom(uav), step)
+        self.plan_period = plan_period_steps if lockstep else None
+        self.tick_odom_pub = None
+        if self.plan_period is not None:
+            self.tick_odom_pub = self.create_publisher(OdometryMsg, topics.tick_odom(uav), step)
         # Per-step topics are read and written as CDR bytes (swarm_interfaces.cdr): 100 µs less
         # per message than rclpy's message objects.
         inputs = step if lockstep else qos(topics.LATEST_QOS)
@@ -164,7 +171,10 @@ class DynamicsNode(SwarmNode):
         odom = self.model.odometry(stamp_ns / 1e9)
         if self.odometry_noise is not None:
             odom = self.odometry_noise.apply(odom)
-        self.odom_pub.publish(odometry_to_cdr(odom, 0, self.uav, stamp_ns))
+        data = odometry_to_cdr(odom, 0, self.uav, stamp_ns)
+        self.odom_pub.publish(data)
+        if self.tick_odom_pub is not None and (stamp_ns // self.period_ns) % self.plan_period == 0:
+            self.tick_odom_pub.publish(data)
         self.published_ns = stamp_ns
         self.counters["odometry published"] += 1  # the bag must hold as many
 

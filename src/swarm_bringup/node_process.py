@@ -174,6 +174,7 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool, recov
             odometry_noise=odometry_noise,
             index=index,
             lockstep=lockstep,
+            plan_period_steps=mission.planner_period_steps if mission.has_formation else None,
         )
     if kind == "adapter":
         from drone_bridge.node import DroneAdapterNode

@@ -118,6 +118,13 @@ def odom(uav: str) -> str:
     return f"/{uav}/odom"
 
 
+def tick_odom(uav: str) -> str:
+    """Lockstep: the samples of :func:`odom` stamped at a planner tick, the same bytes, which
+    are all the planner reads (every step's odometry woke its process nine times in ten for
+    nothing). Not recorded: the bag has them on :func:`odom`."""
+    return f"/{uav}/tick_odom"
+
+
 def setpoint(uav: str) -> str:
     """``trajectory_msgs/MultiDOFJointTrajectory`` with one point: the UAV's reference."""
     return f"/{uav}/setpoint"
