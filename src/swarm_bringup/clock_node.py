@@ -64,8 +64,9 @@ class LockstepClockNode(SwarmNode):
         self.finished = False
         self.clock_pub = self.create_publisher(Clock, topics.CLOCK, qos(topics.STEP_QOS))
         self.create_subscription(String, topics.READY, self.on_ready, qos(topics.EVENT_QOS))
-        self.last_cmd_wall_ns: dict[str, int] = {}
-        """When each UAV's latest command arrived [ns, wall clock]."""
+        self.last_heard_ns: dict[str, int] = {}
+        """When each UAV's latest sign that it still flies arrived [ns, monotonic]: a command,
+        or in realtime its health report (team missions) or, bridged, its odometry."""
         for uav in uavs:
             # A bridged UAV (a real drone behind its adapter, realtime only) sends no commands:
             # its odometry is what shows it is still flying.
@@ -132,7 +133,7 @@ class LockstepClockNode(SwarmNode):
         another UAV's process died, for 0.7 s."""
         if self.lockstep:
             return self.barrier.command_step.get(uav, self.barrier.step) < self.barrier.step
-        last = self.last_cmd_wall_ns.get(uav)
+        last = self.last_heard_ns.get(uav)
         return last is None or time.monotonic_ns() - last > self.lease_s * 1e9
 
     def _confirm_lost(self, uav: str) -> None:
@@ -184,7 +185,7 @@ class LockstepClockNode(SwarmNode):
                 self.create_timer(self.last_step * self.period_ns / 1e9, self._realtime_done)
 
     def on_cmd(self, uav: str, data: bytes) -> None:
-        self.last_cmd_wall_ns[uav] = time.monotonic_ns()
+        self.last_heard_ns[uav] = time.monotonic_ns()
         if not self.lockstep:
             return
         stamp = cdr_header_stamp_ns(data)
