@@ -187,6 +187,29 @@ def test_timed_path_samples_the_cubic_spline_and_its_derivatives(condition):
         assert np.array_equal(p, end) and not v.any() and not a.any()
 
 
+@pytest.mark.parametrize("count", [2, 3, 200])
+def test_the_spline_pieces_equal_scipys_for_few_and_many_knots(count):
+    """``cubic_spline_pieces`` (written out: scipy.interpolate costs a process 49 MB) equals
+    scipy's CubicSpline coefficients for the shortest paths (2 and 3 knots, where the boundary
+    rows meet) and a long one, under each pair of end conditions."""
+    from scipy.interpolate import CubicSpline
+
+    from quad_controller.references import cubic_spline_pieces
+
+    rng = np.random.default_rng(count)
+    t = np.cumsum(rng.uniform(0.2, 3.0, count))
+    points = rng.normal(scale=30.0, size=(count, 3))
+    ends = [(1, rng.normal(size=3)), (2, rng.normal(size=3)), (1, np.zeros(3)), (2, np.zeros(3))]
+    for start in ends:
+        for end in ends:
+            pieces = cubic_spline_pieces(t, points, start, end)
+            reference = np.moveaxis(CubicSpline(t, points, axis=0, bc_type=(start, end)).c, 0, 1)
+            assert pieces.shape == (count - 1, 4, 3)
+            np.testing.assert_allclose(pieces, reference, rtol=1e-11, atol=1e-11)
+    with pytest.raises(ValueError, match="boundary order must be 1 or 2, got 3"):
+        cubic_spline_pieces(t, points, (3, np.zeros(3)), ends[0])
+
+
 def test_path_hand_over_keeps_position_velocity_and_acceleration_continuous():
     """continue_path: a new path taking over from a moving reference (offset by 1 m) leaves
     no step in position, velocity or acceleration at either end of the hand-over."""

@@ -9,6 +9,7 @@ from fire_gcs.detection import DetectionModel, SensorSpec
 from fire_gcs.fire_model import FireFront, SpreadRates, ellipse_front, outward_normals, support
 from fire_gcs.planning import (
     clip_half_plane,
+    gaussian_smoothed,
     lawnmower,
     orbit_ring,
     perimeter_path,
@@ -201,3 +202,23 @@ def test_clip_half_plane_keeps_the_part_below_the_line():
     square = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])
     clipped = clip_half_plane(square, [0.0, 1.0], 1.5)
     np.testing.assert_allclose(clipped, [[0, 0], [2, 0], [2, 1.5], [0, 1.5]], atol=1e-12)
+
+
+@pytest.mark.parametrize("sigma", [0.3, 2.5, 7.0, 40.0])
+def test_the_path_smoothing_equals_scipys_gaussian_filter(sigma):
+    """``gaussian_smoothed`` (written out: scipy.ndimage costs a process 26 MB) equals
+    ``scipy.ndimage.gaussian_filter1d(..., mode="nearest")``, also for a kernel wider than the
+    path (σ = 40 rows on 60), and keeps a straight line straight away from its ends."""
+    from scipy.ndimage import gaussian_filter1d
+
+    rng = np.random.default_rng(11)
+    rows = np.cumsum(rng.normal(size=(60, 2)), axis=0) * 5.0
+    np.testing.assert_allclose(
+        gaussian_smoothed(rows, sigma),
+        gaussian_filter1d(rows, sigma, axis=0, mode="nearest"),
+        rtol=1e-12,
+        atol=1e-12,
+    )
+    line = np.column_stack([np.arange(40.0), 2.0 * np.arange(40.0)])
+    inner = slice(int(4 * sigma + 0.5), 40 - int(4 * sigma + 0.5))
+    np.testing.assert_allclose(gaussian_smoothed(line, sigma)[inner], line[inner], atol=1e-9)

@@ -9,7 +9,12 @@ import pytest
 
 from formation_controller.graph import FollowerSpec, Formation, GraphError, formation_from_specs
 from ftcc_supervisor.onboard import landing_fault_factor
-from ftcc_supervisor.supervisor import FtccSupervisor, reparent, slot_groups
+from ftcc_supervisor.supervisor import (
+    FtccSupervisor,
+    min_cost_assignment,
+    reparent,
+    slot_groups,
+)
 from helpers import swarm
 from quad_controller.leader import SPEED_RAMP_S, LeaderReference
 from quad_controller.references import PATH_BLEND_S, Ellipse
@@ -345,3 +350,32 @@ def test_partial_fault_keeps_the_follower_in_formation(tmp_path):
     np.testing.assert_array_equal(lines["rotor 3 γ injected"].get_ydata()[1:3], [0.3, 0.3])
     assert lines["rotor 3 γ injected"].get_xdata()[1] == pytest.approx(20.0)
     assert (tmp_path / "faults.png").stat().st_size > 20_000
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (4, 4), (7, 7), (3, 8), (9, 2), (25, 25)])
+def test_the_slot_assignment_is_the_least_cost_one(shape):
+    """``min_cost_assignment`` (written out: scipy.optimize costs a process 47 MB) finds what
+    ``scipy.optimize.linear_sum_assignment`` finds on random costs (whose optimum is unique):
+    the same pairs, so the same total, for square and both kinds of rectangular matrices; on
+    costs with ties (integers) the same total; against every permutation for a small one."""
+    import itertools
+
+    from scipy.optimize import linear_sum_assignment
+
+    rng = np.random.default_rng(sum(shape))
+    for _ in range(20):
+        cost = rng.uniform(0.0, 50.0, shape)
+        rows, cols = min_cost_assignment(cost)
+        expected_rows, expected_cols = linear_sum_assignment(cost)
+        assert rows.tolist() == expected_rows.tolist() and cols.tolist() == expected_cols.tolist()
+        ties = rng.integers(0, 4, shape).astype(float)
+        rows, cols = min_cost_assignment(ties)
+        assert len(set(rows.tolist())) == len(set(cols.tolist())) == min(shape)
+        expected = linear_sum_assignment(ties)
+        assert ties[rows, cols].sum() == ties[expected].sum()
+    small = rng.uniform(0.0, 1.0, (5, 5))
+    best = min(sum(small[i, p[i]] for i in range(5)) for p in itertools.permutations(range(5)))
+    rows, cols = min_cost_assignment(small)
+    assert small[rows, cols].sum() == pytest.approx(best, abs=1e-12)
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        min_cost_assignment(np.array([[1.0, np.nan], [0.0, 1.0]]))

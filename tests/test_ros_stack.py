@@ -33,6 +33,7 @@ from swarm_analysis.bagdata import load_run
 from swarm_analysis.metrics import late_compiles
 from swarm_bringup.orchestrator import run_start_monotonic
 from swarm_interfaces.bag import BagReader
+from swarm_interfaces.compiled import NUMBA_LOADED
 
 
 def mcap_counts(bag_dir):
@@ -258,7 +259,11 @@ def test_a_process_per_uav_equals_in_process_and_loses_only_its_uav(tmp_path):
         assert np.abs(positions[before] - sim_positions[: len(positions[before])]).max() < 1e-9
     # no step waited for the compiler, counted per process from the run's start (at each node's
     # ready, the nodes warmed up after it in the same process counted: 3-8 per node)
-    assert late_compiles(load_run(out / "bag")) == {}
+    data = load_run(out / "bag")
+    assert late_compiles(data) == {}
+    # every node ran the kernels compiled ahead of time: no process imported numba
+    last = {d["source"]: d["values"] for d in data.diagnostics}
+    assert len(last) >= 12 and {v[NUMBA_LOADED] for v in last.values()} == {"0"}
     # the others flew to the end, uav2 stopped where its process died
     assert all(ros[u][0].max() >= 5.9e9 for u in ("uav0", "uav1", "uav3"))
     assert ros["uav2"][0].max() <= killed_ns + 200_000_000

@@ -33,6 +33,7 @@ import math
 import numpy as np
 
 from quad_dynamics.kernels import BACKEND
+from swarm_interfaces import aot
 
 
 def advance_rows(points, a, b, c, theta, dt, out):
@@ -142,9 +143,8 @@ def min_distance_sq(points, x, y):
     return best
 
 
-COMPILED = False
-"""True when the functions above are compiled (numba backend)."""
-if BACKEND == "numba":
+_NAMES = ("advance_rows", "first_crossing", "suppression_rows", "contains_rows", "min_distance_sq")
+if BACKEND == "numba" and not aot.bind("fire_gcs", globals(), _NAMES):
     import numba
 
     _jit = numba.njit(cache=True)
@@ -153,7 +153,8 @@ if BACKEND == "numba":
     suppression_rows = _jit(suppression_rows)
     contains_rows = _jit(contains_rows)
     min_distance_sq = _jit(min_distance_sq)
-    COMPILED = True
+COMPILED = BACKEND == "numba"
+"""True when the functions above are compiled (numba backend: ahead of time or by the JIT)."""
 
 
 def warm_up() -> None:

@@ -134,11 +134,27 @@ def rounded_polyline(
     if smoothing_m > 0 and len(path) > 2:
         # Arcs meet lines with a step in curvature (a step in the heading rate); a Gaussian
         # along the path ramps it over a few metres.
-        from scipy.ndimage import gaussian_filter1d
-
-        sigma = smoothing_m / spacing_m
-        path[:, :2] = gaussian_filter1d(path[:, :2], sigma, axis=0, mode="nearest")
+        path[:, :2] = gaussian_smoothed(path[:, :2], smoothing_m / spacing_m)
     return path
+
+
+def gaussian_smoothed(rows: np.ndarray, sigma: float) -> np.ndarray:
+    """Each column of ``rows`` (M, ·) convolved with a Gaussian of standard deviation ``sigma``
+    [rows], cut at 4 σ, the ends extended by their first and last rows: what
+    ``scipy.ndimage.gaussian_filter1d(rows, sigma, axis=0, mode="nearest")`` computes
+    (``tests/test_fire_detection_planning.py`` compares the two to 1e-12). Written here: the
+    import of ``scipy.ndimage`` costs every process that builds the search path (the formation
+    nodes, the leader's reference) 26 MB resident."""
+    radius = int(4.0 * float(sigma) + 0.5)
+    offsets = np.arange(-radius, radius + 1)
+    weights = np.exp(-0.5 / (sigma * sigma) * offsets**2)
+    weights /= weights.sum()
+    count = len(rows)
+    padded = np.concatenate([np.repeat(rows[:1], radius, 0), rows, np.repeat(rows[-1:], radius, 0)])
+    out = np.zeros_like(rows, dtype=float)
+    for k, weight in enumerate(weights):
+        out += weight * padded[k : k + count]
+    return out
 
 
 def clip_half_plane(points: np.ndarray, normal, limit: float) -> np.ndarray:

@@ -50,6 +50,7 @@ from fractions import Fraction
 import numpy as np
 
 from quad_dynamics.kernels import BACKEND
+from swarm_interfaces import aot
 
 TARGET_WIDTH = 11
 """Columns of a packed target row: p* (0:3), v* (3:6), a* (6:9), ψ (9), ψ̇ (10)."""
@@ -547,9 +548,8 @@ def stagger_starts(starts, ends, t_start, durations, sep):
             return
 
 
-COMPILED = False
-"""True when the functions above are compiled (numba backend)."""
-if BACKEND == "numba":
+_NAMES = ("kinematics_rows", "formation_rows", "separate_rows", "detour_climbs", "stagger_starts")
+if BACKEND == "numba" and not aot.bind("formation_controller", globals(), _NAMES):
     import numba
     from llvmlite import ir as llvm_ir
     from numba import types
@@ -612,4 +612,5 @@ if BACKEND == "numba":
     separate_rows = _jit(separate_rows)
     detour_climbs = _jit(detour_climbs)
     stagger_starts = _jit(stagger_starts)
-    COMPILED = True
+COMPILED = BACKEND == "numba"
+"""True when the functions above are compiled (numba backend: ahead of time or by the JIT)."""

@@ -37,6 +37,7 @@ import math
 import numpy as np
 
 from quad_dynamics.kernels import BACKEND
+from swarm_interfaces import aot
 
 __all__ = ["BACKEND", "PARAMETER_COLUMNS", "SETTING_NAMES", "available", "update_rows"]
 
@@ -305,7 +306,7 @@ def _update_rows(
 
 
 _COMPILED = None
-if BACKEND == "numba":
+if BACKEND == "numba" and not aot.bind("ftcc_supervisor", globals(), ("_COMPILED",)):
     import numba
 
     # error_model="numpy": a division by zero gives inf/NaN as in numpy instead of raising.

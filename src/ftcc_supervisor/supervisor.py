@@ -28,12 +28,12 @@ Once per planner tick it reads every UAV's fault factor γ_j (eq 21, as the UAV 
     UAVs left (an in-line file closes up and stays in line at its spacing; a wedge keeps its
     angle and spacing and loses its outermost slot on the side that lost a UAV);
   - **assignment**: the kept slots go to the remaining followers by the Hungarian algorithm
-    (``scipy.optimize.linear_sum_assignment``) with cost = distance from where each follower is
+    (:func:`min_cost_assignment`) with cost = distance from where each follower is
     now (in the new leader's frame) to the slot (the source's reference [18]).
 
   The transition ``T = H - G`` from the formation flown before is reported with the new plan.
 
-Every change is an event ``(t, kind, message, values)``. Pure numpy + scipy; no ROS.
+Every change is an event ``(t, kind, message, values)``. Pure numpy; no ROS.
 """
 
 from __future__ import annotations
@@ -41,12 +41,72 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from formation_controller.geometry import rotate
 from formation_controller.graph import Formation, parents, transition, transition_steps
 from ftcc_supervisor.onboard import landing_fault_factor
 from swarm_interfaces.airframe import Airframe
+
+
+def min_cost_assignment(cost) -> tuple[np.ndarray, np.ndarray]:
+    """The assignment of rows to columns of ``cost`` (R, C) with the least total cost, each row
+    and column used at most once (``min(R, C)`` pairs): ``(rows, columns)``, sorted by row, as
+    ``scipy.optimize.linear_sum_assignment`` returns them (``tests/test_ftcc.py`` compares the
+    two). Where two assignments cost exactly the same, either may be returned.
+
+    Written here rather than imported: ``scipy.optimize`` costs 47 MB resident in every node
+    process (all of them import this module, through the node classes). The method is the
+    Hungarian algorithm as shortest augmenting paths: each row in turn is joined to the
+    assignment by the cheapest path in reduced costs ``c_ij - u_i - v_j`` (Dijkstra over the
+    columns, the dual potentials ``u``, ``v`` keeping every reduced cost non-negative), and
+    the potentials are updated so that the paths used stay at reduced cost zero. O(R² C)."""
+    matrix = np.asarray(cost, dtype=float)
+    if matrix.ndim != 2:
+        raise ValueError(f"the cost must be a matrix, got shape {matrix.shape}")
+    if not np.all(np.isfinite(matrix)):
+        raise ValueError("the cost matrix holds NaN or infinite entries")
+    transposed = matrix.shape[0] > matrix.shape[1]
+    if transposed:
+        matrix = matrix.T
+    rows, columns = matrix.shape
+    u, v = np.zeros(rows), np.zeros(columns)
+    row_of_column = np.full(columns, -1)
+    column_of_row = np.full(rows, -1)
+    for start in range(rows):
+        distance = np.full(columns, np.inf)
+        via = np.full(columns, -1)
+        reached = np.zeros(columns, dtype=bool)
+        tree = [start]
+        row, base = start, 0.0
+        while True:
+            reduced = base + matrix[row] - u[row] - v
+            closer = ~reached & (reduced < distance)
+            distance[closer], via[closer] = reduced[closer], row
+            open_distance = np.where(reached, np.inf, distance)
+            lowest = open_distance.min()
+            free = np.flatnonzero((open_distance == lowest) & (row_of_column < 0))
+            column = int(free[0]) if free.size else int(np.argmin(open_distance))
+            base = lowest
+            reached[column] = True
+            if row_of_column[column] < 0:
+                break  # a free column: the path ends here
+            row = int(row_of_column[column])
+            tree.append(row)
+        u[start] += base
+        for other in tree[1:]:
+            u[other] += base - distance[column_of_row[other]]
+        v[reached] -= base - distance[reached]
+        while True:  # flip the path's edges back to ``start``
+            row = int(via[column])
+            row_of_column[column] = row
+            column_of_row[row], column = column, column_of_row[row]
+            if row == start:
+                break
+    if transposed:
+        order = np.argsort(column_of_row)
+        return column_of_row[order], np.arange(rows)[order]
+    return np.arange(rows), column_of_row
+
 
 VERSIONS_PER_TEAM = 1000
 """Adapted plan versions: intended version + this x the number of team changes."""
@@ -236,7 +296,7 @@ class FtccSupervisor:
         rel = rotate((positions[followers] - positions[leader])[:, :2], -yaws[leader])
         here = np.column_stack([rel, (positions[followers] - positions[leader])[:, 2]])
         cost = np.linalg.norm(here[:, None, :] - targets[None, :, :], axis=2)
-        rows, cols = linear_sum_assignment(cost)
+        rows, cols = min_cost_assignment(cost)
         slots = np.zeros((n, 3))
         for r, c in zip(rows, cols, strict=True):
             slots[followers[r]] = targets[c]

@@ -41,6 +41,7 @@ import math
 import numpy as np
 
 from quad_dynamics.kernels import BACKEND
+from swarm_interfaces import aot
 
 # -- packed constants ---------------------------------------------------------------------------
 # Per-vehicle airframe columns of the (N, PARAM_COUNT) parameter array (products and quotients
@@ -357,7 +358,7 @@ def lqr_smc_rows(
 
 COMPILED = None
 """:func:`lqr_smc_rows` compiled by numba (``None`` with the numpy backend)."""
-if BACKEND == "numba":
+if BACKEND == "numba" and not aot.bind("quad_controller", globals(), ("COMPILED",)):
     import numba
 
     _maximum = numba.njit(cache=True)(_maximum)

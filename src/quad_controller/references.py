@@ -243,6 +243,63 @@ class Ellipse(Reference):
         return p, v, acc
 
 
+def cubic_spline_pieces(times: np.ndarray, points: np.ndarray, start: tuple, end: tuple):
+    """The C² cubic spline through ``points`` (K, 3) [m] at ``times`` (K,) [s], as the
+    coefficients ``(K - 1, 4, 3)`` of its pieces (``c0 s³ + c1 s² + c2 s + c3``, ``s`` from
+    the piece's first knot), what ``scipy.interpolate.CubicSpline(..., bc_type=(start, end))``
+    computes (``tests/test_controller.py`` compares the two to 1e-12). ``start`` and ``end``
+    are ``(1, velocity)`` (a first derivative [m/s]) or ``(2, acceleration)`` (a second
+    derivative [m/s²]).
+
+    Written here rather than imported: ``scipy.interpolate`` costs every process that builds a
+    path (the formation nodes and the leader's reference) 49 MB resident. The slopes ``m_k``
+    solve the tridiagonal system of continuous second derivatives,
+    ``h_k m_{k-1} + 2 (h_{k-1} + h_k) m_k + h_{k-1} m_{k+1} = 3 (h_k δ_{k-1} + h_{k-1} δ_k)``
+    with ``h_k = t_{k+1} - t_k`` and ``δ_k = (p_{k+1} - p_k) / h_k``, and a boundary row at each
+    end; the system is diagonally dominant, so elimination without pivoting (Thomas) is
+    stable."""
+    t = np.asarray(times, dtype=float)
+    y = np.asarray(points, dtype=float)
+    count = t.size
+    h = np.diff(t)
+    slope = np.diff(y, axis=0) / h[:, None]
+    lower, diag, upper = np.zeros(count), np.zeros(count), np.zeros(count)
+    rhs = np.zeros((count, y.shape[1]))
+    lower[1:-1], diag[1:-1], upper[1:-1] = h[1:], 2.0 * (h[:-1] + h[1:]), h[:-1]
+    rhs[1:-1] = 3.0 * (h[1:, None] * slope[:-1] + h[:-1, None] * slope[1:])
+    # a boundary row at each end: m = v given, or (second derivative a given)
+    # 2 m_0 + m_1 = 3 δ_0 - a h_0 / 2 at the start, m_{K-2} + 2 m_{K-1} = 3 δ_{K-2} + a h / 2
+    for row, (order, value), neighbour, sign in ((0, start, upper, -1.0), (-1, end, lower, 1.0)):
+        value = np.asarray(value, dtype=float)
+        if order == 1:
+            diag[row], rhs[row] = 1.0, value
+        elif order == 2:
+            diag[row], neighbour[row] = 2.0, 1.0
+            rhs[row] = 3.0 * slope[row] + sign * 0.5 * h[row] * value
+        else:
+            raise ValueError(f"boundary order must be 1 or 2, got {order!r}")
+    # Thomas elimination, then back substitution
+    c_prime, d_prime = np.zeros(count), np.zeros_like(rhs)
+    c_prime[0], d_prime[0] = upper[0] / diag[0], rhs[0] / diag[0]
+    for k in range(1, count):
+        denominator = diag[k] - lower[k] * c_prime[k - 1]
+        c_prime[k] = upper[k] / denominator
+        d_prime[k] = (rhs[k] - lower[k] * d_prime[k - 1]) / denominator
+    m = np.zeros_like(rhs)
+    m[-1] = d_prime[-1]
+    for k in range(count - 2, -1, -1):
+        m[k] = d_prime[k] - c_prime[k] * m[k + 1]
+    # the pieces, in scipy's arithmetic
+    dx = h[:, None]
+    excess = (m[:-1] + m[1:] - 2.0 * slope) / dx
+    pieces = np.empty((count - 1, 4, y.shape[1]))
+    pieces[:, 0] = excess / dx
+    pieces[:, 1] = (slope - m[:-1]) / dx - excess
+    pieces[:, 2] = m[:-1]
+    pieces[:, 3] = y[:-1]
+    return pieces
+
+
 class TimedPath(Reference):
     """Time-stamped points ``(t_k, p_k)`` sampled with a C² cubic spline, held at both ends.
 
@@ -275,18 +332,15 @@ class TimedPath(Reference):
         if not np.all(np.diff(t) > 0):
             raise ValueError("times must be strictly increasing")
         self.times, self.points, self.yaw = t, pts, yaw
-        from scipy.interpolate import CubicSpline
-
-        bc = boundary
         end = (1, np.zeros(3)) if boundary == "clamped" else (2, np.zeros(3))
+        start = end
         if start_velocity is not None:
-            bc = ((1, np.asarray(start_velocity, dtype=float)), end)
+            start = (1, np.asarray(start_velocity, dtype=float))
         elif free_start:
-            bc = ((2, np.zeros(3)), end)
-        spline = CubicSpline(t, pts, axis=0, bc_type=bc)
+            start = (2, np.zeros(3))
         # Piece k on [t_k, t_k+1): p = c0 s³ + c1 s² + c2 s + c3 with s = t - t_k, coefficients
         # (K - 1, 4, 3). Evaluated by hand: scipy's PPoly call costs ~45 µs, three per sample.
-        self._coefficients = np.moveaxis(spline.c, 0, 1).tolist()
+        self._coefficients = cubic_spline_pieces(t, pts, start, end).tolist()
         self._knots = t.tolist()
 
     def _held_yaw(self, t: float) -> float:

@@ -20,6 +20,7 @@ import math
 
 import numpy as np
 
+from swarm_interfaces import aot
 from swarm_interfaces.backend import BACKEND
 
 
@@ -190,7 +191,9 @@ def _produced_rows(commanded, arm, yaw_k, f_max, loss, out):
 
 
 _COMPILED = None
-if BACKEND == "numba":
+if BACKEND == "numba" and not aot.bind(
+    "quad_dynamics", globals(), ("_COMPILED", "_odometry_rows", "_produced_rows")
+):
     import numba
 
     _derivative_row = numba.njit(cache=True)(_derivative_row)

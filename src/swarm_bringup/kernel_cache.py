@@ -1,4 +1,5 @@
-"""Fill numba's on-disk cache once before a run's node processes start, when it is cold.
+"""Fill numba's on-disk cache once before a run's node processes start, when it is cold, and
+build the kernels ahead of time for the node processes (:mod:`swarm_interfaces.aot`).
 
 Every node process warms up its kernels before it announces ready (``SwarmNode.warm_up``). With a
 warm cache that loads them (1-2 s per process); with a cold one (the first run after an install
@@ -17,6 +18,12 @@ mission.
 writes, named after everything that decides what numba caches (the kernel modules' sources, the
 numba and Python versions, ``NUMBA_CACHE_DIR`` and ``SWARM_BACKEND``), and for numba's index
 files of each kernel package (a cache emptied since).
+
+The node processes then run the kernels compiled ahead of time, without numba (about 100 MB
+resident and 1.5-2 s of start-up less per process): :func:`ensure_warm` also builds them once
+when the build for these sources is missing (``python -m swarm_bringup.kernel_cache --build``,
+one child process, about 15 s with a warm cache), unless the nodes will not use it
+(``SWARM_KERNELS=jit`` or ``SWARM_BACKEND=numpy``).
 """
 
 from __future__ import annotations
@@ -29,6 +36,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from swarm_interfaces import aot
+from swarm_interfaces.backend import BACKEND
 from swarm_interfaces.compiled import PACKAGES
 
 
@@ -69,8 +78,19 @@ def _cached_here(package: str) -> bool:
 
 def is_warm() -> bool:
     """True when :func:`ensure_warm` filled the cache for these kernels, numba, Python and
-    cache folder, and the cache still holds every kernel package's index files."""
+    cache folder, and the cache still holds every kernel package's index files; and the node
+    processes' ahead-of-time build exists where they will use it."""
+    return _filled() and (not nodes_use_aot() or aot.is_built())
+
+
+def _filled() -> bool:
     return _stamp_path().exists() and all(_cached_here(p) for p in PACKAGES)
+
+
+def nodes_use_aot() -> bool:
+    """Whether the node processes will bind the ahead-of-time build (their default, unless
+    this environment says ``SWARM_KERNELS=jit`` or ``SWARM_BACKEND=numpy``)."""
+    return BACKEND == "numba" and os.environ.get(aot.KERNELS_ENV, "aot") == "aot"
 
 
 KINDS = ("controller", "dynamics", "formation", "ground_station", "conversions")
@@ -112,27 +132,45 @@ def fill(kinds: tuple[str, ...] = KINDS) -> None:
         kernels.warm_up()
 
 
+def _wait_all(children: list[subprocess.Popen], timeout_s: float) -> list[int]:
+    codes = []
+    for child in children:
+        try:
+            codes.append(child.wait(timeout=timeout_s))
+        except subprocess.TimeoutExpired:
+            child.kill()
+            codes.append(child.wait())
+    return codes
+
+
 def ensure_warm(log: Path, timeout_s: float = 900.0) -> bool:
-    """Fill the cache in two child processes when it is cold (their output to ``log``); True
-    when it did. A failing fill is not an error here: the nodes then compile for themselves."""
+    """Fill the cache in two child processes when it is cold, then build the kernels ahead of
+    time when the nodes use that and it is missing (their output to ``log``); True when it did
+    either. A failing fill or build is not an error here: the nodes then compile for
+    themselves (numba's JIT)."""
     if is_warm():
         return False
     with log.open("w") as out:
-        children = [
-            subprocess.Popen(
-                [sys.executable, "-m", "swarm_bringup.kernel_cache", *share],
-                stdout=out,
-                stderr=subprocess.STDOUT,
-            )
-            for share in SHARES
-        ]
-        codes = []
-        for child in children:
-            try:
-                codes.append(child.wait(timeout=timeout_s))
-            except subprocess.TimeoutExpired:
-                child.kill()
-                codes.append(child.wait())
+        if not _filled():
+            _fill_in_children(out, timeout_s)
+        if nodes_use_aot() and not aot.is_built():
+            _wait_all([_child(["--build"], out)], timeout_s)
+    return True
+
+
+def _child(arguments: list[str], out) -> subprocess.Popen:
+    """``python -m swarm_bringup.kernel_cache ARGUMENTS`` on numba's JIT (which it fills, and
+    builds from), its output to ``out``."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "swarm_bringup.kernel_cache", *arguments],
+        stdout=out,
+        stderr=subprocess.STDOUT,
+        env=dict(os.environ, **{aot.KERNELS_ENV: "jit"}),
+    )
+
+
+def _fill_in_children(out, timeout_s: float) -> bool:
+    codes = _wait_all([_child(list(share), out) for share in SHARES], timeout_s)
     if all(code == 0 for code in codes):
         stamp = _stamp_path()
         try:
@@ -140,11 +178,17 @@ def ensure_warm(log: Path, timeout_s: float = 900.0) -> bool:
             stamp.write_text(" ".join(KINDS) + "\n")
         except OSError as exc:  # a read-only install: the nodes load what was compiled anyway
             print(f"kernel cache filled, stamp not written: {exc}", file=sys.stderr)
-    return True
+        return True
+    return False
 
 
 def main(argv: list[str] | None = None) -> int:
-    kinds = tuple(sys.argv[1:] if argv is None else argv) or KINDS
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv == ["--build"]:
+        built = aot.build(fill)
+        print(f"kernels built ahead of time: {built}")
+        return 0
+    kinds = tuple(argv) or KINDS
     unknown = sorted(set(kinds) - set(KINDS))
     if unknown:
         print(f"unknown node kind(s) {unknown}; known: {', '.join(KINDS)}", file=sys.stderr)

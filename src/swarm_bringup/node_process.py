@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 
 from swarm_bringup.mission import Mission, load_mission
-from swarm_interfaces import topics
+from swarm_interfaces import aot, topics
 
 CLOCK, RECORDER, PLANNER = "clock", "recorder", "planner"
 UAV_ROLES = ("dynamics", "controller", "reference")
@@ -225,6 +225,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("roles", nargs="+")
     args = parser.parse_args(argv)
+    # The kernels compiled ahead of time, without numba, unless the environment says otherwise
+    # (swarm_interfaces.aot; the orchestrator built them before this process started).
+    os.environ.setdefault(aot.KERNELS_ENV, "aot")
 
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor

@@ -672,7 +672,10 @@ class Orchestrator:
         (self.out_dir / "mission.yaml").write_text(self.mission.to_yaml())
         if not kernel_cache.is_warm():
             if self.progress:
-                print("compiling the numba kernels once (cold cache) ...", file=sys.stderr)
+                print(
+                    "compiling the kernels once (a cold cache or changed sources) ...",
+                    file=sys.stderr,
+                )
             kernel_cache.ensure_warm(self.out_dir / "logs" / "kernel_cache.log")
         try:
             if self.fixed_domain is not None:

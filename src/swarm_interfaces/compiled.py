@@ -18,6 +18,16 @@ from swarm_interfaces.lazy import is_loaded
 LATE_COMPILES = "kernels compiled after ready"
 """The diagnostics counter: specialisations a node compiled after it announced ready."""
 
+NUMBA_LOADED = "numba loaded"
+"""The diagnostics counter: 1 when numba is imported in the node's process (its kernels run on
+numba's JIT), 0 when they run compiled ahead of time or the process runs none
+(:mod:`swarm_interfaces.aot`)."""
+
+
+def numba_loaded() -> int:
+    return int("numba" in sys.modules)
+
+
 PACKAGES = (
     "quad_dynamics",
     "quad_controller",

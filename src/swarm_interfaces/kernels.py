@@ -15,6 +15,7 @@ import math
 
 import numpy as np
 
+from swarm_interfaces import aot
 from swarm_interfaces.backend import BACKEND
 
 
@@ -70,8 +71,13 @@ def yaw_to_quaternion_rows(yaw, out):
         out[i, 3] = cy + 0.0 * sy
 
 
-COMPILED = False
-if BACKEND == "numba":
+_NAMES = (
+    "euler_to_quaternion_rows",
+    "quaternion_to_euler_rows",
+    "quaternion_to_yaw_rows",
+    "yaw_to_quaternion_rows",
+)
+if BACKEND == "numba" and not aot.bind("swarm_interfaces", globals(), _NAMES):
     import numba
 
     _jit = numba.njit(cache=True)
@@ -79,7 +85,7 @@ if BACKEND == "numba":
     quaternion_to_euler_rows = _jit(quaternion_to_euler_rows)
     quaternion_to_yaw_rows = _jit(quaternion_to_yaw_rows)
     yaw_to_quaternion_rows = _jit(yaw_to_quaternion_rows)
-    COMPILED = True
+COMPILED = BACKEND == "numba"
 
 
 def warm_up() -> None:

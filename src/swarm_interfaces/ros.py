@@ -25,7 +25,12 @@ from rclpy.qos import (
 from std_msgs.msg import String
 
 from swarm_interfaces import topics
-from swarm_interfaces.compiled import LATE_COMPILES, compiled_kernel_count
+from swarm_interfaces.compiled import (
+    LATE_COMPILES,
+    NUMBA_LOADED,
+    compiled_kernel_count,
+    numba_loaded,
+)
 from swarm_interfaces.conversions import (
     MalformedMessageError,
     diagnostics_msg,
@@ -276,6 +281,7 @@ class SwarmNode(Node):
         counters = dict(self.counters)
         counters.setdefault("rejected", 0)
         counters[LATE_COMPILES] = compiled_kernel_count() - self._kernels_at_ready
+        counters[NUMBA_LOADED] = numba_loaded()
         counters["final"] = int(final)
         self._diag_pub.publish(diagnostics_msg(stamp_ns, self.get_name(), counters))
 
