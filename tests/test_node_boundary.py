@@ -533,15 +533,10 @@ def test_a_malformed_leader_path_is_refused_with_its_reason():
     assert in_map == "leader path: frame_id 'map', expected 'world'"
 
 
-def test_a_restarted_planner_publishes_from_the_clocks_step_even_if_its_history_comes_last(
-    ros_context, monkeypatch
-):
-    """A restarted planner rebuilds its state from the writers' histories (odometry and fault
-    reports of the last 2 s, the clock's latest step) and publishes from the step the clock
-    is at, repeating the last second of plans for a reader that missed them. The histories
-    arrive in any order: here every UAV's odometry and faults up to step 500 come before the
-    clock's. Until the clock's history is in, no tick runs (a restart that did not wait once
-    published 19 plans, and their events, a second time)."""
+def _restarted_planner(ros_context, monkeypatch):
+    """A restarted (``recover=True``) lockstep planner of ``diamond`` whose plans' stamps and
+    events are collected, and the feeds of its writers' histories: ``odometry(step)`` (every
+    UAV's odometry and fault report at a step) and ``clock(step)``."""
     from rclpy.serialization import serialize_message as serialize
 
     from swarm_bringup.mission import load_mission
@@ -563,22 +558,69 @@ def test_a_restarted_planner_publishes_from_the_clocks_step_even_if_its_history_
     node.pub.publish = lambda msg: plans.append(msg_to_formation(msg).stamp_ns)
     node.publish_event = lambda stamp_ns, kind, *args, **kw: events.append((stamp_ns, kind))
     start = mission.initial_positions()
-    for step in range(301, 501):  # the writers' 200-step histories, oldest first
+
+    def odometry(step):
         for i, uav in enumerate(mission.uav_names):
             node.on_odom(i, serialize(_odom_msg_of(uav, step * PERIOD, start[i] + [0, 0, 1.0])))
             node.on_fault(i, fault_msg(step * PERIOD, 0.0, np.zeros(4)))
+
+    def clock(step):
+        node._on_clock(serialize(Clock(clock=time_msg(step * PERIOD))))
+
+    return node, plans, events, odometry, clock
+
+
+def test_a_restarted_planner_publishes_from_the_clocks_step_even_if_its_history_comes_last(
+    ros_context, monkeypatch
+):
+    """A restarted planner rebuilds its state from the writers' histories (odometry and fault
+    reports of the last 2 s, the clock's latest step) and publishes from the step the clock
+    is at, repeating the last second of plans for a reader that missed them. The histories
+    arrive in any order: here every UAV's odometry and faults up to step 500 come before the
+    clock's. Until the clock's history is in, no tick runs (a restart that did not wait once
+    published 19 plans, and their events, a second time)."""
+    node, plans, events, odometry, clock = _restarted_planner(ros_context, monkeypatch)
+    for step in range(301, 501):  # the writers' 200-step histories, oldest first
+        odometry(step)
     assert plans == [] and events == []
     for step in range(301, 501):
-        node._on_clock(serialize(Clock(clock=time_msg(step * PERIOD))))
+        clock(step)
     # The clock is at step 500: the followers flew to 499 and used plans up to tick 490. The
     # restart publishes from tick 500 on, repeats ticks 400..490 before it, and keeps quiet
     # about the ticks it replayed (their events were its predecessor's).
     assert plans == [k * 10 * PERIOD for k in range(40, 51)]
     assert events == [(500 * PERIOD, "plan.recovered")]
-    for i, uav in enumerate(mission.uav_names):  # the next tick runs once its samples are in
-        node.on_odom(i, serialize(_odom_msg_of(uav, 510 * PERIOD, start[i] + [0, 0, 1.0])))
-        node.on_fault(i, fault_msg(510 * PERIOD, 0.0, np.zeros(4)))
+    odometry(510)  # the next tick runs once its samples are in
     assert plans[11:] == [510 * PERIOD] and len(events) == 1
+    node.destroy_node()
+
+
+def test_a_restarted_planner_waits_for_the_clocks_whole_history_under_newer_odometry(
+    ros_context, monkeypatch
+):
+    """The planner reads 200 ticks of odometry (20 s) and 200 steps of the clock (2 s). Here
+    the histories arrive interleaved: odometry up to step 1500, the clock's oldest steps
+    (1801..1850), then the odometry up to step 2000, then the rest of the clock (to 2000).
+    Read with the clock at step 1850, ticks 1850..1990 would be published as new although the
+    dead planner had published them. It waits for the clock's history to span its depth: the
+    plans are exactly ticks 1900..2000, as when the clock's history comes last."""
+    node, plans, events, odometry, clock = _restarted_planner(ros_context, monkeypatch)
+
+    def ticks(first, last):
+        for step in range(first, last + 1, 10):  # the tick odometry: every 10th step
+            odometry(step)
+
+    def clock_steps(first, last):
+        for step in range(first, last + 1):
+            clock(step)
+
+    ticks(10, 1500)
+    clock_steps(1801, 1850)
+    ticks(1510, 2000)
+    assert plans == [] and events == []
+    clock_steps(1851, 2000)
+    assert plans == [k * 10 * PERIOD for k in range(190, 201)]
+    assert events == [(2000 * PERIOD, "plan.recovered")]
     node.destroy_node()
 
 

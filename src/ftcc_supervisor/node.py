@@ -74,6 +74,8 @@ class SupervisedPlannerNode(SwarmNode):
         self._first_odom: dict[int, int] = {}
         self._newest_odom_ns = -1
         self._clock_ns = -1
+        self._clock_first_ns = -1
+        """The first clock step a restart heard: its history's oldest (oldest first)."""
         if self.recovering:
             # The writers' histories (STEP_QOS: the last 200 steps) hold what a restart needs:
             # each UAV's odometry and fault reports, and the clock's latest step.
@@ -169,6 +171,8 @@ class SupervisedPlannerNode(SwarmNode):
         stamp = cdr_header_stamp_ns(data)
         if stamp is not None:
             self._clock_ns = max(self._clock_ns, stamp)
+            if self._clock_first_ns < 0:
+                self._clock_first_ns = stamp
             if self.recovering:
                 self._advance()  # the odometry may all be in and only the clock awaited
 
@@ -178,13 +182,22 @@ class SupervisedPlannerNode(SwarmNode):
         history has caught up with the newest odometry: a dynamics node publishes step k only
         after the clock did, so an older clock step is one whose history is still arriving (a
         clock 0.8 s out of date once made the restart publish 19 plans twice, with their
-        events)."""
+        events); and the clock's history all in: once it spans the writer's depth
+        (``STEP_HISTORY_DEPTH`` steps), its newest step is the clock's step. The odometry
+        history, 200 planner ticks, reaches 20 s back against the clock's 2 s, so its newest
+        sample may be older than the clock's oldest step while both are still arriving; a
+        restart that started then once published 16 plans twice, where it repeats 11 at most.
+        (A clock history from step 0, a restart in the run's first 2 s, cannot show it is all
+        in: the odometry's newest sample bounds it then.)"""
         if self.next_tick is not None:
             return True
         waited = [i for i in range(len(self.uavs)) if i not in self.lost]
         if any(i not in self._first_odom for i in waited):
             return False
         if self._clock_ns < self._newest_odom_ns:
+            return False
+        spanned = self._clock_ns - self._clock_first_ns
+        if self._clock_first_ns > 0 and spanned < (topics.STEP_HISTORY_DEPTH - 1) * self.period_ns:
             return False
         oldest = max(self._first_odom[i] for i in waited)
         first_heard = -(-oldest // self.tick_ns)
