@@ -230,7 +230,12 @@ def test_a_silent_standin_is_held_landed_and_lost_to_the_team(tmp_path):
     truth = np.load(out / "standin_uav3.npz")
     silent = ~truth["publishing"]
     went_silent_s = truth["t"][np.argmax(silent)] - data.start_ns / 1e9
-    assert silent.any() and 6.0 <= went_silent_s <= 6.0 + 0.3, went_silent_s
+    # The adapter sends its first setpoint when it follows: the stack's first setpoint after
+    # the run's start, which needs every UAV's odometry (0.03-0.5 s, and 2.4 s once in a full
+    # suite on a loaded host: the silence is counted from that setpoint, not the run's start)
+    following = events_of(data, "bridge.following")[0]
+    after_first_setpoint_s = went_silent_s - (following["stamp_ns"] - data.start_ns) / 1e9
+    assert silent.any() and 6.0 <= after_first_setpoint_s <= 6.0 + 0.3, after_first_setpoint_s
     last_heard = np.asarray(data.uavs["uav3"].position)[-1]
     for uav in ("uav0", "uav1", "uav2"):  # none came near the drone as it held and landed,
         odom_s = np.asarray(data.uavs[uav].odom_ns) / 1e9  # nor near where it was last heard
