@@ -424,9 +424,10 @@ def test_swarm_fault_fails_a_rotor_of_a_running_mission(tmp_path):
     """``swarm fault RUN UAV --rotor K --gamma G`` reaches the running dynamics node; the UAV
     detects the fault itself and its estimate settles on the injected value."""
     out = tmp_path / "ros"
-    # 30 s of flight: under CI load the injector's start-up and discovery once took longer than
-    # a 16 s hover lasted, and the acknowledged injection reached a dynamics done stepping
-    proc = _start_hover(out, 30)
+    # 60 s of flight: under CI load the injector's start-up and discovery once took longer than
+    # a 16 s hover lasted, and the acknowledged injection reached a dynamics done stepping; a
+    # lockstep hover that starts sooner (nodes without numba) got to 28.3 s of a 30 s one
+    proc = _start_hover(out, 60)
     wait_for(lambda: (out / "processes.json").exists(), 60, "processes.json")
     bad = swarm("fault", str(out), "uav9", "--rotor", "2", "--gamma", "0.3", check=False)
     assert bad.returncode == 2 and "unknown UAV 'uav9'" in bad.stderr
@@ -445,7 +446,7 @@ def test_swarm_fault_fails_a_rotor_of_a_running_mission(tmp_path):
     detected = [e for e in data.events if e["kind"] == "fault.detected"]
     got = [(e["values"]["rotor"], float(e["values"]["gamma"])) for e in injected]
     assert got == [("2", 0.3)], (sent.stdout, [e["kind"] for e in data.events])
-    assert injected[0]["stamp_ns"] < 25e9  # well before the end: the UAV flies with it
+    assert injected[0]["stamp_ns"] < 55e9  # well before the end: the UAV flies with it
     assert len(detected) == 1 and detected[0]["values"]["rotor"] == "2"
     latency = (detected[0]["stamp_ns"] - injected[0]["stamp_ns"]) / 1e9
     assert 0.0 < latency < 1.0

@@ -138,13 +138,14 @@ def test_a_frozen_follower_in_realtime_is_declared_lost_by_the_clock(tmp_path):
     (lost,) = events_of(data, "uav.lost")
     assert lost["values"]["uav"] == "uav1" and lost["source"] == "lockstep_clock"
     # liveliness lapses a lease (0.5 s) after the freeze; the clock looks again a lease later
-    # and finds no health report for a lease: 1-1.5 s, up to a lease more on a loaded host
-    # (its commands resume for a moment after: the SIGCONT that lets it stop lets it answer
-    # what queued up first; the freeze is the gap before them)
+    # and finds no health report for a lease: 1-1.5 s, more on a loaded host (0.89 s alone
+    # here; 3.19 s in one fresh-clone CI run, Fast DDS reporting the lapse late). Its commands
+    # resume for a moment after (the SIGCONT that lets it stop lets it answer what queued up
+    # first): the freeze is the gap before them.
     cmd_ns = np.asarray(follower.cmd_ns, dtype=np.int64)
     frozen = int(np.argmax(np.diff(cmd_ns)))
     frozen_for_s = (lost["stamp_ns"] - int(cmd_ns[frozen])) / 1e9
-    assert 0.5 <= frozen_for_s <= 2.5, frozen_for_s
+    assert 0.5 <= frozen_for_s <= 4.0, frozen_for_s
     assert (cmd_ns[frozen] - data.start_ns) / 1e9 < 9.0  # frozen mid-flight
     assert (leader.odom_ns[-1] - data.start_ns) / 1e9 > 9.0
     assert data.plans[-1].active.tolist() == [True, False]
