@@ -737,3 +737,29 @@ def test_the_one_pass_boundary_check_gives_the_verdicts_of_numpy_and_the_bounds(
             assert sample.row_problem() == expected, sample
             verdicts[expected] += 1
     assert min(verdicts.values()) > 500, verdicts  # every verdict was tested, many times
+
+
+def test_a_suspects_timer_that_fires_twice_is_looked_at_once(ros_context, monkeypatch):
+    """The clock confirms a lapsed liveliness with a timer; on a saturated machine the
+    EventsExecutor can hold two expiries of it, and the second ran after the first had
+    destroyed it (KeyError: the clock of a 20-UAV run exited before step 0). The second is
+    ignored; a UAV whose liveliness lapsed and whose commands stopped is still declared lost,
+    once."""
+    from types import SimpleNamespace
+
+    from swarm_bringup.clock_node import LockstepClockNode
+
+    monkeypatch.setattr(rclpy.node.Node, "__init__", _with_context(ros_context))
+    node = LockstepClockNode(["uav0", "uav1"], PERIOD, 100, [], lockstep=False, lease_s=0.5)
+    events = []
+    node.publish_event = lambda stamp_ns, kind, *args, **kw: events.append((kind, kw.get("uav")))
+    node.started = True
+    node.on_liveliness("uav1", SimpleNamespace(not_alive_count=0, not_alive_count_change=0))
+    assert node._suspects == {}  # alive: no suspect
+    node.on_liveliness("uav1", SimpleNamespace(not_alive_count=1, not_alive_count_change=1))
+    assert list(node._suspects) == ["uav1"]
+    node._confirm_lost("uav1")  # the timer's first event: lapsed, and never heard: lost
+    node._confirm_lost("uav1")  # its second, queued before the first ran
+    assert events == [(topics.UAV_LOST, "uav1")]
+    assert node.lost_uavs == {"uav1"} and node._suspects == {}
+    node.destroy_node()

@@ -137,7 +137,13 @@ class LockstepClockNode(SwarmNode):
         return last is None or time.monotonic_ns() - last > self.lease_s * 1e9
 
     def _confirm_lost(self, uav: str) -> None:
-        self.destroy_timer(self._suspects.pop(uav))
+        timer = self._suspects.pop(uav, None)
+        if timer is None:
+            # A timer that expired twice before its first event ran (the EventsExecutor queues
+            # each expiry; 20 UAVs starting on 2 cores): its second event finds it destroyed.
+            # Once this raised KeyError and ended the clock before step 0.
+            return
+        self.destroy_timer(timer)
         if uav in self.lost_uavs or self.finished:
             return
         if self.not_alive.get(uav, 0) <= 0:
