@@ -1,10 +1,11 @@
 """The stack's numba kernels compiled ahead of time: node processes run them without numba.
 
 ``import numba`` maps llvmlite's LLVM into a process and keeps its JIT state: about 100 MB
-resident and 1.5-2 s of CPU at start-up per process, in each of the 3N+3 node processes of a
-lockstep run. So the kernels that the nodes call from Python are built once into one extension
-module (numba's ``pycc``, in a child process: :func:`build`), and a node process binds those
-instead of numba's dispatchers (:func:`bind`).
+resident and 1.5-2 s of CPU at start-up, in every node process that runs a kernel (the
+dynamics, controller, formation and planner processes of a lockstep run). So the kernels that
+the nodes call from Python are built once into one extension module (numba's ``pycc``, in a
+child process: :func:`build`), and a node process binds those instead of numba's dispatchers
+(:func:`bind`).
 
 What is built: every numba dispatcher of a ``kernels`` module (:data:`compiled.PACKAGES`) that
 the node kinds' warm-ups compiled, with the one signature it was compiled for (a dispatcher
