@@ -122,10 +122,12 @@ def swarm(
     timeout: float = 600.0,
     check: bool = True,
     alone: bool = False,
+    machine_held: bool = False,
 ) -> subprocess.CompletedProcess:
     """Run the CLI; a ``run`` holds the machine (:func:`machine`), exclusive with
-    ``--realtime``, with no other test running either if ``alone``."""
-    if args and args[0] == "run":
+    ``--realtime``, with no other test running either if ``alone``; ``machine_held``: the
+    caller holds it already (a second lock of this process would wait for the first)."""
+    if args and args[0] == "run" and not machine_held:
         with machine(exclusive="--realtime" in args, alone=alone):
             return _swarm(args, cwd, timeout, check)
     return _swarm(args, cwd, timeout, check)

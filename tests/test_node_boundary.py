@@ -33,7 +33,7 @@ from swarm_bringup.domains import allocate_domain, localhost_discovery_env
 from swarm_interfaces import topics
 from swarm_interfaces.airframe import DEFAULT_AIRFRAME
 from swarm_interfaces.conversions import odometry_to_msg, setpoint_to_msg, time_msg, time_ns
-from swarm_interfaces.ros import cdr_header_stamp_ns, qos
+from swarm_interfaces.ros import RUN_DONE, cdr_header_stamp_ns, qos
 from swarm_interfaces.state import Setpoint
 
 PERIOD = 10_000_000
@@ -762,4 +762,42 @@ def test_a_suspects_timer_that_fires_twice_is_looked_at_once(ros_context, monkey
     node._confirm_lost("uav1")  # its second, queued before the first ran
     assert events == [(topics.UAV_LOST, "uav1")]
     assert node.lost_uavs == {"uav1"} and node._suspects == {}
+    node.destroy_node()
+
+
+def test_in_lockstep_a_lapsed_uav_is_lost_once_the_barrier_waited_four_leases(
+    ros_context, monkeypatch
+):
+    """In lockstep every UAV whose step is pending is behind the barrier; a hover's only UAV,
+    its process starved for about a second on 2 cores, lost its liveliness for a moment and was
+    lost mid-run (CI). A lapsed UAV is lost only once the barrier has waited for its command of
+    the current step four leases of wall time; every step it answers starts that wait again."""
+    from types import SimpleNamespace
+
+    from swarm_bringup import clock_node
+    from swarm_bringup.clock_node import LockstepClockNode
+
+    monkeypatch.setattr(rclpy.node.Node, "__init__", _with_context(ros_context))
+    node = LockstepClockNode(["uav0"], PERIOD, 100, [], lockstep=True, recorder=False)
+    events = []
+    node.publish_event = lambda stamp_ns, kind, *args, **kw: events.append((kind, kw.get("uav")))
+    node.started = True
+    node._advance()
+    assert node.barrier.step == 0
+    wait_ns = clock_node.LOCKSTEP_SILENCE_LEASES * node.lease_s * 1e9
+    lapsed = SimpleNamespace(not_alive_count=1, not_alive_count_change=1)
+    node.on_liveliness("uav0", lapsed)
+    node._confirm_lost("uav0")  # a lease later: behind the barrier, but not waited for long
+    assert events == [] and list(node._suspects) == ["uav0"]  # it looks again
+    node._step_sent_ns -= int(0.9 * wait_ns)
+    node.barrier.on_command("uav0", 0)  # it answers step 0 late: step 1 starts a new wait
+    node._advance()
+    assert node.barrier.step == 1
+    node._confirm_lost("uav0")
+    assert events == [] and list(node._suspects) == ["uav0"]
+    node._step_sent_ns -= int(wait_ns) + 1  # then step 1 waited four leases: lost
+    node._confirm_lost("uav0")
+    # with no UAV left, the barrier runs to the end (the orchestrator fails such a run)
+    assert events == [(topics.UAV_LOST, "uav0"), (RUN_DONE, None)]
+    assert node.lost_uavs == {"uav0"} and node._suspects == {}
     node.destroy_node()

@@ -7,9 +7,18 @@ without it, lockstep goes on to the end (no deadlock), the orchestrator says whi
 and when, and the bag holds every sample the UAV sent.
 """
 
+import json
 import signal
 
-from helpers import assert_lost, events_of, machine, signal_when_recorded, start_run
+from helpers import (
+    assert_lost,
+    events_of,
+    machine,
+    pid_alive,
+    signal_when_recorded,
+    start_run,
+    wait_for,
+)
 from swarm_analysis.bagdata import load_run
 
 
@@ -58,3 +67,30 @@ def test_lockstep_goes_on_without_a_killed_leader_and_a_frozen_follower(tmp_path
     assert died_s < lost["uav3"]["stamp_ns"] / 1e9 <= frozen_s + 0.02
     assert [e["values"]["uav"] for e in events_of(data, "ftcc.lost")] == ["uav0", "uav3"]
     assert data.plans[-1].active.tolist() == [False, True, True, False]
+
+
+def test_a_run_that_loses_every_uav_fails(tmp_path):
+    """SIGKILL the only UAV's dynamics of a lockstep hover: the UAV is lost, the clock runs to
+    the end with no one left, and the run fails saying so (it exited 0 before), its bag
+    closed with the UAV's samples up to its death."""
+    out = tmp_path / "run"
+    with machine():
+        proc = start_run(out, "hover", "--duration", "10")
+        info = signal_when_recorded(out, "uav0/dynamics", 90_000, proc)  # ~3 s flown
+        _, err = proc.communicate(timeout=600)
+    assert proc.returncode == 1, err
+    failure = [line for line in err.splitlines() if line.startswith("error: ")]
+    assert failure == [
+        "error: every UAV was lost (uav0): none flew the mission to its end (t = 10.00 s)"
+    ], err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["failure"] == failure[0][len("error: ") :]
+    assert summary["lost_uavs"]["uav0"]["process"] == "uav0/dynamics"
+    assert summary["exit_codes"].pop("uav0/dynamics") == -signal.SIGKILL
+    assert set(summary["exit_codes"].values()) == {0}  # the others were stopped cleanly
+    for pid in info["processes"].values():
+        wait_for(lambda pid=pid: not pid_alive(pid), 30, f"process {pid} to end")
+    data = load_run(out / "bag")
+    died_s = data.uavs["uav0"].odom_ns[-1] / 1e9
+    assert 1.0 < died_s < 9.0
+    assert len(data.uavs["uav0"].odom_ns) == round(died_s * 100) + 1

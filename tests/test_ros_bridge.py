@@ -357,10 +357,11 @@ def test_preflight_refuses_a_drone_that_may_not_fly(tmp_path, drone_args, reason
         if drone_args is None:
             proc = swarm(*args, check=False)
         else:
-            # alone on the machine: a stand-in starved by other runs sends at a fraction of its
-            # rate, and the pre-flight rightly refuses that first (18.8 Hz of 50 once)
-            with _drone(mission, lease.domain_id, *drone_args):
-                proc = swarm(*args, check=False)
+            # alone on the machine, from the stand-in's start: one starved by other tests
+            # sends at a fraction of its rate, and the pre-flight rightly refuses that first
+            # (18.8 Hz of 50 once; 18.3 Hz once when only the run held the machine)
+            with machine(alone=True), _drone(mission, lease.domain_id, *drone_args):
+                proc = swarm(*args, check=False, machine_held=True)
     assert proc.returncode == 2, proc.stderr
     errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
     assert len(errors) == 1, proc.stderr
@@ -386,7 +387,9 @@ def test_a_real_crazyswarm2_drone_on_the_users_domain_flies_in_formation(tmp_pat
     out = tmp_path / "run"
     with allocate_domain() as lease:
         with (
-            machine(exclusive=True),
+            # alone: with in-process tests on the other core, 797 of the 1,000 setpoints
+            # expected were recorded once (the adapter's timer skips the ticks it misses)
+            machine(alone=True),
             _drone(mission, lease.domain_id, "--rate", "100", log=tmp_path / "cf3.npz"),
         ):
             cmd = [sys.executable, "-m", "swarm_bringup.cli", "run", str(mission), "--realtime"]

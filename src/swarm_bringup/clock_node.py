@@ -7,9 +7,11 @@ event with the wall-clock start time and the done event after the mission's dura
 
 Both modes: the clock watches the DDS liveliness of every UAV's processes (``/uavN/alive``).
 When one stops asserting it for the mission's ``reliability.lease_s``, is still not back a lease
-later and the UAV's commands have stopped, the clock declares the UAV lost (event ``uav.lost``),
-stops waiting for its commands, and the run goes on without it. (The orchestrator declares a UAV
-whose process exits at once; this watch finds the ones that freeze or that it cannot see.)
+later and the UAV's commands have stopped (in lockstep: the barrier has waited for it
+``LOCKSTEP_SILENCE_LEASES`` leases), the clock declares the UAV lost (event ``uav.lost``), stops
+waiting for its commands, and the run goes on without it (a run that loses every UAV fails).
+(The orchestrator declares a UAV whose process exits at once; this watch finds the ones that
+freeze or that it cannot see.)
 """
 
 from __future__ import annotations
@@ -30,6 +32,13 @@ from swarm_interfaces.conversions import time_ns
 from swarm_interfaces.ros import RUN_DONE, RUN_START, SwarmNode, cdr_header_stamp_ns, qos
 
 RECORDER_NODE = "recorder"
+
+LOCKSTEP_SILENCE_LEASES = 4
+"""In lockstep a UAV whose liveliness lapsed counts as silent once the barrier has waited for
+its command of the current step this many leases of wall time. Behind the barrier alone is
+every UAV whose step is pending: with one UAV that is always, and a hover's only UAV, its
+process starved for about 1 s on 2 cores (another test ran 12 node processes), was lost at
+10.8 s of 20 in a CI run. Waiting costs a lockstep run nothing but the wait."""
 
 
 class LockstepClockNode(SwarmNode):
@@ -91,6 +100,8 @@ class LockstepClockNode(SwarmNode):
         self.not_alive: dict[str, int] = {}
         self._suspects: dict[str, object] = {}
         """UAVs whose liveliness lapsed, with the timer that confirms the loss."""
+        self._step_sent_ns = time.monotonic_ns()
+        """When the clock published its latest step [ns, monotonic] (lockstep)."""
         self._alive_subs = [
             self.create_subscription(
                 Empty,
@@ -125,14 +136,16 @@ class LockstepClockNode(SwarmNode):
             )
 
     def _silent(self, uav: str) -> bool:
-        """The UAV's commands stopped too: in lockstep it is behind the barrier (every other
-        UAV has answered the step), in realtime none came for a lease (a bridged UAV's odometry,
-        which its adapter publishes, stands for its commands; in a team mission, its health
-        reports, which its controller sends with a command every planner tick). A writer whose
-        liveliness lapsed while its commands flow is alive: seen in realtime on 2 cores, when
-        another UAV's process died, for 0.7 s."""
+        """The UAV's commands stopped too: in lockstep the barrier has waited for its command
+        of the current step ``LOCKSTEP_SILENCE_LEASES`` leases, in realtime none came for a
+        lease (a bridged UAV's odometry, which its adapter publishes, stands for its commands;
+        in a team mission, its health reports, which its controller sends with a command every
+        planner tick). A writer whose liveliness lapsed while its commands flow is alive: seen
+        in realtime on 2 cores, when another UAV's process died, for 0.7 s."""
         if self.lockstep:
-            return self.barrier.command_step.get(uav, self.barrier.step) < self.barrier.step
+            behind = self.barrier.command_step.get(uav, self.barrier.step) < self.barrier.step
+            waited_ns = time.monotonic_ns() - self._step_sent_ns
+            return behind and waited_ns > LOCKSTEP_SILENCE_LEASES * self.lease_s * 1e9
         last = self.last_heard_ns.get(uav)
         return last is None or time.monotonic_ns() - last > self.lease_s * 1e9
 
@@ -211,6 +224,7 @@ class LockstepClockNode(SwarmNode):
             return
         for step in self.barrier.next_steps():
             self.clock_pub.publish(clock_bytes(self.barrier.stamp_ns(step)))
+            self._step_sent_ns = time.monotonic_ns()
         if self.barrier.done:
             self.finished = True
             self.publish_event(

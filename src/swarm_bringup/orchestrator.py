@@ -864,3 +864,9 @@ class Orchestrator:
         bar.finish()
         if outcome.sim_time_s == 0.0:
             outcome.sim_time_s = min(monitor.sim_ns / 1e9, duration)
+        everyone = set(self.mission.uav_names)
+        if outcome.failure is None and everyone <= monitor.lost.keys() | outcome.lost_uavs.keys():
+            outcome.failure = (
+                f"every UAV was lost ({', '.join(sorted(everyone))}): none flew the mission to"
+                f" its end (t = {outcome.sim_time_s:.2f} s)"
+            )
