@@ -24,6 +24,8 @@ from swarm_bringup.mission import Mission, load_mission
 from swarm_interfaces import aot, topics
 
 CLOCK, RECORDER, PLANNER = "clock", "recorder", "planner"
+ORCHESTRATOR_NODE = "swarm_orchestrator"
+"""The orchestrator's own node (its monitor): the clock waits for its readiness too."""
 UAV_ROLES = ("dynamics", "controller", "reference")
 STOP_POLL_S = 0.1
 """Longest an idle process waits before it looks at a stop request [s]."""
@@ -100,7 +102,7 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool, recov
     roles = plan_roles(mission)
     period = mission.control_period_ns
     if role == CLOCK:
-        expected = [node_name(r, mission) for r in roles if r != CLOCK]
+        expected = [node_name(r, mission) for r in roles if r != CLOCK] + [ORCHESTRATOR_NODE]
         return LockstepClockNode(
             mission.uav_names,
             period,

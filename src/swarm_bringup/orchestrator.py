@@ -45,6 +45,7 @@ from swarm_bringup.domains import (
 from swarm_bringup.hosts import Placement, check_namespaces
 from swarm_bringup.mission import Mission, MissionError
 from swarm_bringup.node_process import (
+    ORCHESTRATOR_NODE,
     PLANNER,
     RECORDER,
     STACK_DUMP_SIGNAL,
@@ -213,7 +214,7 @@ def _monitor_node(context):
 
     class Monitor(Node):
         def __init__(self):
-            super().__init__("swarm_orchestrator", context=context, **QUIET_NODE_OPTIONS)
+            super().__init__(ORCHESTRATOR_NODE, context=context, **QUIET_NODE_OPTIONS)
             self.ready: set[str] = set()
             self.started_wall: float | None = None
             """When the run started [s, monotonic] (:func:`run_start_monotonic`)."""
@@ -228,7 +229,11 @@ def _monitor_node(context):
             self.create_subscription(
                 DiagnosticArray, topics.EVENTS, self._event, qos(topics.EVENT_QOS)
             )
-            self.create_subscription(Header, topics.LOCKSTEP_ACK, self._ack, qos(topics.ACK_QOS))
+            self._ack_sub = self.create_subscription(
+                Header, topics.LOCKSTEP_ACK, self._ack, qos(topics.ACK_QOS)
+            )
+            self._ready_pub = self.create_publisher(String, topics.READY, qos(topics.EVENT_QOS))
+            self.announced = False
             self._events_pub = self.create_publisher(
                 DiagnosticArray, topics.EVENTS, qos(topics.EVENT_QOS)
             )
@@ -236,6 +241,17 @@ def _monitor_node(context):
             """UAV -> who declared it lost (``topics.UAV_LOST`` events, the clock's or ours)."""
             self.last_stamp: dict[str, int] = {}
             """Per-step topic -> latest stamp seen [ns], once :meth:`watch_steps` is called."""
+
+        def announce_when_heard(self) -> None:
+            """Tell the clock this orchestrator is ready once it hears the recorder's
+            acknowledgements (volatile: only those sent after the match arrive). The clock
+            waits for it, as for every node: on a loaded host the orchestrator's participant
+            matched the others 3.5 s after they started, the run had flown 10 s of a hover
+            by then, and a killed recorder was reported dead at t = 0.00 s (3 runs of 4 with
+            the cores busy). Its progress is the recorder's acknowledgements."""
+            if not self.announced and self._ack_sub.get_publisher_count() > 0:
+                self.announced = True
+                self._ready_pub.publish(String(data=ORCHESTRATOR_NODE))
 
         def watch_steps(self, uavs: list[str]) -> None:
             """Listen to the clock and every UAV's odometry, setpoint and command (only after a
@@ -281,11 +297,11 @@ def _monitor_node(context):
             two leases)."""
             from swarm_interfaces.conversions import event_msg
 
-            self.lost.setdefault(uav, "swarm_orchestrator")
+            self.lost.setdefault(uav, ORCHESTRATOR_NODE)
             self._events_pub.publish(
                 event_msg(
                     stamp_ns,
-                    "swarm_orchestrator",
+                    ORCHESTRATOR_NODE,
                     topics.UAV_LOST,
                     message,
                     "error",
@@ -322,6 +338,20 @@ def _monitor_node(context):
                 self.sim_ns = max(self.sim_ns, time_ns(msg.stamp))
 
     return Monitor()
+
+
+CATCH_UP_S = 0.25
+"""How long the orchestrator handles what its monitor has already received before it dates a
+process's death [s]."""
+
+
+def _catch_up(executor) -> None:
+    """Handle what has arrived for the monitor, for ``CATCH_UP_S`` at most: on a loaded host its
+    progress lags the recorder's acknowledgements (a killed recorder was dated 0.4 s before its
+    last recorded step once in 9 runs with the cores busy)."""
+    deadline = time.monotonic() + CATCH_UP_S
+    while time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.01)
 
 
 MONITOR_TEARDOWN_S = 5.0
@@ -620,7 +650,7 @@ class Orchestrator:
         """The clock declared a UAV lost whose processes are all still there (one froze, or
         is cut off): stop them (SIGCONT first), and say so."""
         for uav, source in monitor.lost.items():
-            if uav in outcome.lost_uavs or source == "swarm_orchestrator":
+            if uav in outcome.lost_uavs or source == ORCHESTRATOR_NODE:
                 continue
             mine = [c for c in self.children if self._uav_of(c) == uav]
             if not mine or any(c.popen.poll() is not None for c in mine):
@@ -797,6 +827,8 @@ class Orchestrator:
         while not self._interrupted:
             executor.spin_once(timeout_sec=0.05)
             dead = self._dead_child()
+            if dead is not None and not monitor.done:
+                _catch_up(executor)  # a death is dated by the latest step the monitor heard of
             if (
                 dead is not None
                 and not monitor.done
@@ -824,8 +856,11 @@ class Orchestrator:
                 break
             now = time.monotonic()
             if monitor.started_wall is None:
+                monitor.announce_when_heard()
                 if now > ready_deadline:
                     missing = sorted(expected - monitor.ready)
+                    if not monitor.announced:  # it has not heard the recorder
+                        missing.append(ORCHESTRATOR_NODE)
                     outcome.failure = f"nodes not ready after {ready_s:.0f} s: {missing}"
                     break
                 continue
