@@ -765,13 +765,11 @@ def test_a_suspects_timer_that_fires_twice_is_looked_at_once(ros_context, monkey
     node.destroy_node()
 
 
-def test_in_lockstep_a_lapsed_uav_is_lost_once_the_barrier_waited_four_leases(
-    ros_context, monkeypatch
-):
+def test_in_lockstep_a_lapsed_uav_is_lost_once_the_barrier_waited_a_lease(ros_context, monkeypatch):
     """In lockstep every UAV whose step is pending is behind the barrier; a hover's only UAV,
     its process starved for about a second on 2 cores, lost its liveliness for a moment and was
     lost mid-run (CI). A lapsed UAV is lost only once the barrier has waited for its command of
-    the current step four leases of wall time; every step it answers starts that wait again."""
+    the current step a lease of wall time; every step it answers starts that wait again."""
     from types import SimpleNamespace
 
     from swarm_bringup import clock_node
@@ -795,7 +793,7 @@ def test_in_lockstep_a_lapsed_uav_is_lost_once_the_barrier_waited_four_leases(
     assert node.barrier.step == 1
     node._confirm_lost("uav0")
     assert events == [] and list(node._suspects) == ["uav0"]
-    node._step_sent_ns -= int(wait_ns) + 1  # then step 1 waited four leases: lost
+    node._step_sent_ns -= int(wait_ns) + 1  # then step 1 waited a lease: lost
     node._confirm_lost("uav0")
     # with no UAV left, the barrier runs to the end (the orchestrator fails such a run)
     assert events == [(topics.UAV_LOST, "uav0"), (RUN_DONE, None)]

@@ -6,10 +6,11 @@ only the stamp is read) and to the recorder's acknowledgements. Realtime: publis
 event with the wall-clock start time and the done event after the mission's duration.
 
 Both modes: the clock watches the DDS liveliness of every UAV's processes (``/uavN/alive``).
-When one stops asserting it for the mission's ``reliability.lease_s``, is still not back a lease
-later and the UAV's commands have stopped (in lockstep: the barrier has waited for it
-``LOCKSTEP_SILENCE_LEASES`` leases), the clock declares the UAV lost (event ``uav.lost``), stops
-waiting for its commands, and the run goes on without it (a run that loses every UAV fails).
+When one stops asserting it for the mission's ``reliability.lease_s`` (in lockstep at least
+``node_process.LOCKSTEP_MIN_LEASE_S``), is still not back a lease later and the UAV's commands
+have stopped (in lockstep: the barrier has waited a lease for it), the clock declares the UAV
+lost (event ``uav.lost``), stops waiting for its commands, and the run goes on without it (a
+run that loses every UAV fails).
 (The orchestrator declares a UAV whose process exits at once; this watch finds the ones that
 freeze or that it cannot see.)
 """
@@ -33,12 +34,13 @@ from swarm_interfaces.ros import RUN_DONE, RUN_START, SwarmNode, cdr_header_stam
 
 RECORDER_NODE = "recorder"
 
-LOCKSTEP_SILENCE_LEASES = 4
+LOCKSTEP_SILENCE_LEASES = 1
 """In lockstep a UAV whose liveliness lapsed counts as silent once the barrier has waited for
 its command of the current step this many leases of wall time. Behind the barrier alone is
 every UAV whose step is pending: with one UAV that is always, and a hover's only UAV, its
 process starved for about 1 s on 2 cores (another test ran 12 node processes), was lost at
-10.8 s of 20 in a CI run. Waiting costs a lockstep run nothing but the wait."""
+10.8 s of 20 in a CI run (with a lease of 0.5 s; lockstep's is 2 s at least now,
+``node_process.LOCKSTEP_MIN_LEASE_S``). Waiting costs a lockstep run nothing but the wait."""
 
 
 class LockstepClockNode(SwarmNode):

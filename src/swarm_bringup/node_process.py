@@ -26,6 +26,22 @@ from swarm_interfaces import aot, topics
 CLOCK, RECORDER, PLANNER = "clock", "recorder", "planner"
 ORCHESTRATOR_NODE = "swarm_orchestrator"
 """The orchestrator's own node (its monitor): the clock waits for its readiness too."""
+LOCKSTEP_MIN_LEASE_S = 2.0
+"""Shortest liveliness lease of a UAV's processes in lockstep [s] (the mission's
+``reliability.lease_s`` when longer). Fast DDS asserts automatic liveliness to every other
+participant, a cost that grows as the square of the processes: at 20 UAVs (62 processes) a
+dynamics process spent 80 % of its CPU in Fast DDS's event and receive threads, and with a 5 s
+lease the run's CPU per step fell from 462 to 293 ms. In lockstep a frozen UAV only holds the
+barrier (nothing flies meanwhile), so finding it in seconds rather than a lease of 0.5 s costs
+nothing but the wait; and a process starved for a second on a loaded host is not taken for a
+frozen one (that lost a hover's only UAV in a CI run). Realtime keeps the mission's lease."""
+
+
+def liveliness_lease_s(mission: Mission, lockstep: bool) -> float:
+    """The lease of the UAV processes' ``/uavN/alive`` writers, which the clock watches [s]."""
+    return max(mission.lease_s, LOCKSTEP_MIN_LEASE_S) if lockstep else mission.lease_s
+
+
 UAV_ROLES = ("dynamics", "controller", "reference")
 STOP_POLL_S = 0.1
 """Longest an idle process waits before it looks at a stop request [s]."""
@@ -109,7 +125,7 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool, recov
             mission.step_count,
             expected,
             lockstep=lockstep,
-            lease_s=mission.lease_s,
+            lease_s=liveliness_lease_s(mission, lockstep),
             bridged=tuple(mission.bridged_uavs),
             # health comes every planner tick: a sign of life only at under half the lease
             health_topics=mission.has_formation
@@ -255,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
         ]
         for role, node in zip(args.roles, nodes, strict=True):
             if "/" in role:  # a UAV's process: the clock watches its liveliness
-                node.keep_alive(role.split("/")[0], mission.lease_s)
+                node.keep_alive(role.split("/")[0], liveliness_lease_s(mission, lockstep))
         if kind == "single":
             executor = SingleThreadedExecutor()
         else:
