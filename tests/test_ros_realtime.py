@@ -124,7 +124,10 @@ def test_a_frozen_follower_in_realtime_is_declared_lost_by_the_clock(tmp_path):
     mission = _pair_mission(tmp_path / "pair.yaml")
     out = tmp_path / "run"
     uav1 = "uav1/dynamics+uav1/controller+uav1/formation"
-    with machine(exclusive=True):
+    # Alone: the time to the loss is the clock's and Fast DDS's scheduling, and the other
+    # worker's tests stretched it to 4.31 s in one fresh-clone CI run (0.9-1.1 s here with both
+    # cores kept busy by two spinning loops, 3 runs).
+    with machine(alone=True):
         proc = start_run(out, str(mission), "--realtime")
         info = signal_when_recorded(out, uav1, 150_000, proc, signal.SIGSTOP)
         _, err = proc.communicate(timeout=300)
@@ -139,7 +142,7 @@ def test_a_frozen_follower_in_realtime_is_declared_lost_by_the_clock(tmp_path):
     assert lost["values"]["uav"] == "uav1" and lost["source"] == "lockstep_clock"
     # liveliness lapses a lease (0.5 s) after the freeze; the clock looks again a lease later
     # and finds no health report for a lease: 1-1.5 s, more on a loaded host (0.89 s alone
-    # here; 3.19 s in one fresh-clone CI run, Fast DDS reporting the lapse late). Its commands
+    # here; 3.19 s and 4.31 s in fresh-clone CI runs sharing the machine). Its commands
     # resume for a moment after (the SIGCONT that lets it stop lets it answer what queued up
     # first): the freeze is the gap before them.
     cmd_ns = np.asarray(follower.cmd_ns, dtype=np.int64)
