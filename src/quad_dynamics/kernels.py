@@ -17,6 +17,7 @@ lockstep run and an in-process run on one machine use the same backend, so they 
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 
@@ -191,6 +192,8 @@ def _produced_rows(commanded, arm, yaw_k, f_max, loss, out):
 
 
 _COMPILED = None
+_COMPILED_BLOCKS = None
+"""The integration over blocks of rows on numba's threads (JIT only; None without it)."""
 if BACKEND == "numba" and not aot.bind(
     "quad_dynamics", globals(), ("_COMPILED", "_odometry_rows", "_produced_rows")
 ):
@@ -200,30 +203,84 @@ if BACKEND == "numba" and not aot.bind(
     _COMPILED = numba.njit(cache=True)(_integrate_rows)
     _odometry_rows = numba.njit(cache=True)(_odometry_rows)
     _produced_rows = numba.njit(cache=True)(_produced_rows)
+    _integrate = _COMPILED
+
+    @numba.njit(cache=True, parallel=True)
+    def _integrate_blocks(
+        state, inputs, inv_mass, gravity, force, torque, dl, da, ii, substeps, h, blocks
+    ):
+        """:func:`_integrate_rows` over ``blocks`` blocks of consecutive rows at once."""
+        n = state.shape[0]
+        out = np.empty_like(state)
+        for block in numba.prange(blocks):
+            a, b = n * block // blocks, n * (block + 1) // blocks
+            out[a:b] = _integrate(
+                state[a:b],
+                inputs[a:b],
+                inv_mass[a:b],
+                gravity[a:b],
+                force[a:b],
+                torque[a:b],
+                dl[a:b],
+                da[a:b],
+                ii[a:b],
+                substeps,
+                h,
+            )
+        return out
+
+    _COMPILED_BLOCKS = _integrate_blocks
 
 
-def integrate_numba(state, inputs, p, substeps, h):
+PARAMETER_NAMES = (
+    "inv_mass",
+    "gravity",
+    "force",
+    "torque",
+    "drag_linear",
+    "drag_angular",
+    "inv_inertia",
+)
+"""The per-vehicle parameter arrays of :func:`integrate`, in the kernel's argument order."""
+
+MIN_VEHICLES_PER_THREAD = 32
+"""Fewest vehicles :func:`integrate_numba` gives each of its threads (each vehicle's rows are
+independent, so the numbers are the same bit for bit): with fewer, the hand-off to a thread
+costs about what it saves."""
+
+
+def integrate_numba(state, inputs, p, substeps, h, threads: int = 1):
+    """The compiled integration; with ``threads`` > 1, blocks of rows at once on up to that
+    many of numba's threads (``parallel``), each with at least
+    :data:`MIN_VEHICLES_PER_THREAD` vehicles."""
     if _COMPILED is None:
         raise RuntimeError("numba is not available")
-    return _COMPILED(
-        state,
-        inputs,
-        p["inv_mass"],
-        p["gravity"],
-        p["force"],
-        p["torque"],
-        p["drag_linear"],
-        p["drag_angular"],
-        p["inv_inertia"],
-        substeps,
-        h,
-    )
+    parameters = [p[name] for name in PARAMETER_NAMES]
+    blocks = min(threads, state.shape[0] // MIN_VEHICLES_PER_THREAD)
+    if blocks < 2 or _COMPILED_BLOCKS is None or not _threads_usable():
+        return _COMPILED(state, inputs, *parameters, substeps, h)
+    return _COMPILED_BLOCKS(state, inputs, *parameters, substeps, h, blocks)
 
 
-def integrate(state, inputs, p, substeps, h, backend: str | None = None):
-    """Advance ``(N, 12)`` states over ``substeps`` RK4 steps of ``h`` [s] with inputs held."""
+_THREADS_PID: int | None = None
+"""The process that started numba's threads. A child forked from it integrates on one thread:
+GNU OpenMP (numba's threading layer where it is installed) is not fork-safe, and numba ends a
+forked child that enters a parallel region ("Terminating: fork() called from a process already
+using GNU OpenMP")."""
+
+
+def _threads_usable() -> bool:
+    global _THREADS_PID
+    if _THREADS_PID is None:
+        _THREADS_PID = os.getpid()
+    return _THREADS_PID == os.getpid()
+
+
+def integrate(state, inputs, p, substeps, h, backend: str | None = None, threads: int = 1):
+    """Advance ``(N, 12)`` states over ``substeps`` RK4 steps of ``h`` [s] with inputs held;
+    ``threads``: how many threads the compiled integration may use."""
     if (backend or BACKEND) == "numba":
-        return integrate_numba(state, inputs, p, substeps, h)
+        return integrate_numba(state, inputs, p, substeps, h, threads)
     return integrate_numpy(state, inputs, p, substeps, h)
 
 

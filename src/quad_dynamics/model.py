@@ -109,6 +109,8 @@ class QuadrotorDynamics:
     physics_rate_hz : sub-step rate of the integrator [Hz].
     count : number of vehicles when a single airframe is given.
     backend : ``"numba"`` or ``"numpy"`` integrator (default: :data:`kernels.BACKEND`).
+    physics_threads : threads the compiled integrator may split the vehicles over (from
+        :data:`kernels.MIN_VEHICLES_PER_THREAD` vehicles each; the same numbers bit for bit).
     """
 
     def __init__(
@@ -118,6 +120,7 @@ class QuadrotorDynamics:
         physics_rate_hz: float = 1000.0,
         count: int | None = None,
         backend: str | None = None,
+        physics_threads: int = 1,
     ):
         if isinstance(airframes, Airframe):
             airframes = [airframes] * (count or 1)
@@ -127,6 +130,9 @@ class QuadrotorDynamics:
             raise ValueError(f"physics_rate_hz must be > 0 (got {physics_rate_hz})")
         self.physics_rate_hz = float(physics_rate_hz)
         self.backend = backend or kernels.BACKEND
+        if physics_threads < 1:
+            raise ValueError(f"physics_threads must be >= 1 (got {physics_threads})")
+        self.physics_threads = int(physics_threads)
         self.state = np.zeros((n, STATE_SIZE))
         if initial_state is not None:
             initial_state = np.asarray(initial_state, dtype=float)
@@ -209,6 +215,7 @@ class QuadrotorDynamics:
             substeps,
             dt / substeps,
             self.backend,
+            self.physics_threads,
         )
         self.state = x
         return x

@@ -11,6 +11,7 @@ types as a ROS run records.
 from __future__ import annotations
 
 import copy
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -166,6 +167,15 @@ class FirePlanner:
         return Plan(formation, path, events, out.front, out.detections, self.station.phase)
 
 
+def _rows_index(rows: list[int]) -> slice | np.ndarray:
+    """``rows`` as an index of the vehicle axis: a slice when they are consecutive (the
+    followers of every generated team; a slice copies blocks, a list of 99 rows cost a quarter
+    of the 100-UAV team's setpoint assembly), else an index array."""
+    if rows and rows == list(range(rows[0], rows[-1] + 1)):
+        return slice(rows[0], rows[-1] + 1)
+    return np.asarray(rows, dtype=np.intp)
+
+
 class Simulation:
     """One mission, all vehicles in one vectorised core (leading vehicle axis).
 
@@ -175,11 +185,16 @@ class Simulation:
     commands; planner tick at k; disturbance sampled at t_k; dynamics k -> k+1.
     """
 
-    def __init__(self, mission: Mission, vehicle_by_vehicle: bool = False):
+    def __init__(
+        self, mission: Mission, vehicle_by_vehicle: bool = False, physics_threads: int | None = None
+    ):
         """``vehicle_by_vehicle``: one single-vehicle core per UAV instead of one vectorised core
-        per layer (:mod:`swarm_bringup.vehicle_by_vehicle`, the scalar reference path)."""
+        per layer (:mod:`swarm_bringup.vehicle_by_vehicle`, the scalar reference path).
+        ``physics_threads``: threads the vectorised physics may split a large team over (None:
+        every core this process may run on; the numbers are the same for any count)."""
         self.mission = mission
         self.followers = mission.followers
+        self._follower_rows = _rows_index(self.followers)
         self.planner_period_steps = mission.planner_period_steps
         airframes = mission.airframes()
         if vehicle_by_vehicle:
@@ -192,6 +207,7 @@ class Simulation:
                 airframes,
                 initial_state(mission.initial_positions(), mission.initial_yaws()),
                 physics_rate_hz=mission.physics_rate_hz,
+                physics_threads=physics_threads or len(os.sched_getaffinity(0)),
             )
             self.controller = mission.make_fault_tolerant_controller(list(range(len(airframes))))
         self.disturbances = mission.disturbances()
@@ -268,7 +284,7 @@ class Simulation:
             elif plan is not None and plan.formation is not None:
                 self.formation.set_formation(plan.formation, stamp, odometry)
             followers = self.formation.compute(stamp, odometry)
-            rows = self.followers
+            rows = self._follower_rows
             sp.position[rows], sp.velocity[rows] = followers.position, followers.velocity
             sp.acceleration[rows] = followers.acceleration
             sp.yaw[rows], sp.yaw_rate[rows] = followers.yaw, followers.yaw_rate
@@ -441,9 +457,14 @@ def _record(t_s: float, source: str, kind: str, message: str, **values) -> dict:
     }
 
 
-def simulate(mission: Mission, progress=None, vehicle_by_vehicle: bool = False) -> SimulationResult:
+def simulate(
+    mission: Mission,
+    progress=None,
+    vehicle_by_vehicle: bool = False,
+    physics_threads: int | None = None,
+) -> SimulationResult:
     """Run ``mission`` in process (see :class:`Simulation`)."""
-    return Simulation(mission, vehicle_by_vehicle).run(progress)
+    return Simulation(mission, vehicle_by_vehicle, physics_threads).run(progress)
 
 
 def write_run_bag(result: SimulationResult, bag_dir: Path) -> Path:

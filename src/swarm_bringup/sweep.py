@@ -142,7 +142,7 @@ def run_case(mission_yaml: str, case: dict) -> dict:
 
     base = parse_mission(yaml.safe_load(mission_yaml), "sweep")
     mission = case_mission(base, case)
-    result = simulate(mission)
+    result = simulate(mission, physics_threads=1)  # the cases share the cores already
     with tempfile.TemporaryDirectory(prefix="swarm-sweep-") as tmp:
         data = load_run(write_run_bag(result, Path(tmp) / "bag"))
         metrics = mission_metrics(data, **mission.analysis_options())
