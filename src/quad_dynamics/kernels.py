@@ -9,6 +9,10 @@ backends compute it:
   removes numpy's per-call overhead, which dominates for few vehicles (one UAV: ~1.6 ms per
   control step in numpy, a few µs compiled).
 
+A large team's integration runs on several threads: from
+:data:`MIN_VEHICLES_PER_THREAD` vehicles per thread, blocks of consecutive rows at once, each the
+same single-thread kernel, so the numbers do not depend on the thread count.
+
 The backend is chosen once per process: ``SWARM_BACKEND=numpy`` or ``numba`` (default ``numba``
 when it imports). Both give the same numbers to rounding (``tests/test_kernels.py``); a ROS
 lockstep run and an in-process run on one machine use the same backend, so they agree exactly.
@@ -203,7 +207,6 @@ if BACKEND == "numba" and not aot.bind(
     _COMPILED = numba.njit(cache=True)(_integrate_rows)
     _odometry_rows = numba.njit(cache=True)(_odometry_rows)
     _produced_rows = numba.njit(cache=True)(_produced_rows)
-    _integrate = _COMPILED
 
     @numba.njit(cache=True, parallel=True)
     def _integrate_blocks(
@@ -214,7 +217,7 @@ if BACKEND == "numba" and not aot.bind(
         out = np.empty_like(state)
         for block in numba.prange(blocks):
             a, b = n * block // blocks, n * (block + 1) // blocks
-            out[a:b] = _integrate(
+            out[a:b] = _COMPILED(
                 state[a:b],
                 inputs[a:b],
                 inv_mass[a:b],

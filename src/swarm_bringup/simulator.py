@@ -208,7 +208,9 @@ class Simulation:
                 airframes,
                 initial_state(mission.initial_positions(), mission.initial_yaws()),
                 physics_rate_hz=mission.physics_rate_hz,
-                physics_threads=physics_threads or len(os.sched_getaffinity(0)),
+                physics_threads=(
+                    len(os.sched_getaffinity(0)) if physics_threads is None else physics_threads
+                ),
             )
             self.controller = mission.make_fault_tolerant_controller(list(range(len(airframes))))
         self.disturbances = mission.disturbances()
