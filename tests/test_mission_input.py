@@ -37,6 +37,16 @@ def test_existing_output_folder_is_refused(tmp_path):
     assert (tmp_path / "out" / "keep.txt").read_text() == "mine"
 
 
+def test_physics_threads_below_one_are_refused(tmp_path):
+    out = tmp_path / "out"
+    proc = swarm("sim", "hover", "--physics-threads", "0", "--out", str(out), check=False)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "error: --physics-threads: must be at least 1 (got 0)"
+    ]
+    assert not out.exists()
+
+
 def test_duration_override_is_checked_with_the_whole_mission(tmp_path):
     """``--duration`` shorter than a scheduled fault's onset fails like the file would, before
     any process starts, naming the override."""

@@ -2,7 +2,7 @@
 
     swarm run MISSION [--out DIR] [--realtime] [--duration S]
               [--single-process | --process-per-uav]
-    swarm sim MISSION [--out DIR] [--duration S]
+    swarm sim MISSION [--out DIR] [--duration S] [--physics-threads N]
     swarm sweep MISSION [--set PATH=V1,V2,...]... [--seeds N] [--jobs N] [--cluster ADDRESS]
     swarm inspect BAG [--json]
     swarm plot BAG [--out DIR]
@@ -232,6 +232,8 @@ def cmd_sim(args) -> int:
     from swarm_bringup.progress import ProgressBar
     from swarm_bringup.simulator import simulate, write_run_bag
 
+    if args.physics_threads is not None and args.physics_threads < 1:
+        raise MissionError(f"--physics-threads: must be at least 1 (got {args.physics_threads})")
     mission = load_mission(args.mission).with_duration(args.duration)
     out = Path(args.out) if args.out else _default_out(mission)
     _check_out(out)
@@ -243,6 +245,7 @@ def cmd_sim(args) -> int:
             t, time.perf_counter() - started, events, phase
         ),
         vehicle_by_vehicle=args.vehicle_by_vehicle,
+        physics_threads=args.physics_threads,
     )
     bar.finish()
     out.mkdir(parents=True)
@@ -568,6 +571,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="one single-vehicle core per UAV, as the ROS nodes hold them, instead of one"
         " vectorised core per layer (slower; the reference the vectorised path equals)",
+    )
+    p.add_argument(
+        "--physics-threads",
+        type=int,
+        metavar="N",
+        help="threads the physics of a large team may split over, 32 UAVs each at least"
+        " (default: every core; the numbers are the same for any N)",
     )
     p.set_defaults(func=cmd_sim)
 
