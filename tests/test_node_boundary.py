@@ -772,7 +772,6 @@ def test_in_lockstep_a_lapsed_uav_is_lost_once_the_barrier_waited_a_lease(ros_co
     the current step a lease of wall time; every step it answers starts that wait again."""
     from types import SimpleNamespace
 
-    from swarm_bringup import clock_node
     from swarm_bringup.clock_node import LockstepClockNode
 
     monkeypatch.setattr(rclpy.node.Node, "__init__", _with_context(ros_context))
@@ -782,7 +781,7 @@ def test_in_lockstep_a_lapsed_uav_is_lost_once_the_barrier_waited_a_lease(ros_co
     node.started = True
     node._advance()
     assert node.barrier.step == 0
-    wait_ns = clock_node.LOCKSTEP_SILENCE_LEASES * node.lease_s * 1e9
+    wait_ns = node.lease_s * 1e9
     lapsed = SimpleNamespace(not_alive_count=1, not_alive_count_change=1)
     node.on_liveliness("uav0", lapsed)
     node._confirm_lost("uav0")  # a lease later: behind the barrier, but not waited for long

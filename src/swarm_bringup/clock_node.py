@@ -34,14 +34,6 @@ from swarm_interfaces.ros import RUN_DONE, RUN_START, SwarmNode, cdr_header_stam
 
 RECORDER_NODE = "recorder"
 
-LOCKSTEP_SILENCE_LEASES = 1
-"""In lockstep a UAV whose liveliness lapsed counts as silent once the barrier has waited for
-its command of the current step this many leases of wall time. Behind the barrier alone is
-every UAV whose step is pending: with one UAV that is always, and a hover's only UAV, its
-process starved for about 1 s on 2 cores (another test ran 12 node processes), was lost at
-10.8 s of 20 in a CI run (with a lease of 0.5 s; lockstep's is 2 s at least now,
-``node_process.LOCKSTEP_MIN_LEASE_S``). Waiting costs a lockstep run nothing but the wait."""
-
 
 class LockstepClockNode(SwarmNode):
     def __init__(
@@ -138,16 +130,19 @@ class LockstepClockNode(SwarmNode):
             )
 
     def _silent(self, uav: str) -> bool:
-        """The UAV's commands stopped too: in lockstep the barrier has waited for its command
-        of the current step ``LOCKSTEP_SILENCE_LEASES`` leases, in realtime none came for a
-        lease (a bridged UAV's odometry, which its adapter publishes, stands for its commands;
-        in a team mission, its health reports, which its controller sends with a command every
-        planner tick). A writer whose liveliness lapsed while its commands flow is alive: seen
-        in realtime on 2 cores, when another UAV's process died, for 0.7 s."""
+        """The UAV's commands stopped too, for a lease: in lockstep the barrier has waited
+        that long for its command of the current step, in realtime none came (a bridged UAV's
+        odometry, which its adapter publishes, stands for its commands; in a team mission, its
+        health reports, which its controller sends with a command every planner tick). A
+        writer whose liveliness lapsed while its commands flow is alive: seen in realtime on 2
+        cores, when another UAV's process died, for 0.7 s. In lockstep, behind the barrier
+        alone is every UAV whose step is pending (with one UAV, always): a hover's only UAV,
+        its process starved for about 1 s on 2 cores, was lost at 10.8 s of 20 in a CI run
+        before the wait was asked for too."""
         if self.lockstep:
             behind = self.barrier.command_step.get(uav, self.barrier.step) < self.barrier.step
             waited_ns = time.monotonic_ns() - self._step_sent_ns
-            return behind and waited_ns > LOCKSTEP_SILENCE_LEASES * self.lease_s * 1e9
+            return behind and waited_ns > self.lease_s * 1e9
         last = self.last_heard_ns.get(uav)
         return last is None or time.monotonic_ns() - last > self.lease_s * 1e9
 
