@@ -210,7 +210,18 @@ if BACKEND == "numba" and not aot.bind(
 
     @numba.njit(cache=True, parallel=True)
     def _integrate_blocks(
-        state, inputs, inv_mass, gravity, force, torque, dl, da, ii, substeps, h, blocks
+        state,
+        inputs,
+        inv_mass,
+        gravity,
+        force,
+        torque,
+        drag_lin,
+        drag_ang,
+        inv_inertia,
+        substeps,
+        h,
+        blocks,
     ):
         """:func:`_integrate_rows` over ``blocks`` blocks of consecutive rows at once."""
         n = state.shape[0]
@@ -224,9 +235,9 @@ if BACKEND == "numba" and not aot.bind(
                 gravity[a:b],
                 force[a:b],
                 torque[a:b],
-                dl[a:b],
-                da[a:b],
-                ii[a:b],
+                drag_lin[a:b],
+                drag_ang[a:b],
+                inv_inertia[a:b],
                 substeps,
                 h,
             )
@@ -248,8 +259,9 @@ PARAMETER_NAMES = (
 
 MIN_VEHICLES_PER_THREAD = 32
 """Fewest vehicles :func:`integrate_numba` gives each of its threads (each vehicle's rows are
-independent, so the numbers are the same bit for bit): with fewer, the hand-off to a thread
-costs about what it saves."""
+independent, so the numbers are the same bit for bit). Two blocks of 32 already pay (timeit:
+83 -> 53 µs per integration of 64 vehicles); smaller teams were not measured in a whole run,
+and their physics is a small part of their step."""
 
 
 def integrate_numba(state, inputs, p, substeps, h, threads: int = 1):
