@@ -177,6 +177,77 @@ def test_dynamics_flies_only_the_next_step_of_the_clock(ros_context, monkeypatch
     node.destroy_node()
 
 
+def test_nodes_of_one_process_share_a_reader_and_the_samples_it_hands_them(
+    ros_context, monkeypatch
+):
+    """After ``share_readers`` two nodes that read one topic with one QoS have one DDS reader:
+    each message is taken once and handed to both as the same bytes, parsed and checked once,
+    and each node counts its own rejections. A node reading it with another QoS keeps its own
+    reader; a node that would join the shared reader after it delivered is refused."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    from swarm_interfaces import ros
+    from swarm_interfaces.conversions import cdr_to_odometry
+
+    monkeypatch.setattr(rclpy.node.Node, "__init__", _with_context(ros_context))
+    monkeypatch.setattr(ros, "_SHARED_READERS", {})
+    topic = topics.odom("uav0")
+    nodes = [ros.SwarmNode(f"reader{i}", lockstep=True) for i in range(3)]
+    got: dict[int, list] = {i: [] for i in range(3)}
+
+    def reader(i):
+        def on_odom(data):
+            got[i].append((data, nodes[i].read_sample(topic, cdr_to_odometry, data, "uav0")))
+
+        return on_odom
+
+    step, other = qos(topics.STEP_QOS), qos(topics.ACK_QOS)
+    subs = [
+        nodes[0].subscribe_raw(OdometryMsg, topic, reader(0), step),
+        nodes[1].subscribe_raw(OdometryMsg, topic, reader(1), step),
+        nodes[2].subscribe_raw(OdometryMsg, topic, reader(2), other),
+    ]
+    assert subs[0] is subs[1] and subs[2] is not subs[0]
+    writer = rclpy.create_node("writer", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    try:
+        pub = writer.create_publisher(OdometryMsg, topic, step)
+        for node in nodes:
+            executor.add_node(node)
+        wait_for(
+            lambda: writer.count_subscribers(topic) == 2 and pub.get_subscription_count() == 2,
+            10.0,
+            "the two readers of the three nodes",
+        )
+        bad = _odom_msg(PERIOD)
+        bad.pose.pose.position.x = math.nan
+        for msg in (_odom_msg(0, (1.0, 2.0, 3.0)), bad, _odom_msg(2 * PERIOD)):
+            pub.publish(msg)
+
+        def all_delivered():
+            executor.spin_once(timeout_sec=0.05)
+            return all(len(got[i]) == 3 for i in range(3))
+
+        wait_for(all_delivered, 10.0, "three messages for each node")
+        for (data0, read0), (data1, read1), (data2, read2) in zip(*got.values(), strict=True):
+            assert data0 is data1 and data2 is not data0 and data2 == data0
+            assert (read0 is None) == (read1 is None) == (read2 is None)
+            if read0 is not None:
+                assert read0[1] is read1[1] and read2[1] is not read0[1]
+                np.testing.assert_array_equal(read2[1].position, read0[1].position)
+        assert got[0][0][1][0] == 0 and got[0][0][1][1].position.tolist() == [[1.0, 2.0, 3.0]]
+        assert [read is None for _, read in got[0]] == [False, True, False]
+        for node in nodes:
+            assert node.counters["rejected"] == 1
+            assert node.counters[f"rejected {topic} non-finite"] == 1
+        with pytest.raises(RuntimeError, match="joined the shared reader of /uav0/odom too late"):
+            nodes[2].subscribe_raw(OdometryMsg, topic, reader(2), step)
+    finally:
+        executor.shutdown()
+        for node in (*nodes, writer):
+            node.destroy_node()
+
+
 def _with_context(context):
     original = rclpy.node.Node.__init__
 

@@ -180,10 +180,12 @@ def test_sigint_stops_every_process_and_finalises_the_bag(tmp_path):
 
 def test_single_process_equals_in_process(tmp_path):
     """All nodes in one process give the in-process numbers, with random wind and sensor noise
-    (each DynamicsNode draws its vehicle's own stream, as the simulator does)."""
-    mission = tmp_path / "noisy-hover.yaml"
+    (each DynamicsNode draws its vehicle's own stream, as the simulator does). The nodes share
+    one reader per topic there (``ros.share_readers``): each follower's formation node and
+    controller are handed the same odometry samples, parsed once."""
+    mission = tmp_path / "noisy-diamond.yaml"
     mission.write_text(
-        "extends: hover\nname: noisy-hover\n"
+        "extends: diamond\nname: noisy-diamond\n"
         "noise: {seed: 7, turbulence: {force_n: 0.3},"
         " odometry: {position_m: 0.003, velocity_m_s: 0.01, attitude_rad: 0.002}}\n"
     )

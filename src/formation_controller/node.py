@@ -119,14 +119,13 @@ class FormationNode(SwarmNode):
             self.create_timer(LATE_DELIVERY_PERIOD_S, self._deliver_late)
         for i, name in enumerate(self.uavs):
             impaired = self.impaired is not None and self.impaired[0] == i
-            self.create_subscription(  # raw: read as CDR bytes (swarm_interfaces.cdr)
+            self.subscribe_raw(
                 OdometryMsg,
                 topics.odom(name),
                 (lambda data, i=i: self._receive_impaired(i, data))
                 if impaired
                 else (lambda data, i=i: self.on_odom(i, data)),
                 inputs,
-                raw=True,
             )
         self.create_subscription(
             Float64MultiArray, topics.FORMATION, self.on_plan, qos(topics.PLAN_QOS)
@@ -223,6 +222,8 @@ class FormationNode(SwarmNode):
             k = self.next_step
             stamp = k * self.period_ns
             samples = self.odom.get(stamp, {})
+            if len(samples) + len(self.lost) < n:
+                return  # (checked first: an index-by-index check per sample cost O(N²) a step)
             if any(i not in samples for i in range(n) if i not in self.lost):
                 return
             for i in self.lost:

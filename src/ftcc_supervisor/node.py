@@ -80,6 +80,7 @@ class SupervisedPlannerNode(SwarmNode):
             # The writers' histories (STEP_QOS: the last 200 steps) hold what a restart needs:
             # each UAV's odometry and fault reports, and the clock's latest step.
             self.next_tick = None
+            # Its own reader (not subscribe_raw's shared one): destroyed once recovered.
             self._clock_sub = self.create_subscription(
                 Clock, topics.CLOCK, self._on_clock, qos(topics.STEP_QOS), raw=True
             )
@@ -88,13 +89,7 @@ class SupervisedPlannerNode(SwarmNode):
         odom_topic = topics.tick_odom if lockstep else topics.odom
         self.odom_topics = [odom_topic(name_i) for name_i in self.uavs]
         for i, (name_i, topic) in enumerate(zip(self.uavs, self.odom_topics, strict=True)):
-            self.create_subscription(
-                OdometryMsg,
-                topic,
-                lambda data, i=i: self.on_odom(i, data),
-                step,
-                raw=True,
-            )
+            self.subscribe_raw(OdometryMsg, topic, lambda data, i=i: self.on_odom(i, data), step)
             self.create_subscription(
                 Float64MultiArray, topics.fault(name_i), lambda m, i=i: self.on_fault(i, m), step
             )

@@ -67,9 +67,9 @@ class ControllerNode(SwarmNode):
         # Per-step topics are read and written as CDR bytes (swarm_interfaces.cdr).
         inputs = step if lockstep else qos(topics.LATEST_QOS)
         readers = [
-            self.create_subscription(OdometryMsg, topics.odom(uav), self.on_odom, inputs, raw=True),
-            self.create_subscription(
-                MultiDOFJointTrajectory, topics.setpoint(uav), self.on_setpoint, inputs, raw=True
+            self.subscribe_raw(OdometryMsg, topics.odom(uav), self.on_odom, inputs),
+            self.subscribe_raw(
+                MultiDOFJointTrajectory, topics.setpoint(uav), self.on_setpoint, inputs
             ),
         ]
         # Realtime: start only once the odometry and setpoint writers are matched (LATEST_QOS

@@ -73,12 +73,12 @@ class DynamicsNode(SwarmNode):
         # Per-step topics are read and written as CDR bytes (swarm_interfaces.cdr): 100 µs less
         # per message than rclpy's message objects.
         inputs = step if lockstep else qos(topics.LATEST_QOS)
-        self.create_subscription(WrenchStamped, topics.cmd(uav), self.on_cmd, inputs, raw=True)
+        self.subscribe_raw(WrenchStamped, topics.cmd(uav), self.on_cmd, inputs)
         self.create_subscription(
             Float64MultiArray, topics.fault_injection(uav), self.on_injection, step
         )
         if lockstep:
-            self.create_subscription(Clock, topics.CLOCK, self.on_clock, step, raw=True)
+            self.subscribe_raw(Clock, topics.CLOCK, self.on_clock, step)
         self.announce_ready()
 
     def warm_up(self) -> None:

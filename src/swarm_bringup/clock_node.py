@@ -81,12 +81,8 @@ class LockstepClockNode(SwarmNode):
             else:
                 msg_type, topic = WrenchStamped, topics.cmd(uav)
                 profile = topics.STEP_QOS if lockstep else topics.LATEST_QOS
-            self.create_subscription(
-                msg_type,
-                topic,
-                lambda data, uav=uav: self.on_cmd(uav, data),
-                qos(profile),
-                raw=True,
+            self.subscribe_raw(
+                msg_type, topic, lambda data, uav=uav: self.on_cmd(uav, data), qos(profile)
             )
         if lockstep:
             self.create_subscription(Header, topics.LOCKSTEP_ACK, self.on_ack, qos(topics.ACK_QOS))

@@ -252,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.signals import SignalHandlerOptions
     from rclpy.task import Future
 
-    from swarm_interfaces.ros import INIT_ARGS
+    from swarm_interfaces.ros import INIT_ARGS, share_readers
 
     mission = load_mission(args.mission)
     faulthandler.register(STACK_DUMP_SIGNAL, all_threads=True)
@@ -266,6 +266,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         lockstep = args.mode == "lockstep"
         kind = executor_kind()
+        if len(args.roles) > 1:
+            share_readers()
         nodes = [
             build_node(r, mission, args.run_dir, lockstep, recover=args.recover) for r in args.roles
         ]
@@ -296,6 +298,8 @@ def main(argv: list[str] | None = None) -> int:
         if profiler is not None:
             profiler.disable()
             name = "+".join(r.replace("/", "_") for r in args.roles)
+            if len(name) > 200:  # a file name is at most 255 bytes
+                name = f"{len(args.roles)}_roles"
             profiler.dump_stats(str(Path(profile_dir) / f"{name}.prof"))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

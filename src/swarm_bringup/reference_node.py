@@ -60,9 +60,7 @@ class ReferenceNode(SwarmNode):
             MultiDOFJointTrajectory, topics.setpoint(uav), qos(topics.STEP_QOS)
         )
         if lockstep:
-            self.create_subscription(
-                Clock, topics.CLOCK, self.on_clock, qos(topics.STEP_QOS), raw=True
-            )
+            self.subscribe_raw(Clock, topics.CLOCK, self.on_clock, qos(topics.STEP_QOS))
         if plan_period_steps is not None:
             plan_qos = qos(topics.PLAN_QOS)
             self.create_subscription(Float64MultiArray, topics.FORMATION, self.on_plan, plan_qos)

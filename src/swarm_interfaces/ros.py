@@ -96,6 +96,64 @@ files stayed empty (the node logs go to each process's stdout, in the run's ``lo
 spdlog's shutdown in ``rclpy.try_shutdown`` hung a recorder for over 4 s once in 14 runs."""
 
 
+class _SharedReader:
+    """One DDS reader of a topic for every node of a process that reads it as CDR bytes with the
+    same QoS: each message is taken once and handed to each node's callback, in the order the
+    nodes subscribed (:meth:`SwarmNode.subscribe_raw`)."""
+
+    __slots__ = ("subscription", "callbacks", "delivered")
+
+    def __init__(self) -> None:
+        self.subscription = None
+        self.callbacks: list = []
+        self.delivered = False
+
+    def __call__(self, data: bytes) -> None:
+        self.delivered = True
+        for callback in self.callbacks:
+            callback(data)
+
+
+_SHARED_READERS: dict[tuple, _SharedReader] | None = None
+
+
+def share_readers() -> None:
+    """From now on, the nodes of this process that read one topic as CDR bytes with one QoS
+    share one DDS reader (:meth:`SwarmNode.subscribe_raw`), and a message they all read is
+    parsed and checked once (:meth:`SwarmNode.read_sample`).
+
+    For a process that hosts several nodes (``--single-process``, one process per UAV): a
+    ``--single-process`` 20-UAV run had 21 readers of each ``/uavN/odom`` (the controller and 19
+    formation nodes, and the recorder, which keeps its own), so each sample was taken, parsed
+    and checked 20 times. Call it before any node of the process exists: the nodes must all
+    subscribe before the first message is delivered (a reader's history is not delivered
+    twice) and are destroyed together."""
+    global _SHARED_READERS
+    _SHARED_READERS = {}
+
+
+def _qos_key(profile: QoSProfile) -> tuple:
+    values = (getattr(profile, name) for name in QoSProfile.__slots__)
+    return tuple(v.nanoseconds if isinstance(v, Duration) else v for v in values)
+
+
+_LAST_READ: dict[str, tuple] = {}
+"""Topic -> (bytes, parse, arguments, outcome) of the latest sample :meth:`SwarmNode.read_sample`
+read on it: the next node handed the same bytes object (a shared reader) reuses the outcome."""
+
+
+def _read_outcome(parse, data: bytes, args: tuple, kwargs: dict) -> tuple:
+    """``(stamp_ns, sample, None)`` of a usable sample, or ``(None, None, reason)``."""
+    try:
+        stamp, sample = parse(data, *args, **kwargs)
+    except MalformedMessageError as exc:
+        return None, None, str(exc)
+    problem = sample.row_problem()
+    if problem is not None:
+        return None, None, problem
+    return stamp, sample, None
+
+
 FINAL_ACK_TIMEOUT_S = 3.0
 """How long a node waits at the end for its readers to acknowledge what it published [s]."""
 
@@ -250,16 +308,38 @@ class SwarmNode(Node):
         self.counters["rejected"] += 1
         self.get_logger().warning(f"rejected input on {topic}: {reason}", throttle_duration_sec=1.0)
 
+    def subscribe_raw(self, msg_type, topic: str, callback, qos_profile: QoSProfile):
+        """A subscription that hands ``callback`` each message's CDR bytes
+        (:mod:`swarm_interfaces.cdr`); after :func:`share_readers`, one reader per topic and QoS
+        serves every node of the process. Returns the (possibly shared) subscription."""
+        if _SHARED_READERS is None:
+            return self.create_subscription(msg_type, topic, callback, qos_profile, raw=True)
+        key = (id(self.context), topic, msg_type, _qos_key(qos_profile))
+        reader = _SHARED_READERS.get(key)
+        if reader is None:
+            reader = _SHARED_READERS[key] = _SharedReader()
+            reader.subscription = self.create_subscription(
+                msg_type, topic, reader, qos_profile, raw=True
+            )
+        elif reader.delivered:
+            raise RuntimeError(f"{self.get_name()} joined the shared reader of {topic} too late")
+        reader.callbacks.append(callback)
+        return reader.subscription
+
     def read_sample(self, topic: str, parse, data: bytes, *args, **kwargs) -> tuple | None:
         """``(stamp_ns, sample)`` of a per-step message (``parse(data, *args, **kwargs)``, one of
         the ``cdr_to_*`` readers), or None: unreadable, in the wrong frame, non-finite or
-        beyond physical limits, it is rejected and counted."""
-        try:
-            stamp, sample = parse(data, *args, **kwargs)
-        except MalformedMessageError as exc:
-            self.reject(topic, str(exc))
-            return None
-        problem = sample.row_problem()
+        beyond physical limits, it is rejected and counted. The nodes a shared reader hands the
+        same bytes to share the sample (parsed and checked once, each node counting its own
+        rejections): no node modifies a sample in place. (Read-only arrays would say so, but
+        the kernels compiled ahead of time take writeable arrays only.)"""
+        last = _LAST_READ.get(topic)
+        if last is not None and last[0] is data and last[1] is parse and last[2] == (args, kwargs):
+            outcome = last[3]
+        else:
+            outcome = _read_outcome(parse, data, args, kwargs)
+            _LAST_READ[topic] = (data, parse, (args, kwargs), outcome)
+        stamp, sample, problem = outcome
         if problem is not None:
             self.reject(topic, problem)
             return None
