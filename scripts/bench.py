@@ -199,11 +199,13 @@ def in_process(mission, repeats: int) -> tuple[list[float], dict]:
 
 
 def in_process_subprocess(n: int, duration: float, timeout: float) -> float | None:
-    """One in-process run of ``grid_mission(n)`` in a child process with a wall-time limit;
-    its real-time factor, or None when it did not finish in time."""
+    """One in-process run of ``grid_mission(n)`` in a child process with a wall-time limit,
+    after a run of two steps that loads the compiled kernels (numba's cache) and builds the team;
+    its real-time factor, or None when they did not finish in time."""
     code = (
         "from swarm_bringup.scale import grid_mission\n"
         "from swarm_bringup.simulator import simulate\n"
+        f"simulate(grid_mission({n}, duration_s=0.02))\n"
         f"print(simulate(grid_mission({n}, duration_s={duration})).real_time_factor)\n"
     )
     try:
@@ -448,7 +450,12 @@ def main() -> int:
             fmt="{:.0f}",
         )
     rtf1000 = in_process_subprocess(1000, 0.2, timeout=60.0 if args.quick else 900.0)
-    add("in-process, 1,000 UAVs in one formation (0.2 s)", [rtf1000], "sim s / wall s", "runs")
+    add(
+        "in-process, 1,000 UAVs in one formation (0.2 s, warm)",
+        [rtf1000],
+        "sim s / wall s",
+        "runs",
+    )
 
     in_proc_curve, splits = {}, {}
     for n in (1, 3, 10, 30, 100):

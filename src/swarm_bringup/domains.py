@@ -103,19 +103,32 @@ def _profile_file(profile: str, kind: str) -> Path:
     return path
 
 
+PUBLICATION_MODE = "SYNCHRONOUS"
+"""How Fast DDS sends what a node publishes (``RMW_FASTRTPS_PUBLICATION_MODE``, unless the
+environment already says): in the publishing thread, not handed to a sending thread as the
+rmw's default (``ASYNCHRONOUS``) does. A 5-UAV lockstep run, one process per node, used 20 %
+less CPU per step and stepped 35 % faster that way (docs/performance.md, "Synchronous
+publication"); messages beyond one datagram (800 kB tried) are still fragmented and delivered."""
+
+
+def _fast_dds_env(env, profile: Path) -> None:
+    env.pop("ROS_STATIC_PEERS", None)
+    env["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"
+    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = env["FASTDDS_DEFAULT_PROFILES_FILE"] = str(profile)
+    env.pop("RMW_FASTRTPS_USE_QOS_FROM_XML", None)
+    env.setdefault("RMW_FASTRTPS_PUBLICATION_MODE", PUBLICATION_MODE)
+
+
 def localhost_discovery_env(env) -> None:
     """Set, in ``env`` (a dict or ``os.environ``), discovery on this host only: the Fast DDS
     profile above, or ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` under another RMW."""
-    env.pop("ROS_STATIC_PEERS", None)
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     if env["RMW_IMPLEMENTATION"] != "rmw_fastrtps_cpp":
+        env.pop("ROS_STATIC_PEERS", None)
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         return
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"
-    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = env["FASTDDS_DEFAULT_PROFILES_FILE"] = str(
-        localhost_profile_path()
-    )
-    env.pop("RMW_FASTRTPS_USE_QOS_FROM_XML", None)
+    _fast_dds_env(env, localhost_profile_path())
 
 
 def network_profile(own_address: str, peer_addresses: list[str]) -> str:
@@ -158,12 +171,7 @@ def network_profile(own_address: str, peer_addresses: list[str]) -> str:
 def network_discovery_env(env, own_address: str, peer_addresses: list[str]) -> None:
     """Set, in ``env``, discovery across hosts (:func:`network_profile`), written beside the
     domain locks under a name that carries its content's hash."""
-    path = _profile_file(network_profile(own_address, peer_addresses), "team")
-    env.pop("ROS_STATIC_PEERS", None)
-    env["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"
-    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = env["FASTDDS_DEFAULT_PROFILES_FILE"] = str(path)
-    env.pop("RMW_FASTRTPS_USE_QOS_FROM_XML", None)
+    _fast_dds_env(env, _profile_file(network_profile(own_address, peer_addresses), "team"))
 
 
 class DomainLease:
