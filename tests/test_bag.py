@@ -749,6 +749,84 @@ def test_fast_cdr_codec_equals_rclpy_on_the_per_step_messages():
     assert cdr.setpoint_position(empty) == (0, None)
 
 
+def test_swarm_state_codec_equals_rclpy_and_carries_the_odometry_bit_for_bit():
+    """``/swarm/state`` (every UAV's odometry of a lockstep step in one Float64MultiArray): the
+    bytes the clock publishes deserialize with rclpy into the documented layout (the same length
+    as rclpy's serialization), the rows hold
+    each UAV's sample bit for bit, a lost UAV's row is absent, rclpy's own serialization reads
+    back the same, and a state of another layout, team or garbled bytes is refused with its
+    reason; a present row out of bounds is the boundary's to reject."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from std_msgs.msg import Float64MultiArray
+
+    from swarm_interfaces import conversions as cv
+    from swarm_interfaces.state import Odometry
+
+    rng = np.random.default_rng(5)
+    for n in (1, 3, 20):
+        uavs = [f"uav{i}" for i in range(n)]
+        for _ in range(10):
+            stamp = int(rng.integers(0, 10**13))
+            rows = {}
+            for i in range(n):
+                if n == 1 or rng.uniform() < 0.8:
+                    p, q, v, w = (rng.normal(size=(1, k)) for k in (3, 4, 3, 3))
+                    rows[i] = Odometry(stamp / 1e9, p, q / np.linalg.norm(q), v, w)
+            raw = cv.swarm_state_to_cdr(stamp, uavs, rows)
+            msg = deserialize_message(raw, Float64MultiArray)
+            assert msg.layout.data_offset == 1 and msg.data[0] == stamp
+            assert [(d.label, d.size, d.stride) for d in msg.layout.dim] == [
+                ("uav:" + ",".join(uavs), n, 14 * n),
+                (cv.SWARM_STATE_FIELDS, 14, 14),
+            ]
+            assert len(serialize_message(msg)) == len(raw)  # (rclpy's padding is garbage)
+            got_stamp, state = cv.cdr_to_swarm_state(raw, uavs)
+            assert got_stamp == stamp and state.stamp == stamp / 1e9
+            assert state.present.tolist() == [i in rows for i in range(n)]
+            for i, sample in rows.items():
+                for name in ("position", "orientation", "linear_velocity", "angular_velocity"):
+                    assert getattr(state.odometry, name).flags.c_contiguous  # kernels' input
+                    got = getattr(state.odometry, name)[i]
+                    np.testing.assert_array_equal(got, getattr(sample, name)[0])
+            absent = [i for i in range(n) if i not in rows]
+            assert not state.odometry.position[absent].any()
+            assert state.row_problem() is None
+            again = cv.cdr_to_swarm_state(serialize_message(msg), uavs)[1]
+            np.testing.assert_array_equal(again.odometry.orientation, state.odometry.orientation)
+    uavs = ["uav0", "uav1"]
+    good = {i: Odometry.at_rest(1.0, [[i, 0.0, 1.0]]) for i in range(2)}
+    raw = cv.swarm_state_to_cdr(10**9, uavs, good)
+    refused = {
+        "not the layout of this team's state": [
+            cv.swarm_state_to_cdr(10**9, ["uav0", "uav2"], good),
+            cv.swarm_state_to_cdr(10**9, uavs + ["uav2"], good),
+            serialize_message(Float64MultiArray(data=[1.0, 2.0])),
+        ],
+        "unreadable CDR": [raw[:-3], raw[:30], b"\x00\x01\x00\x00"],
+    }
+    flagged = deserialize_message(raw, Float64MultiArray)
+    flagged.data[14] = 0.5
+    refused["present flags must be 0 or 1"] = [serialize_message(flagged)]
+    early = deserialize_message(raw, Float64MultiArray)
+    early.data[0] = -1.0
+    refused["is not a time"] = [serialize_message(early)]
+    for reason, messages in refused.items():
+        for data in messages:
+            with pytest.raises(cv.MalformedMessageError, match=reason):
+                cv.cdr_to_swarm_state(data, uavs)
+    far = deserialize_message(raw, Float64MultiArray)
+    far.data[1 + 14 + 7] = 5e3  # uav1's forward velocity [m/s]
+    assert cv.cdr_to_swarm_state(serialize_message(far), uavs)[1].row_problem() == (
+        "beyond physical limits"
+    )
+    nan = deserialize_message(raw, Float64MultiArray)
+    nan.data[1 + 2] = float("nan")
+    assert cv.cdr_to_swarm_state(serialize_message(nan), uavs)[1].row_problem() == "non-finite"
+    absent_nan = deserialize_message(raw, Float64MultiArray)
+    absent_nan.data[1 + 2], absent_nan.data[1 + 13] = float("nan"), 0.0  # absent: not looked at
+    assert cv.cdr_to_swarm_state(serialize_message(absent_nan), uavs)[1].row_problem() is None
+
+
 def _assert_images_equal(a, b) -> None:
     assert type(a) is type(b)
     for name, value in vars(a).items():

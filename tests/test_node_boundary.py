@@ -869,3 +869,78 @@ def test_in_lockstep_a_lapsed_uav_is_lost_once_the_barrier_waited_a_lease(ros_co
     assert events == [(topics.UAV_LOST, "uav0"), (RUN_DONE, None)]
     assert node.lost_uavs == {"uav0"} and node._suspects == {}
     node.destroy_node()
+
+
+def test_the_clock_gathers_each_steps_odometry_into_one_swarm_state(ros_context, monkeypatch):
+    """Lockstep team missions: the clock publishes ``/swarm/state`` of step k once every UAV
+    not lost has sent its odometry of k, steps in order, each sample's numbers bit for bit; a
+    lost UAV's row is absent; stale, off-grid or garbage samples are rejected and counted."""
+    from swarm_bringup.clock_node import LockstepClockNode
+    from swarm_interfaces import conversions as cv
+    from swarm_interfaces.state import Odometry
+
+    monkeypatch.setattr(rclpy.node.Node, "__init__", _with_context(ros_context))
+    uavs = ["uav0", "uav1", "uav2"]
+    node = LockstepClockNode(uavs, PERIOD, 100, [], recorder=False, swarm_state=True)
+    sent = []
+    node.state_pub.publish = sent.append
+
+    def odom(i, step, x=0.0):
+        sample = Odometry.at_rest(step * PERIOD / 1e9, [[x + i, 0.5 * step, 1.0]])
+        return cv.odometry_to_cdr(sample, 0, uavs[i], step * PERIOD)
+
+    node.on_odom(1, odom(1, 1))  # step 1 before step 0 is complete: kept for later
+    node.on_odom(0, odom(0, 0))
+    node.on_odom(1, odom(1, 0))
+    assert sent == []
+    node.on_odom(2, odom(2, 0, x=0.25))
+    node.on_odom(0, odom(0, 1))
+    assert len(sent) == 1  # step 1 waits for uav2
+    node.lost_uavs.add("uav2")
+    node.on_uav_lost("uav2", PERIOD)
+    node.on_odom(0, odom(0, 2))
+    node.on_odom(1, odom(1, 2))
+    states = [cv.cdr_to_swarm_state(raw, uavs) for raw in sent]
+    assert [stamp for stamp, _ in states] == [0, PERIOD, 2 * PERIOD]
+    assert [s.present.tolist() for _, s in states] == [[True] * 3, [True, True, False]] + [
+        [True, True, False]
+    ]
+    assert states[0][1].odometry.position.tolist() == [
+        [0.0, 0.0, 1.0],
+        [1.0, 0.0, 1.0],
+        [2.25, 0.0, 1.0],
+    ]
+    assert states[2][1].odometry.position[:2].tolist() == [[0.0, 1.0, 1.0], [1.0, 1.0, 1.0]]
+    node.on_odom(0, odom(0, 1))  # a repeat of a published step
+    off_grid = Odometry.at_rest(0.0, [[0.0, 0.0, 1.0]])
+    node.on_odom(0, cv.odometry_to_cdr(off_grid, 0, "uav0", 3 * PERIOD + PERIOD // 2))
+    garbage = Odometry.at_rest(0.0, [[math.nan, 0.0, 1.0]])
+    node.on_odom(1, cv.odometry_to_cdr(garbage, 0, "uav1", 3 * PERIOD))
+    assert node.counters[f"rejected {topics.odom('uav0')} stale or off-grid stamp"] == 2
+    assert node.counters[f"rejected {topics.odom('uav1')} non-finite"] == 1
+    assert node.counters["rejected"] == 3 and len(sent) == 3
+    node.destroy_node()
+
+
+@pytest.mark.parametrize("lockstep", [True, False])
+def test_a_formation_node_reads_the_swarm_state_in_lockstep_and_each_odometry_in_realtime(
+    ros_context, monkeypatch, tmp_path, lockstep
+):
+    """In lockstep a follower's formation node has one reader of every UAV's odometry, the
+    clock's ``/swarm/state``; in realtime it reads each ``/uavN/odom`` (no hop through the
+    clock between a UAV's sample and its followers)."""
+    from swarm_bringup.mission import load_mission
+    from swarm_bringup.node_process import build_node
+
+    monkeypatch.setattr(rclpy.node.Node, "__init__", _with_context(ros_context))
+    mission = load_mission("diamond")
+    node = build_node("uav1/formation", mission, tmp_path, lockstep)
+    try:
+        read = {sub.topic_name for sub in node.subscriptions}
+        odometry = {topics.odom(uav) for uav in mission.uav_names}
+        if lockstep:
+            assert topics.SWARM_STATE in read and not read & odometry
+        else:
+            assert topics.SWARM_STATE not in read and odometry <= read
+    finally:
+        node.destroy_node()

@@ -1,13 +1,15 @@
 """FormationNode: one follower's formation controller (eq 14-16 + 8) as a ROS 2 node.
 
-Subscribes every UAV's ``/uavN/odom`` (its parents' for the formation, all of them for the
-separation safety layer) and ``/swarm/formation`` (the plan in force, stamped with its planner
-tick and versioned); publishes the follower's ``/uavN/setpoint``.
+Reads every UAV's odometry (its parents' for the formation, all of them for the separation
+safety layer) and ``/swarm/formation`` (the plan in force, stamped with its planner tick and
+versioned); publishes the follower's ``/uavN/setpoint``.
 
-Lockstep: the setpoint of step k is computed once the odometry of every UAV stamped k is in and,
-at the first step after a planner tick j (k = j + 1), the plan stamped j (and, in fire missions,
-the leader path it names); step 0 uses the mission's initial formation. Realtime: computed on
-every own odometry sample with the latest odometry of the others (each moved on to the own
+Lockstep: the odometry of every UAV comes in one ``/swarm/state`` message a step (gathered by
+the clock; a lost UAV's row is absent and its last known sample stands in). The setpoint of
+step k is computed once the state stamped k is in and, at the first step after a planner tick j
+(k = j + 1), the plan stamped j (and, in fire missions, the leader path it names); step 0 uses
+the mission's initial formation. Realtime: each UAV's ``/uavN/odom``; computed on every own
+odometry sample with the latest odometry of the others (each moved on to the own
 sample's time by its velocity, :meth:`FormationController.compute` ``sample_stamps``) and the
 latest plan.
 
@@ -42,13 +44,14 @@ from swarm_interfaces import topics
 from swarm_interfaces.conversions import (
     MalformedMessageError,
     cdr_to_odometry,
+    cdr_to_swarm_state,
     msg_to_formation,
     ns_to_s,
     setpoint_to_cdr,
 )
 from swarm_interfaces.impairment import ImpairedLink, impairment_from_env
 from swarm_interfaces.ros import SwarmNode, qos
-from swarm_interfaces.state import Odometry, Setpoint
+from swarm_interfaces.state import Odometry, Setpoint, SwarmState
 
 LATE_DELIVERY_PERIOD_S = 0.002
 """How often delayed messages of an impaired link are looked at [s] (their delay's resolution)."""
@@ -95,7 +98,10 @@ class FormationNode(SwarmNode):
         self.plan_period = int(plan_period_steps)
         self.initial_formation = initial_formation
         self.core = FormationController([follower], initial_positions, gains, self.period_ns / 1e9)
-        self.odom: dict[int, dict[int, Odometry]] = {}
+        self.states: dict[int, SwarmState] = {}
+        """Lockstep: step stamp [ns] -> the ``/swarm/state`` of the step."""
+        self.known = Odometry.at_rest(0.0, initial_positions)
+        """Lockstep: every UAV's latest sample (a lost UAV's row: where it was last known)."""
         self.latest: dict[int, Odometry] = {}
         self.plans: dict[int, tuple[Formation, int]] = {}
         """Planner tick stamp -> (formation, stamp of the leader path it names)."""
@@ -117,7 +123,9 @@ class FormationNode(SwarmNode):
             self.impaired = (self.uavs.index(impairment.uav), ImpairedLink(impairment, self.uav))
             self._late: deque[tuple[int, bytes]] = deque()
             self.create_timer(LATE_DELIVERY_PERIOD_S, self._deliver_late)
-        for i, name in enumerate(self.uavs):
+        if lockstep:
+            self.subscribe_raw(Float64MultiArray, topics.SWARM_STATE, self.on_state, step)
+        for i, name in enumerate([] if lockstep else self.uavs):
             impaired = self.impaired is not None and self.impaired[0] == i
             self.subscribe_raw(
                 OdometryMsg,
@@ -137,33 +145,41 @@ class FormationNode(SwarmNode):
     def warm_up(self) -> None:
         self.core.warm_up(self.initial_formation)
 
+    def on_state(self, data: bytes) -> None:
+        """Lockstep: every UAV's odometry of one step."""
+        got = self.read_step_sample(
+            topics.SWARM_STATE, cdr_to_swarm_state, data, self.period_ns, self.next_step, self.uavs
+        )
+        if got is None:
+            return
+        stamp, state = got
+        self.states[stamp] = state
+        self._advance()
+
     def on_odom(self, index: int, data: bytes) -> None:
+        """Realtime: one UAV's odometry."""
         topic = topics.odom(self.uavs[index])
         got = self.read_sample(topic, cdr_to_odometry, data, self.uavs[index])
         if got is None:
             return
         stamp, odom = got
         self.last_known[index] = odom
-        if self.lockstep:
-            if stamp % self.period_ns or stamp < self.next_step * self.period_ns:
-                self.reject(topic, "stale or off-grid stamp")
+        self.latest[index] = odom
+        self.heard_ns[index] = stamp
+        if index == self.follower and len(self.latest) == len(self.uavs):
+            if self._hold_while_parents_silent(stamp, odom):
                 return
-            self.odom.setdefault(stamp, {})[index] = odom
-            self._advance()
-        else:
-            self.latest[index] = odom
-            self.heard_ns[index] = stamp
-            if index == self.follower and len(self.latest) == len(self.uavs):
-                if self._hold_while_parents_silent(stamp, odom):
-                    return
-                plan = self.latest_plan
-                if plan is not None and self.planned and not self.planned.has_path(plan[1]):
-                    plan = None  # its path has not arrived yet
-                if plan is not None:
-                    self.latest_plan = None
-                elif self.core.formation is None:
-                    plan = (self.initial_formation, -1)
-                self._publish(stamp, [self.latest[i] for i in range(len(self.uavs))], plan)
+            plan = self.latest_plan
+            if plan is not None and self.planned and not self.planned.has_path(plan[1]):
+                plan = None  # its path has not arrived yet
+            if plan is not None:
+                self.latest_plan = None
+            elif self.core.formation is None:
+                plan = (self.initial_formation, -1)
+            samples = [self.latest[i] for i in range(len(self.uavs))]
+            # each UAV's latest sample is its own (finite differences between samples)
+            stamps = np.array([sample.stamp for sample in samples])
+            self._publish(stamp, stack_odometry(samples, ns_to_s(stamp)), plan, stamps)
 
     def _receive_impaired(self, index: int, data: bytes) -> None:
         now = self.now_ns()
@@ -211,23 +227,16 @@ class FormationNode(SwarmNode):
             return
         index = self.uavs.index(uav)
         self.lost.add(index)
-        if self.lockstep:
-            self._advance()
-        else:
+        if not self.lockstep:  # (in lockstep the clock's /swarm/state leaves its row out)
             self.latest.setdefault(index, self.last_known[index])
 
     def _advance(self) -> None:
-        n = len(self.uavs)
         while True:
             k = self.next_step
             stamp = k * self.period_ns
-            samples = self.odom.get(stamp, {})
-            if len(samples) + len(self.lost) < n:
-                return  # (checked first: an index-by-index check per sample cost O(N²) a step)
-            if any(i not in samples for i in range(n) if i not in self.lost):
+            state = self.states.get(stamp)
+            if state is None:
                 return
-            for i in self.lost:
-                samples.setdefault(i, self.last_known[i])
             plan = None
             if k == 0:
                 plan = (self.initial_formation, -1)
@@ -238,9 +247,25 @@ class FormationNode(SwarmNode):
                 if self.planned is not None and not self.planned.has_path(self.plans[tick][1]):
                     return
                 plan = self.plans.pop(tick)
-            self.odom.pop(stamp, None)
-            self._publish(stamp, [samples[i] for i in range(n)], plan)
+            del self.states[stamp]
+            self.known = odom = self._with_last_known(state)
+            self._publish(stamp, odom, plan)
             self.next_step += 1
+
+    def _with_last_known(self, state: SwarmState) -> Odometry:
+        """The state's odometry, each absent row (a lost UAV) where it was last known."""
+        odom = state.odometry
+        if state.present.all():
+            return odom
+        here = state.present[:, None]
+        known = self.known
+        return Odometry(
+            odom.stamp,
+            np.where(here, odom.position, known.position),
+            np.where(here, odom.orientation, known.orientation),
+            np.where(here, odom.linear_velocity, known.linear_velocity),
+            np.where(here, odom.angular_velocity, known.angular_velocity),
+        )
 
     def _hold_while_parents_silent(self, stamp_ns: int, own: Odometry) -> bool:
         """Realtime: hold and report while a parent is silent (see the module docstring);
@@ -291,13 +316,14 @@ class FormationNode(SwarmNode):
         self.pub.publish(setpoint_to_cdr(sp, 0, self.uav, stamp_ns))
         return True
 
-    def _publish(self, stamp_ns: int, samples: list[Odometry], plan: tuple | None) -> None:
+    def _publish(
+        self, stamp_ns: int, odom: Odometry, plan: tuple | None, stamps: np.ndarray | None = None
+    ) -> None:
+        """The setpoint of ``stamp_ns`` from every UAV's odometry (``stamps``: each row's own
+        sample time [s], realtime)."""
         t = ns_to_s(stamp_ns)
         # The leader's reference runs on mission time (realtime: since the run's start).
         t_ref = t if self.lockstep else (stamp_ns - (self.start_wall_ns or stamp_ns)) / 1e9
-        odom = stack_odometry(samples, t)
-        # realtime: each UAV's latest sample is its own (finite differences between samples)
-        stamps = None if self.lockstep else np.array([s.stamp for s in samples])
         if plan is not None:
             formation, path_stamp = plan
             if self.planned is not None and (stamp_ns > 0 or not self.lockstep):

@@ -5,6 +5,11 @@ Lockstep: publishes ``/clock`` (rosgraph_msgs/Clock, simulation time) for step k
 only the stamp is read) and to the recorder's acknowledgements. Realtime: publishes the start
 event with the wall-clock start time and the done event after the mission's duration.
 
+Lockstep team missions: the clock also gathers every UAV's ``/uavN/odom`` sample of each step
+and publishes them as one ``/swarm/state`` message once every UAV not lost has sent its own: a
+follower's formation node reads that one message instead of every UAV's odometry (N - 1 nodes
+each hearing N topics were most of a large team's deliveries).
+
 Both modes: the clock watches the DDS liveliness of every UAV's processes (``/uavN/alive``).
 When one stops asserting it for the mission's ``reliability.lease_s`` (in lockstep at least
 ``node_process.LOCKSTEP_MIN_LEASE_S``), is still not back a lease later and the UAV's commands
@@ -24,12 +29,12 @@ from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry as OdometryMsg
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Empty, Header, String
+from std_msgs.msg import Empty, Float64MultiArray, Header, String
 
 from swarm_bringup.lockstep import LockstepBarrier
 from swarm_interfaces import topics
 from swarm_interfaces.cdr import clock_bytes
-from swarm_interfaces.conversions import time_ns
+from swarm_interfaces.conversions import cdr_to_odometry, swarm_state_to_cdr, time_ns
 from swarm_interfaces.ros import RUN_DONE, RUN_START, SwarmNode, cdr_header_stamp_ns, qos
 
 RECORDER_NODE = "recorder"
@@ -48,8 +53,10 @@ class LockstepClockNode(SwarmNode):
         lease_s: float = 0.5,
         bridged: tuple[str, ...] = (),
         health_topics: bool = False,
+        swarm_state: bool = False,
     ):
-        """``health_topics``: realtime, the controllers send ``/uavN/health`` with the first
+        """``swarm_state``: lockstep, gather and publish ``/swarm/state`` (team missions).
+        ``health_topics``: realtime, the controllers send ``/uavN/health`` with the first
         command of every planner tick (team missions; for a tick under half the lease): the
         silence watch hears that instead of every command, a tenth of the deliveries (at 100 Hz
         the clock spent 8-9 % of a core on the 5 UAVs' commands)."""
@@ -66,6 +73,19 @@ class LockstepClockNode(SwarmNode):
         )
         self.finished = False
         self.clock_pub = self.create_publisher(Clock, topics.CLOCK, qos(topics.STEP_QOS))
+        self.uavs = list(uavs)
+        self.state_pub = None
+        self.state_samples: dict[int, dict[int, object]] = {}
+        """Step stamp [ns] -> UAV index -> its odometry sample of the step (``/swarm/state``)."""
+        self.state_step = 0
+        """The next step whose ``/swarm/state`` is to be published."""
+        if lockstep and swarm_state:
+            step = qos(topics.STEP_QOS)
+            self.state_pub = self.create_publisher(Float64MultiArray, topics.SWARM_STATE, step)
+            for i, uav in enumerate(self.uavs):
+                self.subscribe_raw(
+                    OdometryMsg, topics.odom(uav), lambda data, i=i: self.on_odom(i, data), step
+                )
         self.create_subscription(String, topics.READY, self.on_ready, qos(topics.EVENT_QOS))
         self.last_heard_ns: dict[str, int] = {}
         """When each UAV's latest sign that it still flies arrived [ns, monotonic]: a command,
@@ -161,6 +181,7 @@ class LockstepClockNode(SwarmNode):
             return
         self.lost_uavs.add(uav)
         self.barrier.remove_uav(uav)
+        self._publish_states()
         stamp = max(self.barrier.step, 0) * self.period_ns if self.lockstep else self.now_ns()
         self.publish_event(
             stamp,
@@ -176,6 +197,7 @@ class LockstepClockNode(SwarmNode):
     def on_uav_lost(self, uav: str, stamp_ns: int) -> None:
         """Someone else declared it (the orchestrator, which saw its process exit)."""
         self.barrier.remove_uav(uav)
+        self._publish_states()
         self._advance()
 
     def on_ready(self, msg: String) -> None:
@@ -206,6 +228,35 @@ class LockstepClockNode(SwarmNode):
             return
         self.barrier.on_command(uav, stamp)
         self._advance()
+
+    def on_odom(self, index: int, data: bytes) -> None:
+        uav = self.uavs[index]
+        topic = topics.odom(uav)
+        got = self.read_step_sample(
+            topic, cdr_to_odometry, data, self.period_ns, self.state_step, uav
+        )
+        if got is None:
+            return
+        stamp, odom = got
+        self.state_samples.setdefault(stamp, {})[index] = odom
+        self._publish_states()
+
+    def _publish_states(self) -> None:
+        """``/swarm/state`` of every step whose samples are all in (a lost UAV's row absent)."""
+        if self.state_pub is None:
+            return
+        while True:
+            stamp = self.state_step * self.period_ns
+            samples = self.state_samples.get(stamp)
+            if samples is None:
+                return
+            if len(samples) + len(self.lost_uavs) < len(self.uavs):
+                return  # (counted first: a look at each UAV per sample is O(N²) a step)
+            if any(i not in samples for i, u in enumerate(self.uavs) if u not in self.lost_uavs):
+                return
+            del self.state_samples[stamp]
+            self.state_pub.publish(swarm_state_to_cdr(stamp, self.uavs, samples))
+            self.state_step += 1
 
     def on_ack(self, msg: Header) -> None:
         if msg.frame_id == RECORDER_NODE:

@@ -130,6 +130,7 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool, recov
             # health comes every planner tick: a sign of life only at under half the lease
             health_topics=mission.has_formation
             and 2 * mission.planner_period_steps * period <= mission.lease_s * 1e9,
+            swarm_state=mission.has_formation,
         )
     if role == RECORDER:
         reporters = [node_name(r, mission) for r in roles]

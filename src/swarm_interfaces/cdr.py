@@ -1,4 +1,4 @@
-"""Fast reading of the three per-step message types straight from their CDR bytes.
+"""Fast reading and writing of the per-step message types straight from their CDR bytes.
 
 A bag of a 200 s, 3-UAV mission holds 200,000 odometry, setpoint and command messages;
 deserializing each into its rclpy message class costs ~250 µs, reading the few fields the
@@ -11,6 +11,8 @@ deserialization in ``tests/test_bag.py``.
 from __future__ import annotations
 
 import struct
+
+import numpy as np
 
 _U32 = struct.Struct("<I")
 _TIME = struct.Struct("<iI")
@@ -304,3 +306,47 @@ def wrench_bytes(stamp_ns, frame_id, inputs) -> bytes:
     _pad(buf, 8)
     buf += _D6.pack(0.0, 0.0, inputs[0], inputs[1], inputs[2], inputs[3])
     return bytes(buf)
+
+
+def float64_array_head(dims: list[tuple[str, int, int]], data_offset: int, count: int) -> bytes:
+    """The bytes of a ``std_msgs/Float64MultiArray`` up to its first value: the layout
+    (``dims`` as ``(label, size, stride)``, ``data_offset``) and ``count`` values to follow
+    (aligned to 8). A message is this head followed by the values' little-endian float64s."""
+    buf = bytearray(_ENCAPSULATION)
+    buf += _U32.pack(len(dims))
+    for label, size, stride in dims:
+        _string(buf, label)
+        _pad(buf, 4)
+        buf += _U32.pack(size) + _U32.pack(stride)
+    _pad(buf, 4)
+    buf += _U32.pack(data_offset)
+    buf += _U32.pack(count)
+    if count:
+        _pad(buf, 8)
+    return bytes(buf)
+
+
+def read_float64_array(data: bytes) -> tuple[list[tuple[str, int, int]], int, np.ndarray]:
+    """``(dims as (label, size, stride), data_offset, values)`` of a
+    ``std_msgs/Float64MultiArray``; ValueError if it is not one."""
+    if len(data) < 16 or data[1] != 1:
+        raise ValueError("not little-endian CDR")
+    (n_dims,) = _U32.unpack_from(data, _HEAD)
+    if n_dims > 8:
+        raise ValueError(f"{n_dims} layout dimensions")
+    offset = _HEAD + 4
+    dims = []
+    for _ in range(n_dims):
+        label, offset = _read_string(data, offset)
+        offset = _align(offset, 4)
+        size, stride = struct.unpack_from("<2I", data, offset)
+        dims.append((label, size, stride))
+        offset += 8
+    offset = _align(offset, 4)
+    data_offset, count = struct.unpack_from("<2I", data, offset)
+    offset += 8
+    if count:
+        offset = _align(offset, 8)
+    if offset + 8 * count != len(data):
+        raise ValueError(f"{count} values in {len(data) - offset} bytes")
+    return dims, data_offset, np.frombuffer(data, "<f8", count, offset).copy()

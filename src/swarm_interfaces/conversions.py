@@ -27,6 +27,7 @@ from swarm_interfaces import cdr
 from swarm_interfaces.state import (
     Odometry,
     Setpoint,
+    SwarmState,
     Wrench,
     quaternion_to_yaw,
     yaw_to_quaternion,
@@ -395,6 +396,70 @@ def health_msg(stamp_ns: int, uav: str, mode: str, fault_factor: float, estimate
         values[f"rotor{i + 1}_gamma"] = float(g)
         values[f"rotor{i + 1}_faulty"] = bool(f)
     return event_msg(stamp_ns, uav, f"{uav}: health", mode, level, **values)
+
+
+# -- the swarm's state of a lockstep step ------------------------------------------------------
+SWARM_STATE_FIELDS = "field:x,y,z,qx,qy,qz,qw,vx,vy,vz,wx,wy,wz,present"
+"""``layout.dim[1].label`` of ``/swarm/state``: the 14 values of a UAV's row."""
+_STATE_ROW = 14
+
+
+@functools.cache
+def _state_head(uavs: tuple[str, ...]) -> bytes:
+    n = len(uavs)
+    dims = [
+        ("uav:" + ",".join(uavs), n, n * _STATE_ROW),
+        (SWARM_STATE_FIELDS, _STATE_ROW, _STATE_ROW),
+    ]
+    return cdr.float64_array_head(dims, 1, 1 + n * _STATE_ROW)
+
+
+def swarm_state_to_cdr(stamp_ns: int, uavs: list[str], samples: dict[int, Odometry]) -> bytes:
+    """Every UAV's odometry of one lockstep step as the CDR bytes of a
+    ``std_msgs/Float64MultiArray`` on ``/swarm/state`` (``samples``: UAV index -> its one-row
+    sample of the step; a UAV without one, lost, gets a row of zeros marked absent).
+
+    ``layout.data_offset = 1``, ``data[0]`` = the step's stamp [ns]; then one row per UAV of
+    ``uavs`` (``layout.dim[0].label = "uav:uav0,uav1,..."``) of 14 values: position ``x, y, z``
+    [m] and orientation ``qx, qy, qz, qw`` in ``world``, linear velocity ``vx, vy, vz`` [m/s]
+    and body rates ``wx, wy, wz`` [rad/s] in ``uavN/base_link`` (the ``/uavN/odom`` sample's
+    numbers, bit for bit), and 1 when the sample is there (0: the UAV is lost)."""
+    rows = np.zeros((len(uavs), _STATE_ROW))
+    for i, s in samples.items():
+        row = rows[i]
+        row[0:3], row[3:7] = s.position[0], s.orientation[0]
+        row[7:10], row[10:13] = s.linear_velocity[0], s.angular_velocity[0]
+        row[13] = 1.0
+    return _state_head(tuple(uavs)) + struct.pack("<d", float(stamp_ns)) + rows.tobytes()
+
+
+def cdr_to_swarm_state(data: bytes, uavs: list[str]) -> tuple[int, SwarmState]:
+    """``(stamp_ns, state)`` of ``/swarm/state`` CDR bytes for the team ``uavs`` (the numbers
+    :func:`swarm_state_to_cdr` wrote); :class:`MalformedMessageError` when its layout is not
+    that of this team's state."""
+    dims, data_offset, values = _read(cdr.read_float64_array, data)
+    n = len(uavs)
+    team = ("uav:" + ",".join(uavs), n, n * _STATE_ROW)
+    if data_offset != 1 or dims != [team, (SWARM_STATE_FIELDS, _STATE_ROW, _STATE_ROW)]:
+        raise MalformedMessageError("swarm state: not the layout of this team's state")
+    if len(values) != 1 + n * _STATE_ROW:
+        raise MalformedMessageError(f"swarm state: {len(values)} values for {n} UAVs")
+    stamp = values[0]
+    if not (np.isfinite(stamp) and stamp >= 0 and stamp == int(stamp)):
+        raise MalformedMessageError(f"swarm state: stamp {stamp!r} is not a time")
+    rows = values[1:].reshape(n, _STATE_ROW)
+    flags = rows[:, 13]
+    if not np.all((flags == 0) | (flags == 1)):
+        raise MalformedMessageError("swarm state: present flags must be 0 or 1")
+    stamp_ns = int(stamp)
+    odometry = Odometry(
+        ns_to_s(stamp_ns),
+        np.ascontiguousarray(rows[:, 0:3]),
+        np.ascontiguousarray(rows[:, 3:7]),
+        np.ascontiguousarray(rows[:, 7:10]),
+        np.ascontiguousarray(rows[:, 10:13]),
+    )
+    return stamp_ns, SwarmState(odometry.stamp, odometry, flags == 1)
 
 
 # -- formation plans -------------------------------------------------------------------------

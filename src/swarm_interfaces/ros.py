@@ -345,6 +345,18 @@ class SwarmNode(Node):
             return None
         return stamp, sample
 
+    def read_step_sample(
+        self, topic: str, parse, data: bytes, period_ns: int, next_step: int, *args
+    ) -> tuple | None:
+        """:meth:`read_sample` of a lockstep per-step message, which must also be stamped on
+        the step grid (``period_ns``) at step ``next_step`` or later (else rejected, counted:
+        ``stale or off-grid stamp``)."""
+        got = self.read_sample(topic, parse, data, *args)
+        if got is not None and (got[0] % period_ns or got[0] < next_step * period_ns):
+            self.reject(topic, "stale or off-grid stamp")
+            return None
+        return got
+
     def read_leader_path(self, msg) -> tuple | None:
         """``(stamp_ns, times [s], points)`` of a ``/swarm/leader_path`` message, its times on
         mission time (realtime: since the run's start); None (rejected, counted) if malformed."""

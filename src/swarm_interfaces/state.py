@@ -28,6 +28,7 @@ _kernels = lazy_module("swarm_interfaces.kernels")
 
 __all__ = [
     "Odometry",
+    "SwarmState",
     "Setpoint",
     "Wrench",
     "euler_to_quaternion",
@@ -380,6 +381,42 @@ class Odometry:
         with np.errstate(invalid="ignore", over="ignore"):
             norm = np.sqrt(np.einsum("ij,ij->i", q, q))
             return ok & (np.abs(norm - 1.0) < 1e-3)
+
+    def rows_problem(self, rows: np.ndarray) -> str | None:
+        """Why one of the rows ``rows`` (a bool mask) is not usable, or None: the verdict of
+        :meth:`row_problem` on each of them, over all of them at once."""
+        if not self.is_finite()[rows].all():
+            return "non-finite"
+        for part, limit in (
+            (self.position, POSITION_LIMIT_M),
+            (self.linear_velocity, SPEED_LIMIT_M_S),
+            (self.angular_velocity, RATE_LIMIT_RAD_S),
+        ):
+            if (np.abs(part[rows]) > limit).any():
+                return "beyond physical limits"
+        return None
+
+
+@dataclass
+class SwarmState:
+    """Image of one ``/swarm/state`` message: every UAV's odometry of one lockstep step.
+
+    Attributes
+    ----------
+    stamp : float
+        The step's time [s] (simulation time).
+    odometry : :class:`Odometry` of every UAV, in the team's order (rows not ``present`` are
+        zeros).
+    present : (N,) bool: the UAV's sample of the step is in the row (False: the UAV is lost).
+    """
+
+    stamp: float
+    odometry: Odometry
+    present: np.ndarray
+
+    def row_problem(self) -> str | None:
+        """Why a present row is not usable (:meth:`Odometry.rows_problem`), or None."""
+        return self.odometry.rows_problem(self.present)
 
 
 @dataclass
