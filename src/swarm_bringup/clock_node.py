@@ -36,6 +36,7 @@ from swarm_interfaces import topics
 from swarm_interfaces.cdr import clock_bytes
 from swarm_interfaces.conversions import cdr_to_odometry, swarm_state_to_cdr, time_ns
 from swarm_interfaces.ros import RUN_DONE, RUN_START, SwarmNode, cdr_header_stamp_ns, qos
+from swarm_interfaces.state import Odometry
 
 RECORDER_NODE = "recorder"
 
@@ -75,7 +76,7 @@ class LockstepClockNode(SwarmNode):
         self.clock_pub = self.create_publisher(Clock, topics.CLOCK, qos(topics.STEP_QOS))
         self.uavs = list(uavs)
         self.state_pub = None
-        self.state_samples: dict[int, dict[int, object]] = {}
+        self.state_samples: dict[int, dict[int, Odometry]] = {}
         """Step stamp [ns] -> UAV index -> its odometry sample of the step (``/swarm/state``)."""
         self.state_step = 0
         """The next step whose ``/swarm/state`` is to be published."""

@@ -404,14 +404,18 @@ SWARM_STATE_FIELDS = "field:x,y,z,qx,qy,qz,qw,vx,vy,vz,wx,wy,wz,present"
 _STATE_ROW = 14
 
 
-@functools.cache
-def _state_head(uavs: tuple[str, ...]) -> bytes:
+def _state_dims(uavs) -> list[tuple[str, int, int]]:
+    """``layout.dim`` of the team's ``/swarm/state`` as ``(label, size, stride)``."""
     n = len(uavs)
-    dims = [
+    return [
         ("uav:" + ",".join(uavs), n, n * _STATE_ROW),
         (SWARM_STATE_FIELDS, _STATE_ROW, _STATE_ROW),
     ]
-    return cdr.float64_array_head(dims, 1, 1 + n * _STATE_ROW)
+
+
+@functools.cache
+def _state_head(uavs: tuple[str, ...]) -> bytes:
+    return cdr.float64_array_head(_state_dims(uavs), 1, 1 + len(uavs) * _STATE_ROW)
 
 
 def swarm_state_to_cdr(stamp_ns: int, uavs: list[str], samples: dict[int, Odometry]) -> bytes:
@@ -439,8 +443,7 @@ def cdr_to_swarm_state(data: bytes, uavs: list[str]) -> tuple[int, SwarmState]:
     that of this team's state."""
     dims, data_offset, values = _read(cdr.read_float64_array, data)
     n = len(uavs)
-    team = ("uav:" + ",".join(uavs), n, n * _STATE_ROW)
-    if data_offset != 1 or dims != [team, (SWARM_STATE_FIELDS, _STATE_ROW, _STATE_ROW)]:
+    if data_offset != 1 or dims != _state_dims(uavs):
         raise MalformedMessageError("swarm state: not the layout of this team's state")
     if len(values) != 1 + n * _STATE_ROW:
         raise MalformedMessageError(f"swarm state: {len(values)} values for {n} UAVs")
@@ -459,7 +462,7 @@ def cdr_to_swarm_state(data: bytes, uavs: list[str]) -> tuple[int, SwarmState]:
         np.ascontiguousarray(rows[:, 7:10]),
         np.ascontiguousarray(rows[:, 10:13]),
     )
-    return stamp_ns, SwarmState(odometry.stamp, odometry, flags == 1)
+    return stamp_ns, SwarmState(odometry, flags == 1)
 
 
 # -- formation plans -------------------------------------------------------------------------

@@ -403,16 +403,18 @@ class SwarmState:
 
     Attributes
     ----------
-    stamp : float
-        The step's time [s] (simulation time).
-    odometry : :class:`Odometry` of every UAV, in the team's order (rows not ``present`` are
-        zeros).
+    odometry : :class:`Odometry` of every UAV, in the team's order, stamped with the step's
+        time [s] (simulation time); rows not ``present`` are zeros.
     present : (N,) bool: the UAV's sample of the step is in the row (False: the UAV is lost).
     """
 
-    stamp: float
     odometry: Odometry
     present: np.ndarray
+
+    @property
+    def stamp(self) -> float:
+        """The step's time [s]."""
+        return self.odometry.stamp
 
     def row_problem(self) -> str | None:
         """Why a present row is not usable (:meth:`Odometry.rows_problem`), or None."""
