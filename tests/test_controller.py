@@ -230,3 +230,35 @@ def test_path_hand_over_keeps_position_velocity_and_acceleration_continuous():
     # The lateral shift of 1 m takes the whole hand-over, with bounded acceleration.
     ay = [abs(ref.kinematics(s)[2][1]) for s in np.linspace(10.0, 10.0 + PATH_BLEND_S, 400)]
     assert max(ay) < 2.0 * 7.5 / PATH_BLEND_S**2  # septic step peak |w''| = 7.5 / T²
+
+
+def test_a_hand_over_computed_per_axis_equals_its_vector_form_bit_for_bit():
+    """BlendedReference computes in floats per axis (numpy's cost on 3-vectors was most of a
+    sample); the numbers are those of the docstring's vector form in numpy, bit for bit, and
+    the sample's arrays are the kinematics' floats."""
+    import math
+
+    from quad_controller.references import PATH_BLEND_S, TimedPath, continue_path
+
+    t = np.linspace(0.0, 40.0, 81)
+    old = TimedPath(t, np.column_stack([t, np.sin(t), np.full_like(t, 5.0)]), yaw="velocity")
+    ref = continue_path(old, t + 0.3, np.column_stack([t, np.cos(t), 5.0 + 0.1 * t]), 10.0)
+    for s in np.linspace(9.0, 11.0 + PATH_BLEND_S, 157):
+        u = (s - 10.0) / PATH_BLEND_S
+        p0, v0, a0 = ref.previous.kinematics(s)
+        p1, v1, a1 = ref.new.kinematics(s)
+        if 0.0 < u < 1.0:
+            w = u**4 * (35 - 84 * u + 70 * u**2 - 20 * u**3)
+            dw = 140 * u**3 * (1 - u) ** 3 / PATH_BLEND_S
+            ddw = 420 * u**2 * (1 - u) ** 2 * (1 - 2 * u) / PATH_BLEND_S**2
+            dp, dv = p1 - p0, v1 - v0
+            want = (p0 + w * dp, v0 + w * dv + dw * dp, a0 + w * (a1 - a0) + 2 * dw * dv + ddw * dp)
+        else:
+            want = (p0, v0, a0) if u <= 0.0 else (p1, v1, a1)
+        got = ref.kinematics(s)
+        sample = ref.sample(s)
+        arrays = (sample.position, sample.velocity, sample.acceleration)
+        for a, b, c in zip(got, want, arrays, strict=True):
+            np.testing.assert_array_equal(a, b)
+            np.testing.assert_array_equal(c, b)
+        assert sample.yaw == math.atan2(want[1][1], want[1][0])  # libm's, as the sample's

@@ -135,6 +135,41 @@ def test_odometry_conversions_round_trip():
     np.testing.assert_allclose(odom.world_velocity(), state[:, 6:9], atol=1e-12)
 
 
+def test_few_rows_convert_compiled_where_kernels_run_with_the_row_paths_bits(monkeypatch):
+    """A process that runs compiled kernels converts a few rows compiled too; the row path
+    (a process without kernels) gives the same bits, NaN for garbage alike."""
+    from swarm_interfaces import kernels, state
+
+    if state.BACKEND != "numba":
+        pytest.skip("SWARM_BACKEND=numpy: only the row path exists")
+    rng = np.random.default_rng(8)
+    euler = rng.uniform([-3, -1.5, -7], [3, 1.5, 7], size=(300, 3))
+    euler[7] = np.nan
+    euler[8, 2] = np.inf
+
+    def convert():
+        with np.errstate(invalid="ignore"):
+            out = []
+            for i in range(0, 300, 3):
+                q = euler_to_quaternion(euler[i : i + 3])
+                q[1] *= 1.0 + 1e-9  # not quite unit
+                out += [q, quaternion_to_euler(q), state.quaternion_to_yaw(q)]
+                out.append(state.yaw_to_quaternion(euler[i : i + 3, 2]))
+                out.append(state.yaw_through_quaternion(euler[i, 2]))
+            out.append(state.quaternion_to_yaw(np.zeros((2, 4))))  # unset: heading 0
+            return out
+
+    kernels.warm_up()  # this process runs kernels (numba's JIT)
+    assert state._runs_compiled()
+    compiled = convert()
+    monkeypatch.setattr(state, "_runs_compiled", lambda: False)
+    rows = convert()
+    for a, b in zip(compiled, rows, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert np.isnan(compiled[2 * 5 + 1][1]).all()  # the NaN row (row 7: group 2, row 1)
+    np.testing.assert_array_equal(compiled[-1], 0.0)
+
+
 def test_quaternion_row_path_equals_the_vectorised_path_to_an_ulp_and_maps_garbage_alike():
     """Up to ROW_PATH_MAX_ROWS vehicles the conversions compute row by row with math (the
     same arithmetic as the numba kernels); above, compiled with the same arithmetic (numba

@@ -268,10 +268,13 @@ def test_compiled_loop_cut_finds_the_same_crossing(monkeypatch):
         assert np.array_equal(a, b)
 
 
-def test_the_suppression_kernel_skips_only_releases_that_round_to_one():
-    """Releases beyond ``NEGLIGIBLE_D2`` are skipped, and the factors stay bit for bit those of
-    every release evaluated (a plain loop over ``math.exp``): a far release's term is exactly
-    1.0, which cannot lower the minimum."""
+@pytest.mark.parametrize("factors", ["varied", "one outside [0, 1]", "one for all"])
+def test_the_suppression_kernel_skips_only_releases_that_round_to_one(factors):
+    """Releases beyond ``NEGLIGIBLE_D2`` are skipped (those beyond the reach in x are not even
+    looked at), and the factors stay bit for bit those of every release evaluated (a plain loop
+    over ``math.exp``): a far release's term is exactly 1.0, which cannot lower the minimum. A
+    factor outside [0, 1] makes the reach infinite. With one factor for all (a mission's), the
+    nearest release decides, and the factors are still those of the plain loop."""
     import math
 
     from fire_gcs import kernels
@@ -281,8 +284,19 @@ def test_the_suppression_kernel_skips_only_releases_that_round_to_one():
     centres = rng.uniform(-60.0, 60.0, (50, 2))
     radii = rng.uniform(1.0, 8.0, 50)
     slows = np.concatenate([[0.0, 1.0], rng.uniform(0.0, 1.0, 48)])
+    if factors == "one outside [0, 1]":
+        slows[7] = 1.5
+    elif factors == "one for all":
+        slows[:] = 0.2
+    by_x = np.argsort(centres[:, 0])
+    centres, radii, slows = centres[by_x].copy(), radii[by_x].copy(), slows[by_x].copy()
+    reach = kernels.release_reach(radii, slows)
+    if factors == "one outside [0, 1]":
+        assert reach == math.inf
+    else:
+        assert 6.17 * radii.max() > reach > 6.16 * radii.max()  # sqrt(38) = 6.164
     got = np.empty(len(points))
-    kernels.suppression_rows(points, centres, radii, slows, got)
+    kernels.suppression_rows(points, centres, radii, slows, reach, got)
     want, skipped = np.empty(len(points)), 0
     for i, (x, y) in enumerate(points):
         terms = []

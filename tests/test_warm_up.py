@@ -83,6 +83,10 @@ from swarm_interfaces.compiled import compiled_kernel_count
 m = mission.load_mission("fire")
 steps = {"imported": ("numba" in sys.modules, compiled_kernel_count())}
 m.reference().sample(1.0)  # what the leader's reference node computes
+import numpy as np
+from swarm_interfaces import state
+state.yaw_through_quaternion(np.zeros(1))  # and converts (the row path: no kernels run here)
+state.quaternion_to_euler(state.euler_to_quaternion(np.zeros((1, 3))))
 steps["reference"] = ("numba" in sys.modules, compiled_kernel_count())
 start = dynamics_model.initial_state(m.initial_positions()[:1], m.initial_yaws()[0])
 dynamics = dynamics_model.QuadrotorDynamics([m.airframe(0)], start, m.physics_rate_hz)

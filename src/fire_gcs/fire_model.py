@@ -258,9 +258,18 @@ class FireFront:
             )
         centres, radii, slows = self._suppression_arrays
         if _kernels.COMPILED:
+            if self._sorted_releases is None:  # by x, with how far in x a release reaches
+                by_x = np.argsort(centres[:, 0], kind="stable")
+                sorted_slows = slows[by_x]
+                self._sorted_releases = (
+                    np.ascontiguousarray(centres[by_x]),
+                    radii[by_x],
+                    sorted_slows,
+                    _kernels.release_reach(radii, sorted_slows),
+                )
             factor = np.empty(len(self.points))
             _kernels.suppression_rows(
-                np.ascontiguousarray(self.points), centres, radii, slows, factor
+                np.ascontiguousarray(self.points), *self._sorted_releases, factor
             )
             return a * factor, b * factor, c * factor, theta
         dx = self.points[:, 0, None] - centres[None, :, 0]
@@ -279,6 +288,7 @@ class FireFront:
     def suppression(self, entries) -> None:
         self._suppression = list(entries)
         self._suppression_arrays = None  # rebuilt on the next step
+        self._sorted_releases = None
 
     def suppress(self, centre, radius_m: float, until_s: float, factor: float) -> int:
         """Suppressant released around ``centre``: vertices spread at down to ``factor`` of

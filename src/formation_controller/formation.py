@@ -71,6 +71,7 @@ from swarm_interfaces.lazy import lazy_module
 from swarm_interfaces.state import Odometry, Setpoint, body_rates_to_euler_rates
 
 kernels = lazy_module("formation_controller.kernels")
+conversion_kernels = lazy_module("swarm_interfaces.kernels")
 """The compiled kernels, loaded on first use (:mod:`swarm_interfaces.lazy`)."""
 
 
@@ -167,6 +168,8 @@ class _FormationTable:
                 self.kind[row] = kernels.GIVEN
                 self.ll_rows.append((row, m))
         self.flown_rows = self.kind != kernels.NOT_FLOWN
+        self.gone = np.flatnonzero(~formation.active_mask)
+        """The UAVs that have left the team (a formation is not changed once made)."""
 
     def edge_offset(self, m: int) -> np.ndarray:
         """:meth:`Formation.edge_offset`."""
@@ -262,6 +265,8 @@ class FormationController:
         self._prev_yaw_accel: np.ndarray | None = None
         self._sample_times: np.ndarray | None = None
         """This step's sample stamps [s] (None: the step's own time for every UAV)."""
+        self._period_steps: np.ndarray | None = None
+        """One control period [s] per UAV: the finite differences' steps in lockstep."""
         self._step_time = 0.0
         self._prev_ll: dict[tuple[int, int], tuple] = {}
         """l-l target of the last step per (follower, version): (t, p*, v*, a*, the step [s])."""
@@ -283,6 +288,7 @@ class FormationController:
         """Fly ``formation`` for two steps from the initial positions on a copy, so the compiled
         kernels are built (or loaded from numba's cache) before a node announces ready; this
         controller is left untouched."""
+        conversion_kernels.warm_up()  # the team's Euler angles
         scratch = copy.deepcopy(self)
         odom = Odometry.at_rest(0.0, self.initial_positions)
         scratch.set_formation(formation, 0.0, odom)
@@ -677,7 +683,9 @@ class FormationController:
         is the one of the last step (None: none, as in lockstep)."""
         stamps, prev = self._sample_times, self._prev_stamps
         if stamps is None or prev is None or len(prev) != count:
-            return np.full(count, self.dt), None
+            if self._period_steps is None or len(self._period_steps) != count:
+                self._period_steps = np.full(count, self.dt)  # read only, by the kernels
+            return self._period_steps, None
         steps = stamps - prev
         unchanged = steps <= 0.0
         return np.maximum(steps, MIN_SAMPLE_STEP_FRACTION * self.dt), unchanged
@@ -787,11 +795,12 @@ class FormationController:
         continuous), and a follower flew through the gap, 0.29 m from the point with 0.5 m of
         minimum separation. Lifted over it, the command rises and comes down again smoothly,
         and over is where a UAV coming down is not."""
-        gone = np.flatnonzero(~self.formation.active_mask)
+        table = self._table(self.formation)
+        gone = table.gone
         if gone.size == 0:
             return positions
         sep = self.gains.command_separation_m
-        flown = self._table(self.formation).flown_set
+        flown = table.flown_set
         for row, m in enumerate(self.followers):
             if m in flown:
                 for j in gone:

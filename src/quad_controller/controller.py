@@ -41,6 +41,7 @@ from swarm_interfaces.lazy import lazy_module
 from swarm_interfaces.state import Odometry, Setpoint, body_rates_to_euler_rates
 
 kernels = lazy_module("quad_controller.kernels")
+conversion_kernels = lazy_module("swarm_interfaces.kernels")
 """The compiled kernels, loaded on first use (:mod:`swarm_interfaces.lazy`)."""
 
 
@@ -265,6 +266,7 @@ def warm_up(controller, count: int, control_period_s: float) -> None:
     the cascade, a comparison variant or the fault-tolerant wrapper) on a copy, hovering 1 m
     above the origin, so its compiled kernels are built (or loaded from numba's cache) before a
     node announces ready; ``controller`` itself is left untouched."""
+    conversion_kernels.warm_up()  # a setpoint's yaw, the odometry's Euler angles
     scratch = copy.deepcopy(controller)
     goal = np.tile([0.0, 0.0, 1.0], (count, 1))
     for k in range(3):

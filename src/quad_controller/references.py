@@ -63,8 +63,15 @@ class Reference:
     def kinematics(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         raise NotImplementedError
 
+    def kinematics_floats(self, t: float) -> tuple[list, list, list]:
+        """:meth:`kinematics` as three lists of three floats: the form references that are
+        sampled every step compute in (numpy's per-call cost on 3-vectors is most of the
+        work there), and that :meth:`sample` and a :class:`BlendedReference` read."""
+        p, v, a = self.kinematics(t)
+        return p.tolist(), v.tolist(), a.tolist()
+
     def sample(self, t: float) -> ReferenceSample:
-        p, v, a = self.kinematics(float(t))
+        p, v, a = self.kinematics_floats(float(t))
         if self.yaw == "velocity":
             speed2 = v[0] ** 2 + v[1] ** 2
             if speed2 > HEADING_MIN_SPEED_M_S**2:
@@ -76,7 +83,7 @@ class Reference:
                 yaw, yaw_rate = self._held_yaw(t), 0.0
         else:
             yaw, yaw_rate = float(self.yaw), 0.0
-        return ReferenceSample(p, v, a, yaw, yaw_rate)
+        return ReferenceSample(np.array(p), np.array(v), np.array(a), yaw, yaw_rate)
 
     def _held_yaw(self, t: float) -> float:
         # Heading of the first moving sample after t (or 0): keeps yaw continuous at a stop.
@@ -342,6 +349,7 @@ class TimedPath(Reference):
         # (K - 1, 4, 3). Evaluated by hand: scipy's PPoly call costs ~45 µs, three per sample.
         self._coefficients = cubic_spline_pieces(t, pts, start, end).tolist()
         self._knots = t.tolist()
+        self._ends = (pts[0].tolist(), pts[-1].tolist())
 
     def _held_yaw(self, t: float) -> float:
         # Before the path starts (or while it starts from rest) face its first leg; after it
@@ -359,10 +367,14 @@ class TimedPath(Reference):
         return float(np.arctan2(d[1], d[0]))
 
     def kinematics(self, t):
-        if t <= self.times[0]:
-            return self.points[0].copy(), np.zeros(3), np.zeros(3)
-        if t >= self.times[-1]:
-            return self.points[-1].copy(), np.zeros(3), np.zeros(3)
+        p, v, a = self.kinematics_floats(t)
+        return np.array(p), np.array(v), np.array(a)
+
+    def kinematics_floats(self, t):
+        if t <= self._knots[0]:
+            return list(self._ends[0]), [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
+        if t >= self._knots[-1]:
+            return list(self._ends[1]), [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
         piece = min(bisect.bisect_right(self._knots, t) - 1, len(self._knots) - 2)
         s = t - self._knots[piece]
         p, v, a = [], [], []
@@ -370,7 +382,7 @@ class TimedPath(Reference):
             p.append(((c0 * s + c1) * s + c2) * s + c3)
             v.append((3.0 * c0 * s + 2.0 * c1) * s + c2)
             a.append(6.0 * c0 * s + 2.0 * c1)
-        return np.array(p), np.array(v), np.array(a)
+        return p, v, a
 
 
 class BlendedReference(Reference):
@@ -389,22 +401,27 @@ class BlendedReference(Reference):
         self.yaw = new.yaw
 
     def kinematics(self, t):
+        p, v, a = self.kinematics_floats(t)
+        return np.array(p), np.array(v), np.array(a)
+
+    def kinematics_floats(self, t):
         u = (t - self.t0) / self.duration_s
         if u >= 1.0:
-            return self.new.kinematics(t)
-        p0, v0, a0 = self.previous.kinematics(t)
+            return self.new.kinematics_floats(t)
+        p0, v0, a0 = self.previous.kinematics_floats(t)
         if u <= 0.0:
             return p0, v0, a0
-        p1, v1, a1 = self.new.kinematics(t)
+        p1, v1, a1 = self.new.kinematics_floats(t)
         w = u**4 * (35 - 84 * u + 70 * u**2 - 20 * u**3)
         dw = 140 * u**3 * (1 - u) ** 3 / self.duration_s
         ddw = 420 * u**2 * (1 - u) ** 2 * (1 - 2 * u) / self.duration_s**2
-        dp, dv = p1 - p0, v1 - v0
-        return (
-            p0 + w * dp,
-            v0 + w * dv + dw * dp,
-            a0 + w * (a1 - a0) + 2 * dw * dv + ddw * dp,
-        )
+        p, v, a = [], [], []
+        for i in range(3):  # per axis, the arithmetic of the docstring's vector form
+            dp, dv = p1[i] - p0[i], v1[i] - v0[i]
+            p.append(p0[i] + w * dp)
+            v.append(v0[i] + w * dv + dw * dp)
+            a.append(a0[i] + w * (a1[i] - a0[i]) + 2 * dw * dv + ddw * dp)
+        return p, v, a
 
 
 PATH_BLEND_S = 8.0

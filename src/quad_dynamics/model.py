@@ -56,6 +56,7 @@ from swarm_interfaces.state import (
 )
 
 kernels = lazy_module("quad_dynamics.kernels")
+conversion_kernels = lazy_module("swarm_interfaces.kernels")
 """The compiled kernels, loaded on first use (:mod:`swarm_interfaces.lazy`)."""
 
 STATE_SIZE = 12
@@ -223,6 +224,7 @@ class QuadrotorDynamics:
     def warm_up(self, dt: float) -> None:
         """One step and one odometry read on a copy, so the compiled kernels are built (or loaded
         from numba's cache) now, not in the first step of a run; this model is left untouched."""
+        conversion_kernels.warm_up()
         scratch = copy.deepcopy(self)
         scratch.step(np.zeros((self.count, 4)), dt)
         scratch.odometry(0.0)

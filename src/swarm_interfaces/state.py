@@ -17,10 +17,12 @@ This module imports neither rclpy nor any message type.
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 
 import numpy as np
 
+from swarm_interfaces import aot
 from swarm_interfaces.backend import BACKEND
 from swarm_interfaces.lazy import lazy_module
 
@@ -84,7 +86,18 @@ kernels (``quad_controller.kernels``), with libm's transcendental functions, so 
 node and the same vehicle among a few in the in-process simulator get the same bits. Above this
 many rows the same arithmetic runs compiled (:mod:`swarm_interfaces.kernels`, numba backend),
 bit for bit; on the numpy backend it runs as numpy expressions, whose vectorised
-``sin``/``arctan2`` (SVML on AVX-512 builds) may differ from libm in the last bit."""
+``sin``/``arctan2`` (SVML on AVX-512 builds) may differ from libm in the last bit.
+
+A process that runs compiled kernels anyway (:func:`_runs_compiled`) converts every count of
+rows compiled: the same bits, 1 µs for 3 rows against the row path's 8 µs (a formation
+controller converts its team's odometry every step). One that runs none (the clock, the
+recorder, the leader's reference) keeps the row path, so numba stays out of it."""
+
+
+def _runs_compiled() -> bool:
+    """Whether this process runs the compiled kernels already: the numba backend, and numba
+    imported or the ahead-of-time build bound (:mod:`swarm_interfaces.aot`)."""
+    return BACKEND == "numba" and ("numba" in sys.modules or bool(aot.kernels_mode()))
 
 
 def _compiled_rows(a: np.ndarray, width: int) -> np.ndarray | None:
@@ -109,6 +122,8 @@ def _compiled(kernel: str, a: np.ndarray, width: int, tail: tuple[int, ...]) -> 
 def _rows(a: np.ndarray, width: int) -> np.ndarray | None:
     """``a`` as a list of rows ``(-1, width)`` when the row path applies, else None."""
     if a.ndim == 0 or a.shape[-1] != width or a.size > ROW_PATH_MAX_ROWS * width:
+        return None
+    if _runs_compiled():
         return None
     return a.reshape(-1, width)
 
@@ -243,7 +258,7 @@ def body_rates_to_euler_rates(euler: np.ndarray, body_rates: np.ndarray) -> np.n
 def yaw_to_quaternion(yaw: np.ndarray) -> np.ndarray:
     """Heading ψ [rad] ``(...)`` -> quaternion ``(..., 4)`` of a pure yaw rotation."""
     yaw = np.asarray(yaw, dtype=float)
-    if yaw.size > ROW_PATH_MAX_ROWS and BACKEND == "numba":
+    if BACKEND == "numba" and (yaw.size > ROW_PATH_MAX_ROWS or _runs_compiled()):
         out = np.empty((yaw.size, 4))
         _kernels.yaw_to_quaternion_rows(np.ascontiguousarray(yaw.ravel()), out)
         return out.reshape(yaw.shape + (4,))
