@@ -114,3 +114,105 @@ def test_a_message_beyond_one_datagram_arrives_when_published_synchronously(tmp_
     assert team["RMW_FASTRTPS_PUBLICATION_MODE"] == "SYNCHRONOUS"
     heard = _talk(tmp_path, "SYSTEM_DEFAULT", listen_s=60.0, repeats=100_000)
     assert heard == "heard 500000 characters"
+
+
+STEP_TALKER = """
+import json, time
+import rclpy
+from rclpy.duration import Duration
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+
+def udp_in():  # datagrams delivered in this network namespace (the talker's and listener's)
+    with open("/proc/net/snmp") as snmp:
+        rows = [line.split() for line in snmp if line.startswith("Udp:")]
+    return int(rows[1][rows[0].index("InDatagrams")])
+
+
+rclpy.init()
+node = rclpy.create_node("talker")
+qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE,
+                 durability=DurabilityPolicy.TRANSIENT_LOCAL)  # full from the 6th sample on
+pub = node.create_publisher(String, "/steps", qos)
+deadline = time.monotonic() + 60.0
+while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+    rclpy.spin_once(node, timeout_sec=0.05)
+sent = []
+before = udp_in()
+
+
+def tick():
+    if len(sent) < COUNT:
+        pub.publish(String(data=str(len(sent))))
+        sent.append(1)
+
+
+node.create_timer(0.01, tick)  # 100 Hz, a control rate: the reader acknowledges each apart
+while len(sent) < COUNT:
+    rclpy.spin_once(node, timeout_sec=0.1)
+acked = pub.wait_for_all_acked(Duration(seconds=30))
+print(json.dumps({"acked": acked, "datagrams": udp_in() - before}), flush=True)
+"""
+
+STEP_LISTENER = """
+import time
+import rclpy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+rclpy.init()
+node = rclpy.create_node("listener")
+qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE,
+                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+got = []
+node.create_subscription(String, "/steps", lambda m: got.append(int(m.data)), qos)
+deadline = time.monotonic() + 90.0
+while (not got or got[-1] < COUNT - 1) and time.monotonic() < deadline:
+    rclpy.spin_once(node, timeout_sec=0.1)
+# A suffix in order: samples the talker sent before this reader matched may be gone.
+in_order = got == list(range(COUNT - len(got), COUNT))
+print(f"received {len(got)}" if in_order else f"out of order: {got}", flush=True)
+"""
+
+
+def test_a_full_writer_history_does_not_ask_for_an_acknowledgement_of_every_sample():
+    """A reliable writer whose history is full (keep_last, as every per-step topic is after
+    its depth) sends each sample with a heartbeat unless piggybacked heartbeats are disabled,
+    and each reader answers each with an ACKNACK: a datagram back per delivery. The stack's
+    profile disables them (its periodic heartbeat remains): 200 samples at 100 Hz, every one
+    received in order and acknowledged, cost 1.4 datagrams each here (2.2 before). Counted in
+    a network namespace of the test's own (``unshare --net``), so no other traffic is."""
+    import json
+    import os
+    import shutil
+
+    if os.geteuid() != 0 or shutil.which("unshare") is None:
+        raise AssertionError("needs root and unshare(1) for a network namespace of its own")
+    count = 200
+    with allocate_domain() as lease:
+        script = (
+            "ip link set lo up\n"
+            f'{sys.executable} -c "$LISTENER" &\n'
+            f'{sys.executable} -c "$TALKER"\n'
+            "wait\n"
+        )
+        env = lease.env(
+            dict(
+                os.environ,
+                LISTENER=f"COUNT = {count}\n{STEP_LISTENER}",
+                TALKER=f"COUNT = {count}\n{STEP_TALKER}",
+            )
+        )
+        done = subprocess.run(
+            ["unshare", "--net", "bash", "-c", script],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=240,
+        )
+    lines = done.stdout.strip().splitlines()
+    received = [int(line.split()[1]) for line in lines if line.startswith("received ")]
+    assert received and received[0] >= count // 2, done.stdout + done.stderr
+    talker = json.loads(next(line for line in lines if line.startswith("{")))
+    assert talker["acked"]
+    assert received[0] <= talker["datagrams"] < 1.75 * received[0]

@@ -50,6 +50,21 @@ acknowledgements up to a heartbeat per idle writer: 0.6-0.7 s for the clock's ev
 lockstep stepped 10-20 % faster and a 20 s single-process ``fire`` ended 2.1 s sooner with
 100 ms; realtime missed deadlines were within the runs' spread)."""
 
+PIGGYBACK_HEARTBEATS = False
+"""Whether a writer sends a heartbeat with its samples (Fast DDS's default: with every sample
+once its history is full, which a keep-last history of the per-step topics is after its depth).
+Each heartbeat asks every reader for an ACKNACK, so every delivery cost a datagram back: a
+5-UAV lockstep run received 2.2 datagrams per sample. Without them a writer asks only with its
+periodic heartbeat (:data:`WRITER_HEARTBEAT_NS`), which also finds a lost sample as before (in
+lockstep the next sample of a topic waits for the step the lost one holds up): 1.4 datagrams per
+sample, the receive-buffer drops of a 20 s run 600 -> 20, and 15 % less CPU per step
+(``tests/test_discovery.py``, docs/performance.md "One acknowledgement in ten")."""
+
+
+def _xml(flag: bool) -> str:
+    return "true" if flag else "false"
+
+
 LOCALHOST_PROFILE = f"""<?xml version="1.0" encoding="UTF-8" ?>
 <!-- Written by firefly-swarm (swarm_bringup/domains.py): discovery and data on this host only. -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
@@ -78,6 +93,9 @@ LOCALHOST_PROFILE = f"""<?xml version="1.0" encoding="UTF-8" ?>
     </rtps>
   </participant>
   <data_writer profile_name="swarm_writer" is_default_profile="true">
+    <qos>
+      <disable_heartbeat_piggyback>{_xml(not PIGGYBACK_HEARTBEATS)}</disable_heartbeat_piggyback>
+    </qos>
     <times>
       <heartbeatPeriod><sec>0</sec><nanosec>{WRITER_HEARTBEAT_NS}</nanosec></heartbeatPeriod>
     </times>
