@@ -149,31 +149,47 @@ def test_dynamics_rejects_non_finite_and_off_step_commands(ros_context, monkeypa
     node.destroy_node()
 
 
-def test_dynamics_flies_only_the_next_step_of_the_clock(ros_context, monkeypatch):
-    """The clock sends step k + 1 only once step k is answered: a clock message off the step
-    grid, for a step already flown or for one further ahead (another publisher on ``/clock``)
-    is rejected and counted, and never moves the vehicle or its timeline."""
+def _cmd_bytes(uav: str, stamp_ns: int, thrust_n: float) -> bytes:
+    msg = WrenchStamped()
+    msg.header.frame_id = f"{uav}/base_link"
+    msg.header.stamp = time_msg(stamp_ns)
+    msg.wrench.force.z = thrust_n
+    return serialize_message(msg)
+
+
+def test_dynamics_fly_each_command_that_answers_their_odometry_until_the_last_step(
+    ros_context, monkeypatch
+):
+    """Lockstep: the odometry stamped 0 goes out at the run's start; the command stamped k,
+    the answer to the odometry stamped k, is flown at once (no ``/clock`` waited for) and the
+    odometry stamped k + 1 goes out, the vehicle where the model puts it. A command off the
+    step grid, for a step already flown or for one further ahead is rejected and counted and
+    moves nothing; the last step's command is not flown (the run simulates steps 0..K)."""
+    from quad_dynamics.model import QuadrotorDynamics
+
     monkeypatch.setattr(rclpy.node.Node, "__init__", _with_context(ros_context))
-    node = DynamicsNode(
-        "uav0", DEFAULT_AIRFRAME, initial_state(np.array([[0, 0, 1.0]]))[0], 1000.0, PERIOD
-    )
+    start = initial_state(np.array([[0, 0, 1.0]]))[0]
+    node = DynamicsNode("uav0", DEFAULT_AIRFRAME, start, 1000.0, PERIOD, last_step=3)
     published = []
     node.odom_pub.publish = lambda data: published.append(cdr_header_stamp_ns(data))
-
-    def clock(stamp_ns):
-        node.on_clock(serialize_message(Clock(clock=time_msg(stamp_ns))))
-
-    clock(0)
-    hover = np.array([[DEFAULT_AIRFRAME.hover_thrust_n, 0.0, 0.0, 0.0]])
-    node.pending_cmd[0] = hover
-    for bad in (PERIOD // 2, 1000 * PERIOD, 0, 2 * PERIOD):  # off-grid, far ahead, stale, ahead
-        clock(bad)
-    assert published == [0] and node.counters["rejected"] == 4
-    assert node.counters["rejected /clock future stamp"] == 2
-    clock(PERIOD)
-    node.pending_cmd[PERIOD] = hover
-    clock(2 * PERIOD)
-    assert published == [0, PERIOD, 2 * PERIOD] and node.counters["rejected"] == 4
+    node.on_start()
+    assert published == [0]
+    climb = DEFAULT_AIRFRAME.hover_thrust_n * 1.2
+    for bad in (PERIOD // 2, 2 * PERIOD, -PERIOD):  # off-grid, ahead, stale (after one step)
+        if bad < 0:
+            node.on_cmd(_cmd_bytes("uav0", 0, climb))
+            bad = 0
+        node.on_cmd(_cmd_bytes("uav0", bad, climb))
+    assert published == [0, PERIOD] and node.counters["rejected"] == 3
+    assert node.counters[f"rejected {topics.cmd('uav0')} stale stamp"] == 1
+    for k in (1, 2, 3):  # step 3 is the last: its command is not flown
+        node.on_cmd(_cmd_bytes("uav0", k * PERIOD, climb))
+    assert published == [0, PERIOD, 2 * PERIOD, 3 * PERIOD] and node.counters["rejected"] == 3
+    model = QuadrotorDynamics([DEFAULT_AIRFRAME], start.reshape(1, -1), 1000.0)
+    for _ in range(3):
+        model.step(np.array([[climb, 0.0, 0.0, 0.0]]), PERIOD / 1e9)
+    np.testing.assert_array_equal(node.model.state, model.state)
+    assert node.model.state[0, 2] > 1.0  # it climbed
     node.destroy_node()
 
 
@@ -353,7 +369,7 @@ def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path, 
             topics.odom("uav0"): (odom_pub, {"uav0_controller", "recorder"}),
             topics.setpoint("uav0"): (sp_pub, {"uav0_controller", "recorder"}),
             topics.cmd("uav0"): (cmd_pub, {"uav0_dynamics", "recorder"}),
-            topics.CLOCK: (clock_pub, {"uav0_dynamics", "uav0_reference", "recorder"}),
+            topics.CLOCK: (clock_pub, {"uav0_reference", "recorder"}),  # (not the dynamics)
         }
         _deliver(node, readers)
         node.destroy_node()
@@ -367,7 +383,7 @@ def test_injected_garbage_during_a_run_is_counted_and_changes_nothing(tmp_path, 
     assert ros.foreign_frame_odometry == 1 and ros.non_finite_odometry == 2
     rejected = rejected_inputs(ros)
     assert rejected["uav0_controller"] >= 5  # NaN, map-frame and huge odometry, two setpoints
-    assert rejected["uav0_dynamics"] >= 4  # NaN and huge commands, off-grid and future clocks
+    assert rejected["uav0_dynamics"] >= 2  # NaN and huge commands
     assert rejected["uav0_reference"] >= 1  # the off-grid clock (a step ahead waits, unused)
     assert rejected["recorder"] >= 2  # both clocks are recorded, neither moves its time
     summary = json.loads((out / "summary.json").read_text())
@@ -480,8 +496,7 @@ def test_fault_injection_at_run_time_applies_from_the_next_step(ros_context, mon
     assert node.counters["rejected"] == 3 and node.injected is None
     node.on_injection(Float64MultiArray(data=[0.0, 0.0, 0.4, 0.0]))
     hover = DEFAULT_AIRFRAME.hover_thrust_n
-    node.pending_cmd[0] = np.array([[hover, 0.0, 0.0, 0.0]])
-    node.on_clock(serialize_message(Clock(clock=time_msg(PERIOD))))
+    node.on_cmd(_cmd_bytes("uav0", 0, hover))
     np.testing.assert_array_equal(node.model.rotor_effectiveness_loss[0], [0.0, 0.0, 0.4, 0.0])
     # Rotor 3 lost 40 % of its quarter of the hover thrust: 0.1 of the weight is missing.
     produced = node.model.applied_inputs[0, 0]

@@ -4,10 +4,16 @@ Rotor faults (eq 19-20) come from the mission's fault schedule and, at run time,
 ``/uavN/fault_injection`` (four γ in [0, 1], applied from the next step on, replacing the
 schedule for this UAV); every change of a rotor's γ is a ``fault.injected`` event.
 
-Lockstep: on clock step k it integrates the command stamped k-1 over one control period (in
-``physics_rate_hz`` sub-steps, never publishing faster than the control rate) and publishes the
-odometry stamped k. Realtime: a wall-clock timer at the control rate integrates the latest
-command (zero-order hold) and publishes odometry stamped with the current time.
+Lockstep: it publishes the odometry stamped 0 when the run starts; the command that answers
+the odometry stamped k (stamped k too) is integrated over one control period (in
+``physics_rate_hz`` sub-steps) and the odometry stamped k + 1 goes out, until the mission's last
+step. It does not wait for ``/clock``: its own command is all that step k + 1 of this vehicle
+depends on, and the clock's barrier holds the team together through what the commands depend
+on (the leader's setpoint follows ``/clock``, the followers' ``/swarm/state``). A hop through
+the clock less on every step's path, and N fewer deliveries a step (docs/performance.md,
+"Dynamics step on their command"). Realtime: a wall-clock timer at the control rate
+integrates the latest command (zero-order hold) and publishes odometry stamped with the
+current time.
 """
 
 from __future__ import annotations
@@ -15,7 +21,6 @@ from __future__ import annotations
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry as OdometryMsg
-from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 
 from quad_dynamics.disturbance import DisturbanceSchedule
@@ -25,7 +30,7 @@ from quad_dynamics.noise import OdometryNoise, Turbulence
 from swarm_interfaces import topics
 from swarm_interfaces.airframe import Airframe
 from swarm_interfaces.conversions import cdr_to_wrench, odometry_to_cdr
-from swarm_interfaces.ros import SwarmNode, cdr_header_stamp_ns, qos
+from swarm_interfaces.ros import SwarmNode, qos
 
 
 class DynamicsNode(SwarmNode):
@@ -44,9 +49,12 @@ class DynamicsNode(SwarmNode):
         index: int = 0,
         lockstep: bool = True,
         plan_period_steps: int | None = None,
+        last_step: int | None = None,
     ):
         """``plan_period_steps``: a team mission's planner period [steps]; in lockstep every
-        sample stamped at a tick goes out on ``topics.tick_odom`` too (the planner's input)."""
+        sample stamped at a tick goes out on ``topics.tick_odom`` too (the planner's input).
+        ``last_step``: lockstep, the mission's final step K (its command is not flown: the run
+        simulates steps 0..K); None: no end."""
         super().__init__(f"{uav}_dynamics", lockstep=lockstep)
         self.disturbances = disturbances or DisturbanceSchedule()
         self.faults = faults or FaultSchedule()
@@ -60,10 +68,9 @@ class DynamicsNode(SwarmNode):
         self.model = QuadrotorDynamics([airframe], initial_state.reshape(1, -1), physics_rate_hz)
         self.period_ns = int(control_period_ns)
         self.dt = self.period_ns / 1e9
-        self.pending_cmd: dict[int, np.ndarray] = {}
+        self.last_step = last_step
         self.latest_cmd = np.zeros((1, 4))
         self.published_ns: int | None = None
-        self.next_tick_ns: list[int] = []
         step = qos(topics.STEP_QOS)
         self.odom_pub = self.create_publisher(OdometryMsg, topics.odom(uav), step)
         self.plan_period = plan_period_steps if lockstep else None
@@ -77,8 +84,6 @@ class DynamicsNode(SwarmNode):
         self.create_subscription(
             Float64MultiArray, topics.fault_injection(uav), self.on_injection, step
         )
-        if lockstep:
-            self.subscribe_raw(Clock, topics.CLOCK, self.on_clock, step)
         self.announce_ready()
 
     def warm_up(self) -> None:
@@ -89,17 +94,22 @@ class DynamicsNode(SwarmNode):
         if got is None:
             return
         stamp, cmd = got
-        if self.lockstep:
-            if self.published_ns is None or stamp > self.published_ns or stamp % self.period_ns:
-                self.reject(topics.cmd(self.uav), "unexpected stamp")
-                return
-            if stamp < self.published_ns:
-                self.reject(topics.cmd(self.uav), "stale stamp")
-                return
-            self.pending_cmd[stamp] = cmd.inputs
-            self._advance()
-        else:
+        if not self.lockstep:
             self.latest_cmd = cmd.inputs
+            return
+        # The one command to fly answers the odometry last published; anything else (off the
+        # step grid, a step already flown, one further ahead) is someone else's.
+        if self.published_ns is None or stamp > self.published_ns or stamp % self.period_ns:
+            self.reject(topics.cmd(self.uav), "unexpected stamp")
+            return
+        if stamp < self.published_ns:
+            self.reject(topics.cmd(self.uav), "stale stamp")
+            return
+        if self.last_step is not None and stamp // self.period_ns >= self.last_step:
+            return  # the last step's command: the run ends there
+        self._apply_disturbance(stamp / 1e9)
+        self.model.step(cmd.inputs, self.dt)
+        self.publish_odometry(stamp + self.period_ns)
 
     def on_injection(self, msg: Float64MultiArray) -> None:
         gamma = np.asarray(msg.data, dtype=float)
@@ -110,44 +120,6 @@ class DynamicsNode(SwarmNode):
             self.reject(topics.fault_injection(self.uav), "gamma outside [0, 1]")
             return
         self.injected = gamma
-
-    def on_clock(self, data: bytes) -> None:
-        """A lockstep step. The clock publishes step k + 1 only once this node's odometry of
-        step k is answered, so the one step it can send is the next: anything else (off the
-        step grid, a step already flown, a step further ahead) comes from someone else and is
-        rejected, never flown."""
-        stamp = cdr_header_stamp_ns(data)
-        if stamp is None:
-            self.reject(topics.CLOCK, "unreadable")
-            return
-        if stamp % self.period_ns:
-            self.reject(topics.CLOCK, "off-grid stamp")
-            return
-        expected = 0 if self.published_ns is None else self.published_ns + self.period_ns
-        queued = self.next_tick_ns[-1] + self.period_ns if self.next_tick_ns else expected
-        if stamp < queued:
-            self.reject(topics.CLOCK, "stale stamp")
-            return
-        if stamp > queued:
-            self.reject(topics.CLOCK, "future stamp")
-            return
-        self.next_tick_ns.append(stamp)
-        self._advance()
-
-    def _advance(self) -> None:
-        while self.next_tick_ns:
-            tick = self.next_tick_ns[0]
-            if self.published_ns is not None and tick <= self.published_ns:
-                self.next_tick_ns.pop(0)
-                continue
-            if self.published_ns is not None:
-                cmd = self.pending_cmd.pop(self.published_ns, None)
-                if cmd is None:
-                    return  # wait for the command of the previous step
-                self._apply_disturbance(self.published_ns / 1e9)
-                self.model.step(cmd, self.dt)
-            self.next_tick_ns.pop(0)
-            self.publish_odometry(tick)
 
     def _apply_disturbance(self, t: float) -> None:
         force, torque = self.disturbances.at(t, [self.index])
@@ -180,7 +152,9 @@ class DynamicsNode(SwarmNode):
 
     # -- realtime -------------------------------------------------------------------------------
     def on_start(self) -> None:
-        if not self.lockstep:
+        if self.lockstep:
+            self.publish_odometry(0)
+        else:
             self.publish_odometry(self.now_ns())
             self.create_step_timer(self.dt, self._realtime_step)
 

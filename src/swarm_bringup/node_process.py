@@ -194,6 +194,7 @@ def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool, recov
             index=index,
             lockstep=lockstep,
             plan_period_steps=mission.planner_period_steps if mission.has_formation else None,
+            last_step=mission.step_count,
         )
     if kind == "adapter":
         from drone_bridge.node import DroneAdapterNode
