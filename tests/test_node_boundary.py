@@ -896,7 +896,7 @@ def test_the_clock_gathers_each_steps_odometry_into_one_swarm_state(ros_context,
 
     monkeypatch.setattr(rclpy.node.Node, "__init__", _with_context(ros_context))
     uavs = ["uav0", "uav1", "uav2"]
-    node = LockstepClockNode(uavs, PERIOD, 100, [], recorder=False, swarm_state=True)
+    node = LockstepClockNode(uavs, PERIOD, 100, [], swarm_state=True)
     sent = []
     node.state_pub.publish = sent.append
 
@@ -959,3 +959,50 @@ def test_a_formation_node_reads_the_swarm_state_in_lockstep_and_each_odometry_in
             assert topics.SWARM_STATE not in read and odometry <= read
     finally:
         node.destroy_node()
+
+
+def test_in_a_team_mission_the_clock_steps_on_the_odometry_that_answers_each_command(
+    ros_context, monkeypatch
+):
+    """Lockstep team missions: the clock reads no command; the odometry stamped k + 1 of
+    every UAV not lost lets step k + 1 out; the recorder's acknowledgement of the last step
+    ends the run (no odometry follows the last commands). Without a recorder that barrier is
+    refused."""
+    from std_msgs.msg import Header
+
+    from swarm_bringup.clock_node import LockstepClockNode
+    from swarm_bringup.lockstep import LockstepBarrier
+    from swarm_interfaces import conversions as cv
+    from swarm_interfaces.state import Odometry
+
+    monkeypatch.setattr(rclpy.node.Node, "__init__", _with_context(ros_context))
+    uavs = ["uav0", "uav1"]
+    node = LockstepClockNode(uavs, PERIOD, 2, [], swarm_state=True)
+    try:
+        assert not {topics.cmd(uav) for uav in uavs} & {s.topic_name for s in node.subscriptions}
+        steps, done = [], []
+        node.clock_pub.publish = lambda data: steps.append(cdr_header_stamp_ns(data) // PERIOD)
+        node.state_pub.publish = lambda data: None
+        node.publish_event = lambda stamp, kind, *args, **values: done.append((stamp, kind))
+        node.started = True
+        node._advance()
+
+        def odom(i, step):
+            sample = Odometry.at_rest(step * PERIOD / 1e9, [[float(i), 0.0, 1.0]])
+            node.on_odom(i, cv.odometry_to_cdr(sample, 0, uavs[i], step * PERIOD))
+
+        odom(0, 0)
+        odom(1, 0)
+        assert steps == [0]  # step 0 goes out at the start; odometry 0 answers no command
+        for step in (1, 2):
+            odom(0, step)
+            assert steps == list(range(step))  # uav1's answer to step - 1 is missing
+            odom(1, step)
+            assert steps == list(range(step + 1))
+        assert done == [] and not node.finished  # the last commands: the recorder's to say
+        node.on_ack(Header(stamp=time_msg(2 * PERIOD), frame_id="recorder"))
+        assert done == [(2 * PERIOD, "run.done")]
+    finally:
+        node.destroy_node()
+    with pytest.raises(ValueError, match="recorder must end the run"):
+        LockstepBarrier(uavs, PERIOD, 2, None, commands_heard=False)

@@ -8,7 +8,10 @@ event with the wall-clock start time and the done event after the mission's dura
 Lockstep team missions: the clock also gathers every UAV's ``/uavN/odom`` sample of each step
 and publishes them as one ``/swarm/state`` message once every UAV not lost has sent its own: a
 follower's formation node reads that one message instead of every UAV's odometry (N - 1 nodes
-each hearing N topics were most of a large team's deliveries).
+each hearing N topics were most of a large team's deliveries). The odometry stamped k + 1 is
+also what tells the barrier that the command stamped k arrived (the dynamics fly each command
+as it comes), so the clock reads no command: N deliveries a step fewer, on the busiest process
+of a large team (``LockstepBarrier(commands_heard=False)``).
 
 Both modes: the clock watches the DDS liveliness of every UAV's processes (``/uavN/alive``).
 When one stops asserting it for the mission's ``reliability.lease_s`` (in lockstep at least
@@ -66,11 +69,14 @@ class LockstepClockNode(SwarmNode):
         self.ready: set[str] = set()
         self.period_ns = int(control_period_ns)
         self.last_step = int(last_step)
+        # Each command known from the odometry that follows it: no command read.
+        commands_from_odometry = lockstep and swarm_state
         self.barrier = LockstepBarrier(
             uavs,
             control_period_ns,
             last_step,
             topics.RECORDER_WINDOW_STEPS if recorder else None,
+            commands_heard=not commands_from_odometry,
         )
         self.finished = False
         self.clock_pub = self.create_publisher(Clock, topics.CLOCK, qos(topics.STEP_QOS))
@@ -91,7 +97,7 @@ class LockstepClockNode(SwarmNode):
         self.last_heard_ns: dict[str, int] = {}
         """When each UAV's latest sign that it still flies arrived [ns, monotonic]: a command,
         or in realtime its health report (team missions) or, bridged, its odometry."""
-        for uav in uavs:
+        for uav in [] if commands_from_odometry else uavs:
             # A bridged UAV (a real drone behind its adapter, realtime only) sends no commands:
             # its odometry is what shows it is still flying.
             bridged_uav = uav in bridged and not lockstep
@@ -241,6 +247,8 @@ class LockstepClockNode(SwarmNode):
         stamp, odom = got
         self.state_samples.setdefault(stamp, {})[index] = odom
         self._publish_states()
+        self.barrier.on_command(uav, stamp - self.period_ns)  # it answers the command stamped k-1
+        self._advance()
 
     def _publish_states(self) -> None:
         """``/swarm/state`` of every step whose samples are all in (a lost UAV's row absent)."""

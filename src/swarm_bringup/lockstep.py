@@ -4,6 +4,12 @@ Time advances from step k to k+1 only when every active UAV's command stamped k 
 the recorder has acknowledged step ``k + 1 - window`` (so it can never fall so far behind that a
 writer's history would overwrite a sample it has not read). The run is done when the last step's
 commands are in and the recorder has acknowledged the last step.
+
+In a team mission the clock learns of each command from the odometry that follows it (the
+dynamics answer the command stamped k with the odometry stamped k + 1, which the clock reads
+for ``/swarm/state`` anyway), so it reads no command at all; the last step's commands, which no
+odometry follows, reach the recorder, and its acknowledgement of the last step ends the run
+(``commands_heard=False``).
 """
 
 from __future__ import annotations
@@ -20,6 +26,9 @@ class LockstepBarrier:
     period_ns : control period [ns]; step k is at ``k * period_ns``.
     last_step : K, the final step (steps 0..K are simulated).
     recorder_window : steps the clock may run ahead of the recorder; None without a recorder.
+    commands_heard : the last step's commands are reported (:meth:`on_command`); False: each
+        command is known from the next step's odometry, and the recorder's acknowledgement of
+        the last step stands for the last commands (a recorder is then needed).
     """
 
     def __init__(
@@ -28,7 +37,11 @@ class LockstepBarrier:
         period_ns: int,
         last_step: int,
         recorder_window: int | None = None,
+        commands_heard: bool = True,
     ):
+        if not commands_heard and recorder_window is None:
+            raise ValueError("without the last commands the recorder must end the run")
+        self.commands_heard = commands_heard
         self.period_ns = int(period_ns)
         self.last_step = int(last_step)
         self.recorder_window = recorder_window
@@ -71,7 +84,7 @@ class LockstepBarrier:
     def done(self) -> bool:
         return (
             self.step == self.last_step
-            and self._commands_in(self.last_step)
+            and (not self.commands_heard or self._commands_in(self.last_step))
             and (self.recorder_window is None or self.recorder_step >= self.last_step)
         )
 
