@@ -187,9 +187,13 @@ def machine() -> str:
 
 # -- the targets ----------------------------------------------------------------------------------
 def in_process(mission, repeats: int) -> tuple[list[float], dict]:
-    """Simulated s per wall s of ``repeats`` in-process runs, and the last run's step split."""
+    """Simulated s per wall s of ``repeats`` in-process runs, and the last run's step split;
+    after a run of 0.05 s of the same mission that loads (or compiles) its kernels, the team's
+    own (a first run of 64 UAVs or more compiles its parallel physics), so that no repeat
+    times the compiler (a bench from a fresh clone read 0.75x for one of three 100-UAV runs)."""
     from swarm_bringup.simulator import simulate
 
+    simulate(mission.with_duration(0.05))
     rtfs, split = [], {}
     for _ in range(repeats):
         result = simulate(mission)
@@ -434,6 +438,11 @@ def main() -> int:
         print(f"{name:62s} {fmt.format(med):>9s} {unit:16s} {goal:>8s}  {verdict}", flush=True)
         return med
 
+    from swarm_bringup import kernel_cache
+
+    # Every node kind's kernels compiled or loaded first, as a ROS run does before its nodes
+    # start: from a fresh clone the first in-process repeat timed the compiler too.
+    kernel_cache.ensure_warm(Path(tempfile.gettempdir()) / "firefly-bench-kernel-fill.log")
     fire = load_mission("fire").with_duration(200.0 * scale)
     rtfs, fire_split = in_process(fire, repeats)
     add("in-process, fire (3 UAVs)", rtfs, "sim s / wall s", 100.0, peer=PEERS["fire3"])
