@@ -41,8 +41,9 @@ from swarm_interfaces.lazy import lazy_module
 from swarm_interfaces.state import Odometry, Setpoint, body_rates_to_euler_rates
 
 kernels = lazy_module("quad_controller.kernels")
-conversion_kernels = lazy_module("swarm_interfaces.kernels")
 """The compiled kernels, loaded on first use (:mod:`swarm_interfaces.lazy`)."""
+conversion_kernels = lazy_module("swarm_interfaces.kernels")
+"""The quaternion conversions' kernels (warmed up with this module's own)."""
 
 
 @dataclass(frozen=True)

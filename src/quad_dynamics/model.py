@@ -56,8 +56,9 @@ from swarm_interfaces.state import (
 )
 
 kernels = lazy_module("quad_dynamics.kernels")
-conversion_kernels = lazy_module("swarm_interfaces.kernels")
 """The compiled kernels, loaded on first use (:mod:`swarm_interfaces.lazy`)."""
+conversion_kernels = lazy_module("swarm_interfaces.kernels")
+"""The quaternion conversions' kernels (warmed up with this module's own)."""
 
 STATE_SIZE = 12
 POS, EUL, VEL, RATE = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)

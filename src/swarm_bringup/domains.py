@@ -58,7 +58,7 @@ Each heartbeat asks every reader for an ACKNACK, so every delivery cost a datagr
 periodic heartbeat (:data:`WRITER_HEARTBEAT_NS`), which also finds a lost sample as before (in
 lockstep the next sample of a topic waits for the step the lost one holds up): 1.4 datagrams per
 sample, the receive-buffer drops of a 20 s run 600 -> 20, and 15 % less CPU per step
-(``tests/test_discovery.py``, docs/performance.md "One acknowledgement in ten")."""
+(``tests/test_discovery.py``, docs/performance.md "No heartbeat with every sample")."""
 
 
 def _xml(flag: bool) -> str:
