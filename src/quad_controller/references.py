@@ -307,7 +307,16 @@ def cubic_spline_pieces(times: np.ndarray, points: np.ndarray, start: tuple, end
     return pieces
 
 
-class TimedPath(Reference):
+class _FloatReference(Reference):
+    """A reference computed in floats (:meth:`~Reference.kinematics_floats`), its arrays made
+    from them."""
+
+    def kinematics(self, t):
+        p, v, a = self.kinematics_floats(t)
+        return np.array(p), np.array(v), np.array(a)
+
+
+class TimedPath(_FloatReference):
     """Time-stamped points ``(t_k, p_k)`` sampled with a C² cubic spline, held at both ends.
 
     Parameters
@@ -366,10 +375,6 @@ class TimedPath(Reference):
             return super()._held_yaw(t)
         return float(np.arctan2(d[1], d[0]))
 
-    def kinematics(self, t):
-        p, v, a = self.kinematics_floats(t)
-        return np.array(p), np.array(v), np.array(a)
-
     def kinematics_floats(self, t):
         if t <= self._knots[0]:
             return list(self._ends[0]), [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
@@ -385,7 +390,7 @@ class TimedPath(Reference):
         return p, v, a
 
 
-class BlendedReference(Reference):
+class BlendedReference(_FloatReference):
     """``previous`` handing over to ``new`` over ``[t0, t0 + duration_s]`` with the weight
     ``w = 35u⁴ - 84u⁵ + 70u⁶ - 20u⁷`` (first to third derivatives zero at both ends)::
 
@@ -399,10 +404,6 @@ class BlendedReference(Reference):
         self.previous, self.new = previous, new
         self.t0, self.duration_s = float(t0), float(duration_s)
         self.yaw = new.yaw
-
-    def kinematics(self, t):
-        p, v, a = self.kinematics_floats(t)
-        return np.array(p), np.array(v), np.array(a)
 
     def kinematics_floats(self, t):
         u = (t - self.t0) / self.duration_s
