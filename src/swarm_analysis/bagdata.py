@@ -174,39 +174,94 @@ class RunData:
         return value
 
 
-def _sorted(stamps: list[int], *arrays: list) -> tuple:
-    """``stamps`` sorted, and each array in the same order; lists of ints stay int64 (epoch
-    nanoseconds do not survive float64), everything else is float64."""
-    order = np.argsort(np.asarray(stamps, dtype=np.int64), kind="stable")
-    out = [np.asarray(stamps, dtype=np.int64)[order]]
-    for arr in arrays:
-        exact = bool(arr) and isinstance(arr[0], int)
-        a = np.asarray(arr, dtype=np.int64 if exact else float)
-        out.append(a[order] if len(a) else a)
-    return tuple(out)
+def _sorted(stamps: np.ndarray, *arrays: np.ndarray) -> tuple:
+    """``stamps`` sorted (stable), and each array in the same order."""
+    order = np.argsort(stamps, kind="stable")
+    return (stamps[order], *(a[order] for a in arrays))
 
 
-def _read_track_sample(rec: dict, uav: str, kind: str, bm) -> bool:
+def _joined(key: str, parts: list[np.ndarray]) -> np.ndarray:
+    """One track column from its pieces: int64 stamps (epoch nanoseconds do not survive
+    float64), float64 ``(n, width)`` values."""
+    if key.endswith(("_ns", "_sent")):
+        return np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
+    width = {"pos": 3, "quat": 4, "sp_pos": 3, "cmd": 4}[key]
+    return np.concatenate([p.reshape(-1, width) for p in parts]) if parts else np.zeros((0, width))
+
+
+def _read_track_sample(rec: dict, uav: str, kind: str, data: bytes, sent_ns: int) -> bool:
     """Append one per-step sample to ``rec``; False for odometry in a foreign frame."""
     if kind == "odom":
-        if cdr.frame_ids(bm.data, child=True) != (topics.WORLD_FRAME, topics.base_link(uav)):
+        if cdr.frame_ids(data, child=True) != (topics.WORLD_FRAME, topics.base_link(uav)):
             return False
-        stamp, p, q = cdr.odometry_pose(bm.data)
+        stamp, p, q = cdr.odometry_pose(data)
         rec["odom_ns"].append(stamp)
-        rec["odom_sent"].append(bm.publish_time_ns)
+        rec["odom_sent"].append(sent_ns)
         rec["pos"].append(p)
         rec["quat"].append(q)
     elif kind == "setpoint":
-        stamp, p = cdr.setpoint_position(bm.data)
+        stamp, p = cdr.setpoint_position(data)
         if p is not None:
             rec["sp_ns"].append(stamp)
             rec["sp_pos"].append(p)
     elif kind == "cmd":
-        stamp, values = cdr.wrench(bm.data)
+        stamp, values = cdr.wrench(data)
         rec["cmd_ns"].append(stamp)
         rec["cmd"].append(values)
-        rec["cmd_sent"].append(bm.publish_time_ns)
+        rec["cmd_sent"].append(sent_ns)
     return True
+
+
+def _track_layout(uav: str, kind: str) -> tuple[cdr.FramedLayout, slice]:
+    """The layout the stack writes a UAV's per-step topic in, and which of its float64s the
+    track keeps (odometry: position, orientation; setpoint: position; command: U1..U4)."""
+    if kind == "odom":
+        return cdr.odometry_layout(topics.WORLD_FRAME, topics.base_link(uav)), slice(0, 7)
+    if kind == "setpoint":
+        return cdr.setpoint_layout(topics.WORLD_FRAME, uav), slice(0, 3)
+    return cdr.wrench_layout(topics.base_link(uav)), slice(2, 6)
+
+
+_TRACK_COLUMNS = {
+    "odom": ("odom_ns", ("pos", "quat"), "odom_sent"),
+    "setpoint": ("sp_ns", ("sp_pos",), None),
+    "cmd": ("cmd_ns", ("cmd",), "cmd_sent"),
+}
+
+
+def _read_track_columns(rec: dict, uav: str, kind: str, cols) -> tuple[int, int]:
+    """Append a per-step topic's samples to ``rec``: the messages in the stack's layout all at
+    once (``FramedLayout.read_rows``), any other one by one. ``(foreign, unreadable)``."""
+    stamp_key, value_keys, sent_key = _TRACK_COLUMNS[kind]
+    others = range(len(cols))
+    if cols.rows is not None:
+        layout, kept = _track_layout(uav, kind)
+        fits, stamps, doubles = layout.read_rows(cols.rows)
+        rec[stamp_key].append(stamps[fits])
+        values = doubles[fits][:, kept]
+        if kind == "odom":
+            rec["pos"].append(values[:, :3])
+            rec["quat"].append(values[:, 3:])
+        else:
+            rec[value_keys[0]].append(values)
+        if sent_key is not None:
+            rec[sent_key].append(cols.publish_time_ns[fits])
+        others = np.flatnonzero(~fits).tolist()
+    one = {k: [] for k in _TRACK_KEYS}
+    foreign = unreadable = 0
+    for i in others:
+        try:
+            foreign += not _read_track_sample(
+                one, uav, kind, cols.data(i), int(cols.publish_time_ns[i])
+            )
+        except (struct.error, ValueError):
+            unreadable += 1
+    for key in (stamp_key, *value_keys, *([sent_key] if sent_key else [])):
+        if one[key]:
+            rec[key].append(
+                np.asarray(one[key], dtype=np.int64 if key.endswith(("ns", "sent")) else float)
+            )
+    return foreign, unreadable
 
 
 def _check_graph(p) -> None:
@@ -230,17 +285,17 @@ def load_run(bag_dir: Path | str) -> RunData:
     fault_rows: dict[str, list] = {}
     plan_uavs: list[list[str]] = []
     unreadable = foreign = refused = 0
-    for bm in reader.messages(log_time_order=False):  # everything is sorted by stamp below
-        m = _UAV_TOPIC.match(bm.topic)
-        if m:
-            uav, kind = m.groups()
-            rec = raw.setdefault(uav, {k: [] for k in _TRACK_KEYS})
-            # The per-step topics are read straight from their CDR bytes (cdr.py).
-            try:
-                foreign += not _read_track_sample(rec, uav, kind, bm)
-            except (struct.error, ValueError):
-                unreadable += 1
-            continue
+    # The per-step topics are read as columns, straight from their CDR bytes (cdr.py).
+    per_step = {
+        name: _UAV_TOPIC.match(name).groups() for name in reader.topics if _UAV_TOPIC.match(name)
+    }
+    for name, cols in sorted(reader.columns(per_step).items()):
+        uav, kind = per_step[name]
+        rec = raw.setdefault(uav, {k: [] for k in _TRACK_KEYS})
+        f, u = _read_track_columns(rec, uav, kind, cols)
+        foreign, unreadable = foreign + f, unreadable + u
+    others = [name for name in reader.topics if name not in per_step]
+    for bm in reader.messages(others, log_time_order=False):  # sorted by stamp below
         fm = _FAULT_TOPIC.match(bm.topic)
         if not fm and bm.topic not in _DECODED:
             continue  # /clock, markers, health: not needed here
@@ -291,19 +346,19 @@ def load_run(bag_dir: Path | str) -> RunData:
     plans = [p for p, ok in zip(plans, mine, strict=True) if ok]
     uavs = {}
     dropped = 0
-    for uav, rec in raw.items():
+    for uav in team:
+        rec = {key: _joined(key, parts) for key, parts in raw[uav].items()}
         # A sample the stack would reject (non-finite, or beyond physical limits) is on the
         # wire and in the bag, but not in the vehicle's history.
-        keep = [
-            i
-            for i, (p, q) in enumerate(zip(rec["pos"], rec["quat"], strict=True))
-            if np.all(np.isfinite(p))
-            and np.all(np.isfinite(q))
-            and np.all(np.abs(p) <= POSITION_LIMIT_M)
-        ]
-        dropped += len(rec["pos"]) - len(keep)
+        p, q = rec["pos"], rec["quat"]
+        keep = (
+            np.all(np.isfinite(p), axis=1)
+            & np.all(np.isfinite(q), axis=1)
+            & np.all(np.abs(p) <= POSITION_LIMIT_M, axis=1)
+        )
+        dropped += int(np.count_nonzero(~keep))
         for key in ("odom_ns", "odom_sent", "pos", "quat"):
-            rec[key] = [rec[key][i] for i in keep]
+            rec[key] = rec[key][keep]
         odom_ns, pos, quat, odom_sent = _sorted(
             rec["odom_ns"], rec["pos"], rec["quat"], rec["odom_sent"]
         )

@@ -472,10 +472,9 @@ def simulate(
 
 def write_run_bag(result: SimulationResult, bag_dir: Path) -> Path:
     """Write the histories as a bag with the topics and types a ROS run records."""
-    from swarm_interfaces import cdr, topics
     from swarm_interfaces import conversions as cv
+    from swarm_interfaces import topics
     from swarm_interfaces.bag import BagWriter
-    from swarm_interfaces.state import yaw_to_quaternion
 
     mission = result.mission
     uavs = mission.uav_names
@@ -495,46 +494,12 @@ def write_run_bag(result: SimulationResult, bag_dir: Path) -> Path:
             bag.add_topic(spec.name, spec.msg_type, [spec.qos])
         for event in result.events[:1]:
             bag.write_message(topics.EVENTS, _event(event), event["stamp_ns"])
-        names = [
-            (u, topics.odom(u), topics.setpoint(u), topics.cmd(u), topics.base_link(u))
-            for u in uavs
-        ]
-        for k, t_ns in enumerate(result.time_ns):
-            t_ns = int(t_ns)
-            # The per-step messages are written straight as CDR (cdr.py; the same messages
-            # odometry_to_msg, setpoint_to_msg and wrench_to_msg build, 20x faster).
-            bag.write(topics.CLOCK, cdr.clock_bytes(t_ns), t_ns)
-            odom = result.odometry(k)
-            yaw_q = yaw_to_quaternion(result.setpoint_yaw[k])
-            for i, (uav, odom_topic, sp_topic, cmd_topic, body) in enumerate(names):
-                bag.write(
-                    odom_topic,
-                    cdr.odometry_bytes(
-                        t_ns,
-                        topics.WORLD_FRAME,
-                        body,
-                        odom.position[i],
-                        odom.orientation[i],
-                        odom.linear_velocity[i],
-                        odom.angular_velocity[i],
-                    ),
-                    t_ns,
-                )
-                bag.write(
-                    sp_topic,
-                    cdr.setpoint_bytes(
-                        t_ns,
-                        topics.WORLD_FRAME,
-                        uav,
-                        result.setpoint_position[k, i],
-                        yaw_q[i],
-                        result.setpoint_velocity[k, i],
-                        float(result.setpoint_yaw_rate[k, i]),
-                        result.setpoint_acceleration[k, i],
-                    ),
-                    t_ns,
-                )
-                bag.write(cmd_topic, cdr.wrench_bytes(t_ns, body, result.cmd[k, i]), t_ns)
+        # The per-step messages of the whole run are built at once, straight as CDR (cdr.py:
+        # the bytes odometry_to_msg, setpoint_to_msg and wrench_to_msg serialize to).
+        step_topics, step_rows = _per_step_rows(result)
+        for k, t_ns in enumerate(result.time_ns.tolist()):
+            for topic, rows in zip(step_topics, step_rows, strict=True):
+                bag.write(topic, rows[k].tobytes(), t_ns)
             if mission.has_formation and k % mission.planner_period_steps == 0:
                 modes = result.mode_at(k)
                 for i, uav in enumerate(uavs):
@@ -550,7 +515,7 @@ def write_run_bag(result: SimulationResult, bag_dir: Path) -> Path:
                     k // mission.planner_period_steps,
                     t_ns,
                     uavs,
-                    odom.position,
+                    result.odom_position[k],
                     plan.formation,
                     None if plan.path is None else plan.path[1:],
                     path_stamp,
@@ -568,6 +533,66 @@ def write_run_bag(result: SimulationResult, bag_dir: Path) -> Path:
         for event in result.events[1:]:
             bag.write_message(topics.EVENTS, _event(event), event["stamp_ns"])
     return bag_dir
+
+
+def _per_step_rows(result: SimulationResult) -> tuple[list[str], list[np.ndarray]]:
+    """Every per-step topic of a run in the order a step writes them (``/clock``, then each
+    UAV's odometry, setpoint and command), and its messages' CDR bytes, ``(steps, size)``."""
+    from swarm_interfaces import cdr, topics
+    from swarm_interfaces.state import yaw_to_quaternion
+
+    stamps = result.time_ns
+    steps = len(stamps)
+    zeros3 = np.zeros(3)
+    names = [topics.CLOCK]
+    rows = [cdr.stamped_rows(cdr.clock_bytes(0), stamps)]
+    yaw_q = yaw_to_quaternion(result.setpoint_yaw.reshape(-1)).reshape(steps, -1, 4)
+    for i, uav in enumerate(result.mission.uav_names):
+        body = topics.base_link(uav)
+        odom = cdr.odometry_layout(topics.WORLD_FRAME, body)
+        template = cdr.odometry_bytes(
+            0, topics.WORLD_FRAME, body, zeros3, np.zeros(4), zeros3, zeros3
+        )
+        pose = np.hstack([result.odom_position[:, i], result.odom_orientation[:, i]])
+        twist = np.hstack([result.odom_linear_velocity[:, i], result.odom_angular_velocity[:, i]])
+        covariance = 8 * 36
+        names.append(topics.odom(uav))
+        rows.append(
+            cdr.stamped_rows(
+                template, stamps, [(odom.offset, pose), (odom.offset + 56 + covariance, twist)]
+            )
+        )
+        sp = cdr.setpoint_layout(topics.WORLD_FRAME, uav)
+        template = cdr.setpoint_bytes(
+            0, topics.WORLD_FRAME, uav, zeros3, np.zeros(4), zeros3, 0.0, zeros3
+        )
+        at = [sp.offset + d for d in sp.doubles]  # transform (7), velocity (6), acceleration (6)
+        no_rotation = np.zeros((steps, 2))
+        slabs = [
+            (at[0], np.hstack([result.setpoint_position[:, i], yaw_q[:, i]])),
+            (
+                at[7],
+                np.hstack(
+                    [
+                        result.setpoint_velocity[:, i],
+                        no_rotation,
+                        result.setpoint_yaw_rate[:, i, None],
+                    ]
+                ),
+            ),
+            (at[13], np.hstack([result.setpoint_acceleration[:, i], np.zeros((steps, 3))])),
+        ]
+        names.append(topics.setpoint(uav))
+        rows.append(cdr.stamped_rows(template, stamps, slabs))
+        wrench = cdr.wrench_layout(body)
+        forces = np.hstack([np.zeros((steps, 2)), result.cmd[:, i]])  # force x, y; U1..U4
+        names.append(topics.cmd(uav))
+        rows.append(
+            cdr.stamped_rows(
+                cdr.wrench_bytes(0, body, (0.0,) * 4), stamps, [(wrench.offset, forces)]
+            )
+        )
+    return names, rows
 
 
 def _event(event: dict):

@@ -41,11 +41,18 @@ from functools import cache
 from pathlib import Path, PurePath
 from typing import Any
 
+import numpy as np
 import yaml
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
-from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
+
+from swarm_interfaces.bag_chunks import (
+    ChunkWriter,
+    TopicColumns,
+    has_message_indexes,
+    read_channels,
+)
 
 __all__ = [
     "BAG_STORAGE_FILE",
@@ -53,6 +60,7 @@ __all__ = [
     "BagMessage",
     "BagReader",
     "BagWriter",
+    "TopicColumns",
     "default_qos_profile",
     "message_class",
     "message_definition",
@@ -515,12 +523,10 @@ def storage_file_name(bag_dir: Path | str) -> str:
     return f"{name}_0.mcap" if name else BAG_STORAGE_FILE
 
 
-_COMPRESSION = {
-    "zstd": CompressionType.ZSTD,
-    "lz4": CompressionType.LZ4,
-    "none": CompressionType.NONE,
-    "": CompressionType.NONE,
-}
+_COMPRESSION = {"zstd": "zstd", "lz4": "lz4", "none": "", "": ""}
+"""``compression`` argument -> the chunks' compression name in the file."""
+LIBRARY = "swarm_interfaces.bag"
+"""The MCAP header's ``library``: the stack's own writer (``bag_chunks.ChunkWriter``)."""
 
 
 @dataclass
@@ -608,12 +614,12 @@ class BagWriter:
         self._closed = False
 
         self._stream = open(self._path, "wb")  # closed in close()
-        self._writer = Writer(
+        self._writer = ChunkWriter(
             self._stream,
             chunk_size=int(chunk_size),
             compression=_COMPRESSION[compression.lower()],
         )
-        self._writer.start(profile="ros2", library=f"{LIBRARY_IDENTIFIER}; swarm_interfaces.bag")
+        self._writer.start(profile="ros2", library=LIBRARY)
         # Lets rosbag2 parse the v9 QoS strings of a bare (e.g. truncated) .mcap file.
         self._writer.add_metadata("rosbag2", {"serialized_metadata": self._serialized_metadata()})
         for name, values in (metadata_records or {}).items():
@@ -974,6 +980,9 @@ class _McapFile:
         self._channels: dict[int, Channel] = {}
         self._schemas: dict[int, Schema] = {}
         self._counts: dict[int, int] | None = None
+        self._chunk_indexes: list = []
+        self.by_index = False
+        """Indexed, and every chunk has message indexes: read through them (bag_chunks)."""
         self._probe()
 
     def _probe(self) -> None:
@@ -1001,6 +1010,8 @@ class _McapFile:
                 self.problem = "summary lacks statistics or chunk indexes"
                 return
             self.indexed = True
+            self._chunk_indexes = list(summary.chunk_indexes)
+            self.by_index = has_message_indexes(self._chunk_indexes)
             self._channels = dict(summary.channels)
             self._schemas = dict(summary.schemas)
             self._counts = dict(summary.statistics.channel_message_counts)
@@ -1061,9 +1072,68 @@ class _McapFile:
             out[channel.topic] = out.get(channel.topic, 0) + int(self._counts.get(cid, 0))
         return out
 
+    def _channel_ids(self, topics: set[str] | None) -> dict[int, str] | None:
+        """Channel id -> topic of the wanted topics; None when a topic has several channels
+        (then the ``mcap`` reader merges them)."""
+        ids = {
+            cid: ch.topic
+            for cid, ch in self._channels.items()
+            if topics is None or ch.topic in topics
+        }
+        return ids if len(set(ids.values())) == len(ids) else None
+
+    def columns(self, topics: set[str]) -> dict[str, TopicColumns]:
+        """Each of ``topics``' messages in log-time order (a topic with none is absent)."""
+        ids = self._channel_ids(topics) if self.by_index else None
+        if ids is not None:
+            found = read_channels(self.path, self._chunk_indexes, set(ids))
+            return {ids[cid]: cols for cid, cols in found.items() if len(cols)}
+        gathered: dict[str, list[BagMessage]] = {}
+        for msg in self.messages(topics, log_time_order=True):
+            gathered.setdefault(msg.topic, []).append(msg)
+        return {
+            topic: TopicColumns(
+                np.array([m.log_time_ns for m in msgs], dtype=np.int64),
+                np.array([m.publish_time_ns for m in msgs], dtype=np.int64),
+                None,
+                [m.data for m in msgs],
+            )
+            for topic, msgs in gathered.items()
+        }
+
+    def _indexed_messages(self, ids: dict[int, str], log_time_order: bool) -> Iterator[BagMessage]:
+        """The messages of the channels ``ids`` read through the message indexes, in the
+        order the ``mcap`` reader gives: by log time, equal times in file order (or in file
+        order)."""
+        found = [
+            (ids[cid], self._msg_type(self._channels[cid]), cols)
+            for cid, cols in read_channels(self.path, self._chunk_indexes, set(ids)).items()
+            if len(cols)
+        ]
+        if not found:
+            return
+        position = np.concatenate([cols.file_position for _, _, cols in found])
+        log = np.concatenate([cols.log_time_ns for _, _, cols in found])
+        which = np.concatenate([np.full(len(c), k) for k, (_, _, c) in enumerate(found)])
+        within = np.concatenate([np.arange(len(c)) for _, _, c in found])
+        order = np.lexsort((position, log)) if log_time_order else np.argsort(position)
+        for k, i in zip(which[order].tolist(), within[order].tolist(), strict=True):
+            topic, msg_type, cols = found[k]
+            yield BagMessage(
+                topic=topic,
+                msg_type=msg_type,
+                log_time_ns=int(cols.log_time_ns[i]),
+                publish_time_ns=int(cols.publish_time_ns[i]),
+                data=cols.data(i),
+            )
+
     def messages(
         self, topics: set[str] | None, log_time_order: bool = True
     ) -> Iterator[BagMessage]:
+        ids = self._channel_ids(topics) if self.by_index else None
+        if ids is not None:
+            yield from self._indexed_messages(ids, log_time_order)
+            return
         if self.indexed:
             with open(self.path, "rb") as f:
                 reader = SeekingReader(f)
@@ -1276,6 +1346,34 @@ class BagReader:
                 yield from iterator
         else:
             yield from heapq.merge(*iterators, key=lambda msg: msg.log_time_ns)
+
+    def columns(self, topics: Iterable[str]) -> dict[str, TopicColumns]:
+        """Each topic's messages as arrays (:class:`~swarm_interfaces.bag_chunks.TopicColumns`)
+        in log-time order, equal times in file order; a topic without messages is absent.
+
+        An indexed file is read through its message indexes, every message of a chunk at
+        once (``bag_chunks``): the way to read the per-step topics of a long run. A
+        truncated file's complete messages are streamed, as :meth:`messages` does.
+        """
+        wanted = {topics} if isinstance(topics, str) else set(topics)
+        per_file = [m.columns(wanted) for m in self._mcaps]
+        if len(per_file) == 1:
+            return per_file[0]
+        out: dict[str, TopicColumns] = {}
+        for topic in wanted:
+            parts = [f[topic] for f in per_file if topic in f]
+            if not parts:
+                continue
+            log = np.concatenate([p.log_time_ns for p in parts])
+            order = np.argsort(log, kind="stable")
+            items = [p.data(i) for p in parts for i in range(len(p))]
+            out[topic] = TopicColumns(
+                log[order],
+                np.concatenate([p.publish_time_ns for p in parts])[order],
+                None,
+                [items[i] for i in order],
+            )
+        return out
 
     def decoded(self, topics: Iterable[str] | None = None) -> Iterator[tuple[BagMessage, object]]:
         """Iterate over messages deserialized with rclpy into their Python classes.

@@ -10,6 +10,7 @@ deserialization in ``tests/test_bag.py``.
 
 from __future__ import annotations
 
+import re
 import struct
 
 import numpy as np
@@ -246,6 +247,27 @@ class FramedLayout:
         self.offset = len(zeros)
         self.numbers = numbers
         self.size = self.offset + numbers.size
+        self.doubles = _double_offsets(numbers.format)
+        """Byte offset (after :attr:`offset`) of each float64 of ``numbers``, in order."""
+
+    def read_rows(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`read` of many messages of one size at once: ``rows`` ``(n, size)`` uint8.
+        Returns ``(fits, stamps_ns, doubles)``: which rows have this layout, every row's stamp
+        [ns] and the float64s of ``numbers`` (``(n, k)``, ints and padding left out); the
+        numbers of a row that does not fit mean nothing."""
+        n = len(rows)
+        if rows.shape[1] < self.size:
+            return np.zeros(n, bool), np.zeros(n, np.int64), np.zeros((n, len(self.doubles)))
+        fits = rows[:, 1] == 1
+        for offset, part in self.parts:
+            expected = np.frombuffer(part, dtype=np.uint8)
+            fits &= np.all(rows[:, offset : offset + len(part)] == expected, axis=1)
+        head = np.ascontiguousarray(rows[:, _HEAD : _HEAD + 8])
+        sec = head[:, :4].copy().view("<i4").ravel().astype(np.int64)
+        nanosec = head[:, 4:].copy().view("<u4").ravel().astype(np.int64)
+        at = self.offset + np.asarray(self.doubles)
+        raw = rows[:, at[:, None] + np.arange(8)].reshape(n, -1)
+        return fits, sec * 1_000_000_000 + nanosec, raw.copy().view("<f8")
 
     def read(self, data: bytes) -> tuple[int, tuple] | None:
         """``(stamp_ns, numbers)``, or None when ``data`` does not have this layout."""
@@ -256,6 +278,37 @@ class FramedLayout:
                 return None
         sec, nanosec = _TIME.unpack_from(data, _HEAD)
         return sec * 1_000_000_000 + nanosec, self.numbers.unpack_from(data, self.offset)
+
+
+def stamped_rows(template: bytes, stamps_ns, slabs=()) -> np.ndarray:
+    """Many messages of one layout at once, as an ``(n, len(template))`` uint8 array: each
+    row ``template`` (a message whose stamp and numbers are zero, e.g. from
+    :func:`odometry_bytes`) with row i's stamp ``stamps_ns[i]`` [ns], and for each
+    ``(at, values)`` of ``slabs`` the float64s ``values[i]`` (``(n, k)``) in place from byte
+    ``at`` on. Equal, byte for byte, to the messages built one by one with those numbers."""
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    n = len(stamps)
+    rows = np.tile(np.frombuffer(template, dtype=np.uint8), (n, 1))
+    head = np.empty(n, dtype=[("sec", "<i4"), ("nanosec", "<u4")])
+    head["sec"], head["nanosec"] = stamps // 1_000_000_000, stamps % 1_000_000_000
+    rows[:, _HEAD : _HEAD + 8] = head.view(np.uint8).reshape(n, 8)
+    for at, values in slabs:
+        values = np.ascontiguousarray(values, dtype="<f8").reshape(n, -1)
+        rows[:, at : at + values.nbytes // max(n, 1)] = values.view(np.uint8).reshape(n, -1)
+    return rows
+
+
+def _double_offsets(fmt: str) -> list[int]:
+    """Byte offsets of the float64s of a little-endian ``struct`` format of ``d``, ``I`` and
+    ``x`` items (the per-step layouts' numbers; no alignment is implied by ``<``)."""
+    offsets, at = [], 0
+    for count, code in re.findall(r"(\d*)([dIx])", fmt.lstrip("<")):
+        n = int(count or 1)
+        size = {"d": 8, "I": 4, "x": 1}[code]
+        if code == "d":
+            offsets += [at + 8 * i for i in range(n)]
+        at += n * size
+    return offsets
 
 
 def odometry_layout(frame_id: str, child_frame_id: str) -> FramedLayout:
