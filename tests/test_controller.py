@@ -27,6 +27,19 @@ def test_lqr_gain_solves_riccati_and_is_stable(weights):
     )
 
 
+@pytest.mark.parametrize("integral", [0.0, 0.5])
+def test_the_lqr_design_is_python_controls(integral):
+    """``solve_lqr`` gives the gain, Riccati solution and poles of python-control's ``lqr``
+    (an independent implementation; the stack no longer imports it, 1.3 s a run)."""
+    import control
+
+    design = design_axis_lqr(LqrWeights(integral=integral))
+    K, P, poles = control.lqr(design.A, design.B, design.Q, design.R)
+    np.testing.assert_allclose(design.K, K, rtol=1e-12)
+    np.testing.assert_allclose(design.P, P, rtol=1e-12)
+    np.testing.assert_allclose(np.sort_complex(design.poles), np.sort_complex(poles), rtol=1e-12)
+
+
 def test_default_lqr_is_the_stated_critically_damped_design():
     design = design_axis_lqr()
     np.testing.assert_allclose(design.K[0] * 9.81, [2.0, 2.8], rtol=1e-9)
@@ -49,10 +62,13 @@ def test_lqr_gain_is_designed_once_not_per_step(monkeypatch):
 
 DESIGN_IN_A_NODE = r"""
 import json, sys
+import quad_controller.lqr as lqr
 from swarm_bringup.mission import load_mission
+solved, solve = [], lqr.solve_lqr
+lqr.solve_lqr = lambda *args: solved.append(1) or solve(*args)
 design = load_mission("fire").make_fault_tolerant_controller([1]).controller.design
 print(json.dumps({
-    "control_imported": "control" in sys.modules,
+    "designed": len(solved),
     "K": design.K.tolist(), "P": design.P.tolist(),
     "poles": [[p.real, p.imag] for p in design.poles],
 }))
@@ -83,15 +99,15 @@ def _design_in_a_fresh_process(designs_file) -> dict:
 
 def test_controller_processes_take_the_orchestrators_lqr_design_bit_for_bit(tmp_path):
     """The orchestrator designs the LQR once (``Mission.save_lqr_designs``); a controller
-    process given the file builds the same controller without importing python-control (3 s
-    of CPU and 60 MB per process); without the file it designs the same gain itself."""
+    process given the file builds the same controller without designing it (nor loading the
+    Riccati solver's scipy); without the file it designs the same gain itself."""
     mission = load_mission("fire")
     path = mission.save_lqr_designs(tmp_path / "lqr_designs.json")
     expected = design_axis_lqr(mission.controller_config().lqr, mission.airframe(1).gravity_m_s2)
     given = _design_in_a_fresh_process(path)
     alone = _design_in_a_fresh_process(None)
-    assert given["control_imported"] is False
-    assert alone["control_imported"] is True
+    assert given["designed"] == 0
+    assert alone["designed"] == 1
     for result in (given, alone):
         assert result["K"] == expected.K.tolist()
         assert result["P"] == expected.P.tolist()

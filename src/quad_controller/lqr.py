@@ -12,17 +12,20 @@ so each axis is the state-space model of eq (10), ``ẋ_s = A x_s + B u``, with 
     A = [[0, 1, 0], [0, 0, 0], [1, 0, 0]],   B = [[0], [g], [0]]
 
 The gain of ``u = -K x_s`` minimises the cost of eq (11), ``J = ∫ x_sᵀ Q x_s + uᵀ R u dt``, with
-``Q = diag(q_position, q_velocity[, q_integral])`` and ``R = r_tilt``; it comes from
-``control.lqr`` (the continuous algebraic Riccati equation) once per design, never per step.
+``Q = diag(q_position, q_velocity[, q_integral])`` and ``R = r_tilt``; it comes from the
+continuous algebraic Riccati equation (:func:`solve_lqr`, scipy's solver) once per design,
+never per step.
 The controller uses it as a desired acceleration ``a = g u``, which is the same law written in
 the variable the rest of the cascade speaks.
 
-**Designed once per run.** ``import control`` (scipy.signal, matplotlib) costs a process 3 s of
-CPU and 60 MB, and every controller process of a ROS run needs the same few designs. The
-orchestrator designs them before it starts the nodes (:func:`save_designs` into the run's
-folder) and points its children at the file (:data:`DESIGNS_ENV`); :func:`design_axis_lqr`
-returns a design found there, the very numbers ``control.lqr`` gave (JSON keeps every bit of a
-float), and designs only what is missing. Within a process each design is made once.
+**Designed once per run.** Every controller process of a ROS run needs the same few designs,
+and the node processes keep scipy out (memory). The orchestrator designs them before it starts
+the nodes (:func:`save_designs` into the run's folder) and points its children at the file
+(:data:`DESIGNS_ENV`); :func:`design_axis_lqr` returns a design found there, the very numbers
+the orchestrator's design gave (JSON keeps every bit of a float), and designs only what is
+missing. Within a process each design is made once. (The design used python-control's
+``lqr``, whose import, with scipy.signal and matplotlib, cost every run 1.3-1.5 s of wall time;
+``tests/test_controller.py`` checks :func:`solve_lqr` against it.)
 """
 
 from __future__ import annotations
@@ -129,7 +132,7 @@ def save_designs(path: Path) -> Path:
 
 
 def design_axis_lqr(weights: LqrWeights = LqrWeights(), gravity: float = GRAVITY_M_S2) -> LqrDesign:
-    """The per-axis position LQR of eq (9)-(11): designed with ``control.lqr``, or the same
+    """The per-axis position LQR of eq (9)-(11): designed with :func:`solve_lqr`, or the same
     design made before in this process or by the orchestrator (:data:`DESIGNS_ENV`)."""
     key = _design_key(weights, gravity)
     _read_designs()
@@ -138,9 +141,21 @@ def design_axis_lqr(weights: LqrWeights = LqrWeights(), gravity: float = GRAVITY
     return _designs[key]
 
 
-def _solve_axis_lqr(weights: LqrWeights, gravity: float) -> LqrDesign:
-    import control  # heavy (scipy.signal, matplotlib): only the processes that design pay for it
+def solve_lqr(
+    A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(K, P, poles)`` of the infinite-horizon LQR of ``ẋ = A x + B u``, cost
+    ``∫ xᵀ Q x + uᵀ R u dt`` (eq 11): ``P`` solves the continuous algebraic Riccati equation
+    ``Aᵀ P + P A - P B R⁻¹ Bᵀ P + Q = 0``, ``K = R⁻¹ Bᵀ P`` (``u = -K x``), and ``poles`` are
+    the eigenvalues of ``A - B K``."""
+    from scipy.linalg import solve_continuous_are  # only the processes that design load scipy
 
+    P = solve_continuous_are(A, B, Q, R)
+    K = np.linalg.solve(R, B.T @ P)
+    return K, P, np.linalg.eigvals(A - B @ K)
+
+
+def _solve_axis_lqr(weights: LqrWeights, gravity: float) -> LqrDesign:
     if weights.integral > 0.0:
         A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
         B = np.array([[0.0], [gravity], [0.0]])
@@ -150,7 +165,7 @@ def _solve_axis_lqr(weights: LqrWeights, gravity: float) -> LqrDesign:
         B = np.array([[0.0], [gravity]])
         Q = np.diag([weights.position, weights.velocity])
     R = np.array([[weights.tilt]])
-    K, P, poles = control.lqr(A, B, Q, R)
+    K, P, poles = solve_lqr(A, B, Q, R)
     return LqrDesign(
         A=A, B=B, Q=Q, R=R, K=np.asarray(K, dtype=float), P=np.asarray(P), poles=np.asarray(poles)
     )

@@ -7,7 +7,7 @@ cascade (same allocation, same tilt inversion, same drag compensation) is run wi
 * ``full_smc`` — SMC on position too: per horizontal axis ``a = a_r + λė + k sat(s/ρ)``.
 * ``pid`` — a PID cascade: PID on position and altitude, PD on attitude and yaw.
 * ``lqr`` — LQR alone: the position LQR, and LQR on each of altitude, roll, pitch, yaw (each a
-  double integrator ``q̈ = u`` with ``Q = diag(q1, q2)``, ``R = 1``, gains from ``control.lqr``).
+  double integrator ``q̈ = u`` with ``Q = diag(q1, q2)``, ``R = 1``, gains from ``lqr.solve_lqr``).
 
 The default gains give every variant the same linear closed loop as ``lqr_smc`` has inside its
 boundary layers (same proportional and derivative gains per channel), so the comparison isolates
@@ -138,7 +138,7 @@ class LqrOnlyController(LqrSmcController):
 
     def __init__(self, airframes, config=None, control_period_s=0.01):
         super().__init__(airframes, config, control_period_s)
-        import control
+        from quad_controller.lqr import solve_lqr
 
         A = np.array([[0.0, 1.0], [0.0, 0.0]])
         B = np.array([[0.0], [1.0]])
@@ -147,7 +147,7 @@ class LqrOnlyController(LqrSmcController):
             kp, kd = _pd_equivalent(gains)
             # Weights that give exactly (kp, kd) with R = 1: q1 = kp², q2 = kd² - 2 kp.
             Q = np.diag([kp * kp, max(kd * kd - 2.0 * kp, 0.0)])
-            K, _, _ = control.lqr(A, B, Q, np.array([[1.0]]))
+            K, _, _ = solve_lqr(A, B, Q, np.array([[1.0]]))
             self.inner_gains.append(np.asarray(K, dtype=float)[0])
 
     def vertical_acceleration(self, e_z, de_z, reference_acc_z):
