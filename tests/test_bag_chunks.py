@@ -187,22 +187,26 @@ def test_a_whole_runs_messages_built_at_once_equal_those_built_one_by_one():
     np.testing.assert_array_equal(doubles, forces)
 
 
-def test_an_in_process_bags_per_step_messages_are_the_one_message_builders(tmp_path):
-    """``write_run_bag`` builds a whole run's odometry, setpoints and commands at once: each
-    message is the bytes ``cdr.odometry_bytes``, ``setpoint_bytes`` and ``wrench_bytes`` give
-    for its step's numbers."""
+def test_an_in_process_bags_per_step_messages_are_the_one_message_builders(tmp_path, monkeypatch):
+    """``write_run_bag`` builds the odometry, setpoints and commands of a block of steps at
+    once (here 7 steps a block): each message is the bytes ``cdr.odometry_bytes``,
+    ``setpoint_bytes`` and ``wrench_bytes`` give for its step's numbers, on both sides of a
+    block's end."""
+    from swarm_bringup import simulator
     from swarm_bringup.mission import load_mission
     from swarm_bringup.simulator import simulate, write_run_bag
     from swarm_interfaces.state import yaw_to_quaternion
 
     result = simulate(load_mission("diamond").with_duration(0.3))
+    monkeypatch.setattr(simulator, "PER_STEP_BLOCK_BYTES", 1200 * len(result.mission.uav_names) * 7)
     bag = write_run_bag(result, tmp_path / "bag")
     uavs = result.mission.uav_names
     columns = BagReader(bag).columns(
         [f"/{u}/{k}" for u in uavs for k in ("odom", "setpoint", "cmd")]
     )
     assert len(columns) == 3 * len(uavs) and len(uavs) >= 3
-    for k in (0, 1, 17, len(result.time_ns) - 1):
+    assert all(len(c) == len(result.time_ns) == 31 for c in columns.values())
+    for k in (0, 1, 6, 7, 8, 13, 14, 17, len(result.time_ns) - 1):
         t = int(result.time_ns[k])
         for i, uav in enumerate(result.mission.uav_names):
             body = f"{uav}/base_link"

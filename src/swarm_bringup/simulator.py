@@ -494,12 +494,14 @@ def write_run_bag(result: SimulationResult, bag_dir: Path) -> Path:
             bag.add_topic(spec.name, spec.msg_type, [spec.qos])
         for event in result.events[:1]:
             bag.write_message(topics.EVENTS, _event(event), event["stamp_ns"])
-        # The per-step messages of the whole run are built at once, straight as CDR (cdr.py:
+        # The per-step messages are built a block of steps at once, straight as CDR (cdr.py:
         # the bytes odometry_to_msg, setpoint_to_msg and wrench_to_msg serialize to).
-        step_topics, step_rows = _per_step_rows(result)
+        block = max(1, PER_STEP_BLOCK_BYTES // (1200 * len(uavs)))
         for k, t_ns in enumerate(result.time_ns.tolist()):
+            if k % block == 0:
+                step_topics, step_rows = _per_step_rows(result, slice(k, k + block))
             for topic, rows in zip(step_topics, step_rows, strict=True):
-                bag.write(topic, rows[k].tobytes(), t_ns)
+                bag.write(topic, rows[k % block].tobytes(), t_ns)
             if mission.has_formation and k % mission.planner_period_steps == 0:
                 modes = result.mode_at(k)
                 for i, uav in enumerate(uavs):
@@ -535,63 +537,61 @@ def write_run_bag(result: SimulationResult, bag_dir: Path) -> Path:
     return bag_dir
 
 
-def _per_step_rows(result: SimulationResult) -> tuple[list[str], list[np.ndarray]]:
+PER_STEP_BLOCK_BYTES = 16 << 20
+"""About how many bytes of per-step messages ``write_run_bag`` builds at once (a UAV's step
+is about 1.2 kB: odometry, setpoint, command), so that a long run of a large team is not
+held in memory twice."""
+
+
+def _per_step_rows(result: SimulationResult, steps: slice) -> tuple[list[str], list[np.ndarray]]:
     """Every per-step topic of a run in the order a step writes them (``/clock``, then each
-    UAV's odometry, setpoint and command), and its messages' CDR bytes, ``(steps, size)``."""
+    UAV's odometry, setpoint and command), and the CDR bytes of its messages of ``steps``,
+    ``(steps, size)``."""
     from swarm_interfaces import cdr, topics
     from swarm_interfaces.state import yaw_to_quaternion
 
-    stamps = result.time_ns
-    steps = len(stamps)
-    zeros3 = np.zeros(3)
+    stamps = result.time_ns[steps]
+    n = len(stamps)
+    zeros3, zeros = np.zeros(3), np.zeros((n, 3))
     names = [topics.CLOCK]
     rows = [cdr.stamped_rows(cdr.clock_bytes(0), stamps)]
-    yaw_q = yaw_to_quaternion(result.setpoint_yaw.reshape(-1)).reshape(steps, -1, 4)
+    yaw = result.setpoint_yaw[steps]
+    yaw_q = yaw_to_quaternion(yaw.reshape(-1)).reshape(*yaw.shape, 4)
     for i, uav in enumerate(result.mission.uav_names):
         body = topics.base_link(uav)
-        odom = cdr.odometry_layout(topics.WORLD_FRAME, body)
+        layout = cdr.odometry_layout(topics.WORLD_FRAME, body)
+        at = [layout.offset + d for d in layout.doubles]  # pose (7), twist (6)
         template = cdr.odometry_bytes(
-            0, topics.WORLD_FRAME, body, zeros3, np.zeros(4), zeros3, zeros3
+            0, topics.WORLD_FRAME, body, zeros3, (0.0,) * 4, zeros3, zeros3
         )
-        pose = np.hstack([result.odom_position[:, i], result.odom_orientation[:, i]])
-        twist = np.hstack([result.odom_linear_velocity[:, i], result.odom_angular_velocity[:, i]])
-        covariance = 8 * 36
+        pose = np.hstack([result.odom_position[steps, i], result.odom_orientation[steps, i]])
+        twist = np.hstack(
+            [result.odom_linear_velocity[steps, i], result.odom_angular_velocity[steps, i]]
+        )
         names.append(topics.odom(uav))
-        rows.append(
-            cdr.stamped_rows(
-                template, stamps, [(odom.offset, pose), (odom.offset + 56 + covariance, twist)]
-            )
-        )
-        sp = cdr.setpoint_layout(topics.WORLD_FRAME, uav)
+        rows.append(cdr.stamped_rows(template, stamps, [(at[0], pose), (at[7], twist)]))
+        layout = cdr.setpoint_layout(topics.WORLD_FRAME, uav)
+        at = [layout.offset + d for d in layout.doubles]  # transform (7), velocity, acceleration
         template = cdr.setpoint_bytes(
-            0, topics.WORLD_FRAME, uav, zeros3, np.zeros(4), zeros3, 0.0, zeros3
+            0, topics.WORLD_FRAME, uav, zeros3, (0.0,) * 4, zeros3, 0.0, zeros3
         )
-        at = [sp.offset + d for d in sp.doubles]  # transform (7), velocity (6), acceleration (6)
-        no_rotation = np.zeros((steps, 2))
+        velocity = [
+            result.setpoint_velocity[steps, i],
+            zeros[:, :2],
+            result.setpoint_yaw_rate[steps, i, None],
+        ]
         slabs = [
-            (at[0], np.hstack([result.setpoint_position[:, i], yaw_q[:, i]])),
-            (
-                at[7],
-                np.hstack(
-                    [
-                        result.setpoint_velocity[:, i],
-                        no_rotation,
-                        result.setpoint_yaw_rate[:, i, None],
-                    ]
-                ),
-            ),
-            (at[13], np.hstack([result.setpoint_acceleration[:, i], np.zeros((steps, 3))])),
+            (at[0], np.hstack([result.setpoint_position[steps, i], yaw_q[:, i]])),
+            (at[7], np.hstack(velocity)),  # linear, then angular (0, 0, yaw rate)
+            (at[13], np.hstack([result.setpoint_acceleration[steps, i], zeros])),
         ]
         names.append(topics.setpoint(uav))
         rows.append(cdr.stamped_rows(template, stamps, slabs))
-        wrench = cdr.wrench_layout(body)
-        forces = np.hstack([np.zeros((steps, 2)), result.cmd[:, i]])  # force x, y; U1..U4
+        layout = cdr.wrench_layout(body)
+        forces = np.hstack([zeros[:, :2], result.cmd[steps, i]])  # force x, y; U1..U4
         names.append(topics.cmd(uav))
-        rows.append(
-            cdr.stamped_rows(
-                cdr.wrench_bytes(0, body, (0.0,) * 4), stamps, [(wrench.offset, forces)]
-            )
-        )
+        template = cdr.wrench_bytes(0, body, (0.0,) * 4)
+        rows.append(cdr.stamped_rows(template, stamps, [(layout.offset, forces)]))
     return names, rows
 
 
