@@ -216,3 +216,99 @@ def test_a_full_writer_history_does_not_ask_for_an_acknowledgement_of_every_samp
     talker = json.loads(next(line for line in lines if line.startswith("{")))
     assert talker["acked"]
     assert received[0] <= talker["datagrams"] < 1.75 * received[0]
+
+
+ALIVE_PROCESS = """
+import sys, time
+import rclpy
+from swarm_interfaces.ros import SwarmNode
+rclpy.init()
+node = SwarmNode(f"uav{INDEX}_dynamics", lockstep=True)
+node.keep_alive(f"uav{INDEX}", LEASE_S)
+deadline = time.monotonic() + 60.0
+while time.monotonic() < deadline:  # until the watcher is done with it (SIGTERM)
+    rclpy.spin_once(node, timeout_sec=0.1)
+"""
+
+ALIVE_WATCHER = """
+import json, time
+import rclpy
+from rclpy.event_handler import SubscriptionEventCallbacks
+from std_msgs.msg import Empty
+from swarm_interfaces import topics
+from swarm_interfaces.ros import qos
+
+
+def udp_in():
+    with open("/proc/net/snmp") as snmp:
+        rows = [line.split() for line in snmp if line.startswith("Udp:")]
+    return int(rows[1][rows[0].index("InDatagrams")])
+
+
+rclpy.init()
+node = rclpy.create_node("watcher")
+alive, lapses = {}, {}
+
+
+def changed(uav, info):
+    alive[uav] = info.alive_count
+    lapses[uav] = info.not_alive_count
+
+
+subs = [
+    node.create_subscription(
+        Empty, topics.alive(f"uav{i}"), lambda _m: None, qos(topics.alive_qos(LEASE_S)),
+        event_callbacks=SubscriptionEventCallbacks(
+            liveliness=lambda info, uav=f"uav{i}": changed(uav, info)),
+    )
+    for i in range(COUNT)
+]
+deadline = time.monotonic() + 60.0
+while sum(alive.values()) < COUNT and time.monotonic() < deadline:
+    rclpy.spin_once(node, timeout_sec=0.1)
+settle = time.monotonic() + 2.0  # past every participant's first announcements
+while time.monotonic() < settle:
+    rclpy.spin_once(node, timeout_sec=0.1)
+before, start = udp_in(), time.monotonic()
+while time.monotonic() < start + WINDOW_S:
+    rclpy.spin_once(node, timeout_sec=0.1)
+print(json.dumps({"alive": sum(alive.values()), "lapses": sum(lapses.values()),
+                  "datagrams": udp_in() - before}), flush=True)
+"""
+
+
+def test_liveliness_is_asserted_to_its_watcher_alone():
+    """Sixteen UAV processes each hold a ``/uavN/alive`` writer (a 0.5 s lease), one process
+    watches them all: every writer stays alive, and the namespace carries about 20 datagrams
+    per writer and second (each asserts on its topic, to its one reader). Automatic liveliness
+    went through Fast DDS's liveliness protocol to every other participant, a DATA, a heartbeat
+    and an acknowledgement per pair of processes: 154 a writer and second here (7,396 datagrams
+    in the window against 948), growing with the square of the processes."""
+    import json
+    import os
+    import shutil
+
+    if os.geteuid() != 0 or shutil.which("unshare") is None:
+        raise AssertionError("needs root and unshare(1) for a network namespace of its own")
+    count, lease_s, window_s = 16, 0.5, 3.0
+    head = f"COUNT = {count}\nLEASE_S = {lease_s}\nWINDOW_S = {window_s}\n"
+    with allocate_domain() as lease:
+        script = "ip link set lo up\n"
+        for i in range(count):
+            script += f'{sys.executable} -c "INDEX = {i}; $UAV" &\n'
+        script += f'{sys.executable} -c "$WATCHER"\nkill $(jobs -p) 2>/dev/null\nwait\n'
+        env = lease.env(dict(os.environ, UAV=head + ALIVE_PROCESS, WATCHER=head + ALIVE_WATCHER))
+        done = subprocess.run(
+            ["unshare", "--net", "bash", "-c", script],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=240,
+        )
+    lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
+    assert lines, done.stdout + done.stderr
+    seen = json.loads(lines[-1])
+    assert seen["alive"] == count and seen["lapses"] == 0, seen
+    per_writer_per_s = seen["datagrams"] / count / window_s
+    # 4 assertions a lease: 8 heartbeats a second, each acknowledged; SPDP besides (20 here)
+    assert per_writer_per_s < 40.0, seen

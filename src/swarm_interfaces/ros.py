@@ -8,6 +8,7 @@ counters on ``/diagnostics``, and hears the run's start/done events on ``/swarm/
 from __future__ import annotations
 
 import struct
+import threading
 import time
 from collections import Counter
 
@@ -61,9 +62,17 @@ def qos(profile: dict) -> QoSProfile:
         durability=_DURABILITY[profile["durability"]],
     )
     if "liveliness_lease_s" in profile:
-        out.liveliness = LivelinessPolicy.AUTOMATIC
+        out.liveliness = _LIVELINESS[profile.get("liveliness", "automatic")]
         out.liveliness_lease_duration = Duration(seconds=profile["liveliness_lease_s"])
     return out
+
+
+_LIVELINESS = {
+    "automatic": LivelinessPolicy.AUTOMATIC,
+    "manual_by_topic": LivelinessPolicy.MANUAL_BY_TOPIC,
+}
+ASSERTIONS_PER_LEASE = 4
+"""How often a node asserts its ``/uavN/alive`` writers' liveliness: this many times a lease."""
 
 
 _STAMP = struct.Struct("<iI")
@@ -199,15 +208,28 @@ class SwarmNode(Node):
         """UAVs declared lost (``topics.UAV_LOST``, by the orchestrator or the clock): no sample
         of theirs is awaited."""
         self._alive_pubs: list = []
+        self._alive_stop = threading.Event()
 
     def keep_alive(self, uav: str, lease_s: float) -> None:
         """Hold a writer on ``/<uav>/alive`` whose DDS liveliness tells the clock this process
-        of the UAV is running (asserted by Fast DDS's own thread: a busy node stays alive, a
-        killed or frozen one is lost within ``lease_s``)."""
+        of the UAV is running: a thread of its own asserts it :data:`ASSERTIONS_PER_LEASE`
+        times a lease (``topics.alive_qos``), so a busy node stays alive and a killed or frozen
+        process is lost within ``lease_s``."""
         from std_msgs.msg import Empty
 
         pub = self.create_publisher(Empty, topics.alive(uav), qos(topics.alive_qos(lease_s)))
         self._alive_pubs.append(pub)
+        pub.assert_liveliness()
+        threading.Thread(
+            target=_assert_liveliness,
+            args=(pub, lease_s / ASSERTIONS_PER_LEASE, self._alive_stop),
+            name=f"alive:{topics.alive(uav)}",
+            daemon=True,
+        ).start()
+
+    def destroy_node(self) -> None:
+        self._alive_stop.set()  # the assertion threads stop before their writers go
+        super().destroy_node()
 
     # -- lifecycle ------------------------------------------------------------------------------
     def announce_ready(self, matched: list | None = None) -> None:
@@ -394,3 +416,13 @@ class SwarmNode(Node):
 
     def now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
+
+
+def _assert_liveliness(publisher, period_s: float, stop: threading.Event) -> None:
+    """Assert ``publisher``'s liveliness every ``period_s`` until ``stop`` (or its node is
+    destroyed under it)."""
+    while not stop.wait(period_s):
+        try:
+            publisher.assert_liveliness()
+        except Exception:  # the writer is gone (its node destroyed): nothing left to assert
+            return

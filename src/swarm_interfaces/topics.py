@@ -162,8 +162,19 @@ def alive(uav: str) -> str:
 
 
 def alive_qos(lease_s: float) -> dict:
-    """QoS of :func:`alive`: automatic liveliness with a ``lease_s`` lease."""
-    return {**_profile("reliable", "volatile", 1), "liveliness_lease_s": float(lease_s)}
+    """QoS of :func:`alive`: liveliness asserted by the writer itself (``manual_by_topic``)
+    with a ``lease_s`` lease.
+
+    Not ``automatic``: Fast DDS asserts automatic liveliness through its liveliness protocol to
+    every other participant of the domain, whether it reads the topic or not, a DATA, a
+    heartbeat and an acknowledgement for each pair of processes every two thirds of a lease. At
+    20 UAVs in lockstep (63 processes) that was 62 % of what a dynamics process sent (docs/
+    performance.md). Asserted on the topic, it goes to the topic's readers only: the clock."""
+    return {
+        **_profile("reliable", "volatile", 1),
+        "liveliness_lease_s": float(lease_s),
+        "liveliness": "manual_by_topic",
+    }
 
 
 ALIVE_TYPE = "std_msgs/msg/Empty"
