@@ -175,6 +175,23 @@ print(f"received {len(got)}" if in_order else f"out of order: {got}", flush=True
 """
 
 
+def _in_a_network_namespace(script: str, env: dict) -> subprocess.CompletedProcess:
+    """Run the bash ``script`` in a network namespace of its own (``unshare --net``, which
+    needs root): its datagrams are the only ones ``/proc/net/snmp`` counts there."""
+    import os
+    import shutil
+
+    if os.geteuid() != 0 or shutil.which("unshare") is None:
+        raise AssertionError("needs root and unshare(1) for a network namespace of its own")
+    return subprocess.run(
+        ["unshare", "--net", "bash", "-c", script],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+
+
 def test_a_full_writer_history_does_not_ask_for_an_acknowledgement_of_every_sample():
     """A reliable writer whose history is full (keep_last, as every per-step topic is after
     its depth) sends each sample with a heartbeat unless piggybacked heartbeats are disabled,
@@ -184,10 +201,7 @@ def test_a_full_writer_history_does_not_ask_for_an_acknowledgement_of_every_samp
     a network namespace of the test's own (``unshare --net``), so no other traffic is."""
     import json
     import os
-    import shutil
 
-    if os.geteuid() != 0 or shutil.which("unshare") is None:
-        raise AssertionError("needs root and unshare(1) for a network namespace of its own")
     count = 200
     with allocate_domain() as lease:
         script = (
@@ -203,13 +217,7 @@ def test_a_full_writer_history_does_not_ask_for_an_acknowledgement_of_every_samp
                 TALKER=f"COUNT = {count}\n{STEP_TALKER}",
             )
         )
-        done = subprocess.run(
-            ["unshare", "--net", "bash", "-c", script],
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=240,
-        )
+        done = _in_a_network_namespace(script, env)
     lines = done.stdout.strip().splitlines()
     received = [int(line.split()[1]) for line in lines if line.startswith("received ")]
     assert received and received[0] >= count // 2, done.stdout + done.stderr
@@ -286,10 +294,7 @@ def test_liveliness_is_asserted_to_its_watcher_alone():
     in the window against 948), growing with the square of the processes."""
     import json
     import os
-    import shutil
 
-    if os.geteuid() != 0 or shutil.which("unshare") is None:
-        raise AssertionError("needs root and unshare(1) for a network namespace of its own")
     count, lease_s, window_s = 16, 0.5, 3.0
     head = f"COUNT = {count}\nLEASE_S = {lease_s}\nWINDOW_S = {window_s}\n"
     with allocate_domain() as lease:
@@ -298,13 +303,7 @@ def test_liveliness_is_asserted_to_its_watcher_alone():
             script += f'{sys.executable} -c "INDEX = {i}; $UAV" &\n'
         script += f'{sys.executable} -c "$WATCHER"\nkill $(jobs -p) 2>/dev/null\nwait\n'
         env = lease.env(dict(os.environ, UAV=head + ALIVE_PROCESS, WATCHER=head + ALIVE_WATCHER))
-        done = subprocess.run(
-            ["unshare", "--net", "bash", "-c", script],
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=240,
-        )
+        done = _in_a_network_namespace(script, env)
     lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
     assert lines, done.stdout + done.stderr
     seen = json.loads(lines[-1])

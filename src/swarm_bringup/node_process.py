@@ -28,13 +28,14 @@ ORCHESTRATOR_NODE = "swarm_orchestrator"
 """The orchestrator's own node (its monitor): the clock waits for its readiness too."""
 LOCKSTEP_MIN_LEASE_S = 2.0
 """Shortest liveliness lease of a UAV's processes in lockstep [s] (the mission's
-``reliability.lease_s`` when longer). Fast DDS asserts automatic liveliness to every other
-participant, a cost that grows as the square of the processes: at 20 UAVs (62 processes) a
-dynamics process spent 80 % of its CPU in Fast DDS's event and receive threads, and with a 5 s
-lease the run's CPU per step fell from 462 to 293 ms. In lockstep a frozen UAV only holds the
-barrier (nothing flies meanwhile), so finding it in seconds rather than a lease of 0.5 s costs
-nothing but the wait; and a process starved for a second on a loaded host is not taken for a
-frozen one (that lost a hover's only UAV in a CI run). Realtime keeps the mission's lease."""
+``reliability.lease_s`` when longer). It was set while the writers had automatic liveliness,
+which Fast DDS asserts to every other participant, a cost that grows as the square of the
+processes (at 20 UAVs a 5 s lease took the run's CPU per step from 462 to 293 ms); they now
+assert it on the topic, to the clock alone (``topics.alive_qos``). In lockstep a frozen UAV
+only holds the barrier (nothing flies meanwhile), so finding it in seconds rather than a lease
+of 0.5 s costs nothing but the wait; and a process starved for a second on a loaded host is
+not taken for a frozen one (that lost a hover's only UAV in a CI run). Realtime keeps the
+mission's lease."""
 
 
 def liveliness_lease_s(mission: Mission, lockstep: bool) -> float:
