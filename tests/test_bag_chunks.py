@@ -222,3 +222,48 @@ def test_an_in_process_bags_per_step_messages_are_the_one_message_builders(tmp_p
             assert columns[f"/{uav}/odom"].data(k) == odom
             assert columns[f"/{uav}/setpoint"].data(k) == setpoint
             assert columns[f"/{uav}/cmd"].data(k) == cdr.wrench_bytes(t, body, result.cmd[k, i])
+
+
+def test_load_run_reads_the_rows_in_another_layout_one_by_one_and_counts_them(tmp_path):
+    """The per-step topics are decoded a whole column at once where the stack's layout fits;
+    a sample in another UAV's frame, a non-finite one and bytes that are no odometry are read
+    one by one, and counted (foreign, non-finite, unreadable), as before the bulk path; a command
+    in another frame is still a command."""
+    from swarm_analysis.bagdata import load_run
+
+    zero = np.zeros(3)
+    with BagWriter(tmp_path / "bag") as bag:
+        bag.add_topic("/uav0/odom", TOPICS["/uav0/odom"])
+        bag.add_topic("/uav0/cmd", TOPICS["/uav0/cmd"])
+        for k in range(10):
+            t = 10_000_000 * k
+            pose = ([float(k), 0.0, 1.0], [0.0, 0.0, 0.0, 1.0])
+            bag.write(
+                "/uav0/odom", cdr.odometry_bytes(t, "world", "uav0/base_link", *pose, zero, zero), t
+            )
+            bag.write("/uav0/cmd", cdr.wrench_bytes(t, "uav0/base_link", [k, 0.0, 0.0, 0.0]), t)
+        level = [0.0, 0.0, 0.0, 1.0]
+        bag.write(
+            "/uav0/odom",
+            cdr.odometry_bytes(5, "world", "uav1/base_link", [9.0] * 3, level, zero, zero),
+            5,
+        )
+        bag.write(
+            "/uav0/odom",
+            cdr.odometry_bytes(7, "world", "uav0/base_link", [np.nan, 0, 1], level, zero, zero),
+            7,
+        )
+        bag.write("/uav0/odom", b"\x00\x01\x00\x00not odometry", 8)
+        bag.write("/uav0/cmd", cdr.wrench_bytes(3, "uav5/base_link", [7.0, 0.0, 0.0, 0.0]), 3)
+    data = load_run(tmp_path / "bag")
+    track = data.uavs["uav0"]
+    assert (data.foreign_frame_odometry, data.non_finite_odometry, data.unreadable_messages) == (
+        1,
+        1,
+        1,
+    )
+    assert track.odom_ns.tolist() == [10_000_000 * k for k in range(10)]
+    np.testing.assert_array_equal(track.position[:, 0], np.arange(10.0))
+    assert track.cmd_ns.tolist() == [0, 3] + [10_000_000 * k for k in range(1, 10)]
+    assert track.cmd[:3, 0].tolist() == [0.0, 7.0, 1.0]
+    assert track.odom_ns.dtype == track.cmd_sent_ns.dtype == np.int64

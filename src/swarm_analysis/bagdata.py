@@ -180,13 +180,17 @@ def _sorted(stamps: np.ndarray, *arrays: np.ndarray) -> tuple:
     return (stamps[order], *(a[order] for a in arrays))
 
 
-def _joined(key: str, parts: list[np.ndarray]) -> np.ndarray:
-    """One track column from its pieces: int64 stamps (epoch nanoseconds do not survive
-    float64), float64 ``(n, width)`` values."""
+def _joined(key: str, parts: list) -> np.ndarray:
+    """One track column from its pieces (arrays, or lists of samples read one by one): int64
+    stamps (epoch nanoseconds do not survive float64), float64 ``(n, width)`` values."""
     if key.endswith(("_ns", "_sent")):
-        return np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
+        return np.concatenate([np.asarray(p, dtype=np.int64) for p in parts] or [[]]).astype(
+            np.int64
+        )
     width = {"pos": 3, "quat": 4, "sp_pos": 3, "cmd": 4}[key]
-    return np.concatenate([p.reshape(-1, width) for p in parts]) if parts else np.zeros((0, width))
+    return np.concatenate(
+        [np.asarray(p, dtype=float).reshape(-1, width) for p in parts] or [np.zeros((0, width))]
+    )
 
 
 def _read_track_sample(rec: dict, uav: str, kind: str, data: bytes, sent_ns: int) -> bool:
@@ -258,9 +262,7 @@ def _read_track_columns(rec: dict, uav: str, kind: str, cols) -> tuple[int, int]
             unreadable += 1
     for key in (stamp_key, *value_keys, *([sent_key] if sent_key else [])):
         if one[key]:
-            rec[key].append(
-                np.asarray(one[key], dtype=np.int64 if key.endswith(("ns", "sent")) else float)
-            )
+            rec[key].append(one[key])
     return foreign, unreadable
 
 

@@ -48,6 +48,7 @@ from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
 from swarm_interfaces.bag_chunks import (
+    MAGIC,
     ChunkWriter,
     TopicColumns,
     has_message_indexes,
@@ -78,7 +79,6 @@ METADATA_FILE = "metadata.yaml"
 METADATA_VERSION = 9
 ROS_DISTRO_DEFAULT = "jazzy"
 
-_MCAP_MAGIC = b"\x89MCAP0\r\n"
 _DELIMITER = "=" * 80 + "\n"
 _MAX_DEPENDENCY_DEPTH = 50
 
@@ -989,10 +989,10 @@ class _McapFile:
         with open(self.path, "rb") as f:
             size = f.seek(0, io.SEEK_END)
             f.seek(0)
-            if size < 2 * len(_MCAP_MAGIC) or f.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
+            if size < 2 * len(MAGIC) or f.read(len(MAGIC)) != MAGIC:
                 raise ValueError(f"{self.path} is not an MCAP file")
-            f.seek(size - len(_MCAP_MAGIC))
-            if f.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
+            f.seek(size - len(MAGIC))
+            if f.read(len(MAGIC)) != MAGIC:
                 self.problem = "no footer (file truncated, writer did not close)"
                 return
             f.seek(0)

@@ -25,11 +25,32 @@ from dataclasses import dataclass
 
 import numpy as np
 
-_MESSAGE_HEADER = 1 + 8 + 2 + 4 + 8 + 8
-"""Bytes of a Message record before its data: opcode, record length, channel_id, sequence,
-log_time, publish_time."""
-_LENGTH_AT, _PUBLISH_AT = 1, 1 + 8 + 2 + 4 + 8
-_CHUNK_OPCODE, _INDEX_OPCODE = 0x06, 0x07
+MAGIC = b"\x89MCAP0\r\n"
+"""The first and last bytes of an MCAP file."""
+_OP = {
+    "header": 0x01,
+    "footer": 0x02,
+    "schema": 0x03,
+    "channel": 0x04,
+    "message": 0x05,
+    "chunk": 0x06,
+    "message_index": 0x07,
+    "chunk_index": 0x08,
+    "statistics": 0x0B,
+    "metadata": 0x0C,
+    "metadata_index": 0x0D,
+    "summary_offset": 0x0E,
+    "data_end": 0x0F,
+}
+"""Record opcodes."""
+_RECORD_HEAD = struct.Struct("<BQ")
+"""Every record's opcode and length (of what follows)."""
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+"""A Message record before its data: opcode, record length, channel_id, sequence, log_time,
+publish_time."""
+_LENGTH_AT, _PUBLISH_AT = 1, _MESSAGE_HEAD.size - 8
+_MESSAGE_FIELDS = _MESSAGE_HEAD.size - _RECORD_HEAD.size
+"""Bytes of a Message record's length that are not its data."""
 _U64 = struct.Struct("<Q")
 
 
@@ -79,9 +100,9 @@ def _chunk_records(f, chunk_index) -> bytes:
     """The uncompressed records of the chunk that ``chunk_index`` points at."""
     f.seek(chunk_index.chunk_start_offset)
     raw = f.read(chunk_index.chunk_length)
-    if len(raw) != chunk_index.chunk_length or raw[0] != _CHUNK_OPCODE:
+    if len(raw) != chunk_index.chunk_length or raw[0] != _OP["chunk"]:
         raise ValueError(f"no chunk at offset {chunk_index.chunk_start_offset}")
-    at = 1 + 8 + 8 + 8  # opcode, length, message start and end times
+    at = _RECORD_HEAD.size + 8 + 8  # message start and end times
     (size,) = _U64.unpack_from(raw, at)
     at += 8 + 4  # uncompressed size, crc
     (name_length,) = struct.unpack_from("<I", raw, at)
@@ -97,10 +118,10 @@ def _chunk_records(f, chunk_index) -> bytes:
 def _message_index(f, offset: int) -> tuple[np.ndarray, np.ndarray]:
     """``(log_times, offsets)`` of one Message Index record at file offset ``offset``."""
     f.seek(offset)
-    head = f.read(1 + 8 + 2 + 4)
-    if len(head) != 15 or head[0] != _INDEX_OPCODE:
+    head = f.read(_RECORD_HEAD.size + 2 + 4)  # channel_id, the pairs' byte length
+    if len(head) != _RECORD_HEAD.size + 6 or head[0] != _OP["message_index"]:
         raise ValueError(f"no message index at offset {offset}")
-    (size,) = struct.unpack_from("<I", head, 11)
+    (size,) = struct.unpack_from("<I", head, _RECORD_HEAD.size + 2)
     pairs = np.frombuffer(f.read(size), dtype="<u8").reshape(-1, 2)
     return pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
 
@@ -129,12 +150,12 @@ def read_channels(path, chunk_indexes, channel_ids: set[int]) -> dict[int, Topic
                     continue
                 order = np.argsort(offsets, kind="stable")
                 log, offsets = log[order], offsets[order]
-                if offsets.max() + _MESSAGE_HEADER > len(buf):
+                if offsets.max() + _MESSAGE_HEAD.size > len(buf):
                     raise ValueError(f"message index of channel {channel} points past its chunk")
                 length = _at(buf, offsets + _LENGTH_AT, 8).view("<u8").ravel().astype(np.int64)
                 publish = _at(buf, offsets + _PUBLISH_AT, 8).view("<u8").ravel().astype(np.int64)
-                sizes = length - (_MESSAGE_HEADER - 9)
-                starts = offsets + _MESSAGE_HEADER
+                sizes = length - _MESSAGE_FIELDS
+                starts = offsets + _MESSAGE_HEAD.size
                 if np.any(sizes < 0) or np.any(starts + sizes > len(buf)):
                     raise ValueError(f"a message of channel {channel} runs past its chunk")
                 if np.all(sizes == sizes[0]):
@@ -165,24 +186,6 @@ def _joined(pieces: list[tuple]) -> TopicColumns:
 
 
 # -- writing ---------------------------------------------------------------------------------
-MAGIC = b"\x89MCAP0\r\n"
-_OP = {
-    "header": 0x01,
-    "footer": 0x02,
-    "schema": 0x03,
-    "channel": 0x04,
-    "message": 0x05,
-    "chunk": 0x06,
-    "message_index": 0x07,
-    "chunk_index": 0x08,
-    "statistics": 0x0B,
-    "metadata": 0x0C,
-    "metadata_index": 0x0D,
-    "summary_offset": 0x0E,
-    "data_end": 0x0F,
-}
-_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
-_RECORD_HEAD = struct.Struct("<BQ")
 
 
 def _string(text: str) -> bytes:
@@ -271,7 +274,12 @@ class ChunkWriter:
         chunk = self._chunk
         at = len(chunk)
         chunk += _MESSAGE_HEAD.pack(
-            0x05, 22 + len(data), channel_id, sequence, log_time, publish_time
+            _OP["message"],
+            _MESSAGE_FIELDS + len(data),
+            channel_id,
+            sequence,
+            log_time,
+            publish_time,
         )
         chunk += data
         index = self._chunk_index.get(channel_id)
