@@ -6,6 +6,7 @@ starts its own processes and stops every one of them; waits are on conditions wi
 """
 
 import json
+import os
 import re
 import signal
 import subprocess
@@ -121,6 +122,8 @@ def test_bag_decodes_with_independent_readers(ellipse_runs):
 
 
 def test_two_runs_at_once_equal_each_alone(tmp_path):
+    """Also: the second run starts its node processes afresh (``SWARM_FORK_SERVER=0``), the
+    first forks them from its fork server; both equal the in-process run."""
     args = ["figure8", "--duration", "6", "--no-progress", "--no-figures"]
     procs = [
         subprocess.Popen(
@@ -128,6 +131,7 @@ def test_two_runs_at_once_equal_each_alone(tmp_path):
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
+            env=dict(os.environ, SWARM_FORK_SERVER=str(1 - i)),
         )
         for i in range(2)
     ]
@@ -140,6 +144,8 @@ def test_two_runs_at_once_equal_each_alone(tmp_path):
         for i in range(2)
     }
     assert len(domains) == 2
+    forked = [(tmp_path / f"run{i}" / "logs" / "fork_server.log").exists() for i in range(2)]
+    assert forked == [True, False]
     for i in range(2):
         assert (
             max_position_difference(tmp_path / f"run{i}" / "bag", tmp_path / "alone" / "bag") < 1e-9
@@ -244,6 +250,7 @@ def test_a_process_per_uav_equals_in_process_and_loses_only_its_uav(tmp_path):
     )
     assert sorted(p.name for p in (out / "logs").iterdir()) == sorted(
         ["clock.log", "recorder.log", "planner.log", *(f"uav{i}.log" for i in range(4))]
+        + ["fork_server.log"]  # the server the processes were forked from
     )
     summary = json.loads((out / "summary.json").read_text())
     assert summary["processes"] == 7 and summary["failure"] is None

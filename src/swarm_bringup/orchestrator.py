@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from quad_controller.lqr import DESIGNS_ENV
-from swarm_bringup import kernel_cache
+from swarm_bringup import fork_server, kernel_cache
 from swarm_bringup.domains import (
     DomainLease,
     allocate_domain,
@@ -107,7 +107,7 @@ def _dump_stacks(child: ChildProcess) -> None:
 @dataclass
 class ChildProcess:
     roles: list[str]
-    popen: subprocess.Popen
+    popen: subprocess.Popen | fork_server.ForkedProcess
     log_path: Path
 
     @property
@@ -449,6 +449,9 @@ class Orchestrator:
         self._env: dict[str, str] = {}
         """The environment of the run's processes (a restart gets the same)."""
         self._domain_id: int | None = None
+        self._fork_server: fork_server.ForkServer | None = None
+        """Forks the node processes (``swarm_bringup.fork_server``); None: each starts afresh."""
+        self._fork_failure: str | None = None
         self._interrupted = False
         self.teardown_hung = False
         """True when the monitor's ROS teardown did not finish (the process should then end
@@ -508,7 +511,28 @@ class Orchestrator:
         if failures:
             raise PreflightError(f"pre-flight check failed: {failures[0]}")
 
-    def _spawn(self, roles: list[str], env: dict[str, str], restart: int = 0) -> ChildProcess:
+    def _spawn(self, groups: list[list[str]], env: dict[str, str], restart: int = 0):
+        """Start a process for each group of roles: forked from the run's fork server, all in
+        one batch, where the server can (``swarm_bringup.fork_server``), else afresh."""
+        planned = [self._command(roles, env, restart) for roles in groups]
+        server = self._fork_server
+        if server is not None and all(e == server.env for _, e, _ in planned):
+            try:
+                forked = server.spawn([(cmd[3:], log) for cmd, _, log in planned])
+                return [
+                    ChildProcess(roles, process, log)
+                    for roles, process, (_, _, log) in zip(groups, forked, planned, strict=True)
+                ]
+            except fork_server.ForkServerError as e:  # start these and the rest afresh
+                self._fork_failure = str(e)
+                self._fork_server = None
+                server.close()
+        return [
+            _start(cmd, e, roles, log) for roles, (cmd, e, log) in zip(groups, planned, strict=True)
+        ]
+
+    def _command(self, roles: list[str], env: dict[str, str], restart: int):
+        """The command line, environment and log of the process of ``roles``."""
         logs = self.out_dir / "logs"
         owners = {role.split("/")[0] for role in roles}
         if len(roles) == 1:
@@ -535,7 +559,7 @@ class Orchestrator:
             network_discovery_env(env, host.address, self.placement.addresses)
             if host.netns is not None:
                 cmd = ["ip", "netns", "exec", host.netns, *cmd]
-        return _start(cmd, env, roles, log_path)
+        return cmd, env, log_path
 
     def _process_groups(self, roles: list[str]) -> list[list[str]]:
         """The roles of each process to start, in the order of ``roles``."""
@@ -613,7 +637,7 @@ class Orchestrator:
         """The planner died: start it again; it recovers its state from the topics (the
         followers hold their last plan meanwhile, and lockstep waits for the next one)."""
         restart = len(outcome.respawns) + 1
-        child = self._spawn(dead.roles, self._env, restart)
+        (child,) = self._spawn([dead.roles], self._env, restart)
         self.children[self.children.index(dead)] = child  # its exit no longer counts
         self._write_processes()
         outcome.respawns.append(
@@ -738,6 +762,7 @@ class Orchestrator:
             )
         roles = plan_roles(self.mission)
         expected = {node_name(r, self.mission) for r in roles}
+        groups = self._process_groups(roles)
         context = rclpy.Context()
         rclpy.init(
             args=INIT_ARGS,
@@ -750,13 +775,17 @@ class Orchestrator:
         started = time.monotonic()
         monitor = executor = None
         try:
+            if self.placement is None and len(groups) > 1 and fork_server.enabled(env):
+                # it imports the nodes' code while the monitor starts
+                log = self.out_dir / "logs" / "fork_server.log"
+                self._fork_server = fork_server.ForkServer(env, log)
             monitor = _monitor_node(context)
             executor = SingleThreadedExecutor(context=context)
             executor.add_node(monitor)
             self._spawn_standins(env)
             self._preflight(monitor, executor)
             monitor.spawned = time.monotonic()
-            self.children = [self._spawn(group, env) for group in self._process_groups(roles)]
+            self.children = self._spawn(groups, env)
             outcome.processes = len(self.children)
             self._domain_id = lease.domain_id
             self._write_processes()
@@ -767,6 +796,13 @@ class Orchestrator:
                 if rss is not None:
                     outcome.peak_rss_mb[child.label] = rss
             self.stop_all()
+            if self._fork_server is not None:
+                self._fork_server.close()
+                self._fork_server = None
+            if self._fork_failure is not None:
+                outcome.notes.append(
+                    f"the fork server failed ({self._fork_failure}): processes started afresh"
+                )
             lost = self._lost_processes
             for child in self.children:
                 code = outcome.exit_codes[child.label] = child.popen.returncode
