@@ -86,26 +86,28 @@ class ForkedProcess:
 
     def poll(self) -> int | None:
         if self.returncode is None:
-            try:
-                pid, status = os.waitpid(self.pid, os.WNOHANG)
-            except ChildProcessError:  # collected elsewhere: its code is unknown
-                self.returncode = -1
-                return self.returncode
-            if pid:
-                self.returncode = os.waitstatus_to_exitcode(status)
+            self._collect(os.WNOHANG)
         return self.returncode
+
+    def _collect(self, options: int) -> None:
+        try:
+            pid, status = os.waitpid(self.pid, options)
+        except ChildProcessError:  # collected by someone else: its code is unknown, -1
+            self.returncode = -1
+            return
+        if pid:
+            self.returncode = os.waitstatus_to_exitcode(status)
 
     def wait(self, timeout: float | None = None) -> int:
         if self.returncode is not None:
             return self.returncode
         if timeout is None:
-            _, status = os.waitpid(self.pid, 0)
-            self.returncode = os.waitstatus_to_exitcode(status)
+            self._collect(0)
             return self.returncode
         deadline = time.monotonic() + timeout
         try:
             fd = os.pidfd_open(self.pid)
-        except ProcessLookupError:  # already a zombie collected? poll says
+        except ProcessLookupError:  # collected already: poll says so
             fd = None
         try:
             while self.poll() is None:
@@ -125,8 +127,8 @@ class ForkedProcess:
 
 
 class ForkServer:
-    """The run's fork server, seen from the orchestrator: :meth:`spawn` forks a node process
-    with ``node_process.main(args)``, its output to ``log``; :meth:`close` ends the server."""
+    """The run's fork server, seen from the orchestrator: :meth:`spawn` forks node processes
+    that run ``node_process.main(args)``, each with its log; :meth:`close` ends the server."""
 
     def __init__(self, env: dict[str, str], log_path: Path):
         self.env = dict(env)
