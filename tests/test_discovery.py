@@ -9,7 +9,14 @@ import subprocess
 import sys
 from pathlib import Path
 
-from swarm_bringup.domains import allocate_domain, localhost_profile, network_discovery_env
+from swarm_bringup.domains import (
+    LOCALHOST_PARTICIPANTS,
+    SPARE_PARTICIPANTS,
+    allocate_domain,
+    localhost_profile,
+    network_discovery_env,
+    run_peer_range,
+)
 
 TALKER = """
 import rclpy, sys
@@ -92,6 +99,23 @@ def _talk(
 
 def test_participants_past_id_32_discover_each_other_with_the_stack_profile(tmp_path):
     assert _talk(tmp_path, "SYSTEM_DEFAULT", listen_s=60.0) == "heard 5 characters"
+
+
+def test_a_tool_past_a_runs_peer_range_still_discovers_the_run(tmp_path):
+    """A run on its own domain announces itself to the ids of its processes, the orchestrator's
+    and a few spare (``run_peer_range``: 12 processes, ids below 21). A participant that joins
+    with an id past them (57 in a range of 41) still finds the run's (40): it announces itself
+    to the ids below 41, and the run's participant answers it."""
+    assert run_peer_range(12) == 12 + 1 + SPARE_PARTICIPANTS == 21
+    assert run_peer_range(500) == LOCALHOST_PARTICIPANTS  # the ports of a domain end there
+    assert "<maxInitialPeersRange>21</maxInitialPeersRange>" in localhost_profile(None, 21)
+
+    def profile(participant_id):
+        return localhost_profile(participant_id, peer_range=41)
+
+    assert _talk(tmp_path, "SYSTEM_DEFAULT", listen_s=60.0, profile=profile) == (
+        "heard 5 characters"
+    )
 
 
 def test_localhost_range_leaves_participants_past_id_32_apart(tmp_path):

@@ -237,6 +237,8 @@ def test_a_process_per_uav_equals_in_process_and_loses_only_its_uav(tmp_path):
         finally:
             _, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
+    # 7 processes, the orchestrator and the spare ids: the ids the run announces itself to
+    assert info["peer_range"] == 7 + 1 + 8
     assert sorted(info["processes"]) == sorted(
         [
             "clock",

@@ -14,8 +14,9 @@ processes) in two ways, each measured here:
   fastrtps_port70xx: open_and_lock_file failed``), and the participants that lose never match:
   1-16 of 62 trivial processes stayed undiscovered for 150 s, with either peer range.
 The profile sends everything over UDP on the loopback interface only (no multicast, no shared
-memory; 127.0.0.1 the initial peer) with room for ``LOCALHOST_PARTICIPANTS`` participants: 62
-started at once were all discovered in 34-40 s, 4 times in 4. A message costs the same over UDP
+memory; 127.0.0.1 the initial peer) with room for ``LOCALHOST_PARTICIPANTS`` participants (a
+run on a domain of its own: :func:`run_peer_range`): 62 started at once were all discovered in
+34-40 s, 4 times in 4. A message costs the same over UDP
 loopback as over shared memory on this machine (``docs/performance.md``), and a killed process
 leaves no ``/dev/shm`` segments behind.
 """
@@ -32,16 +33,33 @@ from pathlib import Path
 DOMAIN_RANGE = range(1, 102)  # 0 is everybody's default; Linux port mapping is safe to 101
 LOCALHOST_PARTICIPANTS = 100
 """Participants (processes) per domain that discover each other on this host. Their discovery
-ports are 7410 + 250 d + 2 i for i below this, inside the 250 ports of domain d."""
+ports are 7410 + 250 d + 2 i for i below this, inside the 250 ports of domain d. A run on a
+domain of its own announces to fewer: :func:`run_peer_range`."""
+SPARE_PARTICIPANTS = 8
+"""Participant ids a run's own domain keeps beyond its processes and the orchestrator's: for a
+tool that joins it (``swarm fault``, ``ros2 topic echo``; one that comes later discovers the run
+whatever its id) and a process started again."""
 
 
-def localhost_profile(participant_id: int | None = None) -> str:
+def run_peer_range(processes: int) -> int:
+    """The peer range of a run with ``processes`` processes besides the orchestrator on a
+    domain of its own: every participant announces itself to the discovery ports of these ids
+    (a participant takes the lowest id free in its domain). Each participant also announced to
+    every port of :data:`LOCALHOST_PARTICIPANTS` every 3 s, and Fast DDS walks a list of every
+    locator it ever sent to (its statistics' per-locator sequence numbers, a ``std::list``) on
+    each send: with 100, a 5-UAV lockstep run stepped 10-24 % slower (docs/performance.md)."""
+    return min(LOCALHOST_PARTICIPANTS, processes + 1 + SPARE_PARTICIPANTS)
+
+
+def localhost_profile(
+    participant_id: int | None = None, peer_range: int = LOCALHOST_PARTICIPANTS
+) -> str:
     """The Fast DDS XML profile of :func:`localhost_discovery_env`; ``participant_id`` pins the
     participant id (tests: ids of 32 and more are the ones ``LOCALHOST`` leaves undiscovered)."""
     pinned = (
         "" if participant_id is None else f"\n      <participantID>{participant_id}</participantID>"
     )
-    return LOCALHOST_PROFILE.replace("<rtps>", "<rtps>" + pinned, 1)
+    return _localhost_profile_text(peer_range).replace("<rtps>", "<rtps>" + pinned, 1)
 
 
 WRITER_HEARTBEAT_NS = 100_000_000
@@ -65,7 +83,8 @@ def _xml(flag: bool) -> str:
     return "true" if flag else "false"
 
 
-LOCALHOST_PROFILE = f"""<?xml version="1.0" encoding="UTF-8" ?>
+def _localhost_profile_text(peer_range: int) -> str:
+    return f"""<?xml version="1.0" encoding="UTF-8" ?>
 <!-- Written by firefly-swarm (swarm_bringup/domains.py): discovery and data on this host only. -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <transport_descriptors>
@@ -73,7 +92,7 @@ LOCALHOST_PROFILE = f"""<?xml version="1.0" encoding="UTF-8" ?>
       <transport_id>swarm_loopback_udp</transport_id>
       <type>UDPv4</type>
       <interfaceWhiteList><address>127.0.0.1</address></interfaceWhiteList>
-      <maxInitialPeersRange>{LOCALHOST_PARTICIPANTS}</maxInitialPeersRange>
+      <maxInitialPeersRange>{peer_range}</maxInitialPeersRange>
     </transport_descriptor>
   </transport_descriptors>
   <participant profile_name="swarm_localhost" is_default_profile="true">
@@ -104,10 +123,13 @@ LOCALHOST_PROFILE = f"""<?xml version="1.0" encoding="UTF-8" ?>
 """
 
 
-def localhost_profile_path() -> Path:
-    """The Fast DDS profile :data:`LOCALHOST_PROFILE`, written once (atomically) beside the
-    domain locks; its name carries a hash of its content."""
-    return _profile_file(LOCALHOST_PROFILE, "localhost")
+LOCALHOST_PROFILE = _localhost_profile_text(LOCALHOST_PARTICIPANTS)
+
+
+def localhost_profile_path(peer_range: int = LOCALHOST_PARTICIPANTS) -> Path:
+    """The Fast DDS profile :data:`LOCALHOST_PROFILE` (with ``peer_range`` for its peer range),
+    written once (atomically) beside the domain locks; its name carries a hash of its content."""
+    return _profile_file(_localhost_profile_text(peer_range), "localhost")
 
 
 def _profile_file(profile: str, kind: str) -> Path:
@@ -138,15 +160,16 @@ def _fast_dds_env(env, profile: Path) -> None:
     env.setdefault("RMW_FASTRTPS_PUBLICATION_MODE", PUBLICATION_MODE)
 
 
-def localhost_discovery_env(env) -> None:
+def localhost_discovery_env(env, peer_range: int = LOCALHOST_PARTICIPANTS) -> None:
     """Set, in ``env`` (a dict or ``os.environ``), discovery on this host only: the Fast DDS
-    profile above, or ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` under another RMW."""
+    profile above (announcing to the participant ids below ``peer_range``), or
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` under another RMW."""
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     if env["RMW_IMPLEMENTATION"] != "rmw_fastrtps_cpp":
         env.pop("ROS_STATIC_PEERS", None)
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         return
-    _fast_dds_env(env, localhost_profile_path())
+    _fast_dds_env(env, localhost_profile_path(peer_range))
 
 
 def network_profile(own_address: str, peer_addresses: list[str]) -> str:
@@ -199,11 +222,14 @@ class DomainLease:
         self.domain_id = domain_id
         self._handle = handle
 
-    def env(self, base: dict[str, str] | None = None) -> dict[str, str]:
-        """Environment for a process of this run: domain, localhost-only discovery, Fast DDS."""
+    def env(
+        self, base: dict[str, str] | None = None, peer_range: int = LOCALHOST_PARTICIPANTS
+    ) -> dict[str, str]:
+        """Environment for a process of this run: domain, localhost-only discovery (to the
+        participant ids below ``peer_range``), Fast DDS."""
         env = dict(os.environ if base is None else base)
         env["ROS_DOMAIN_ID"] = str(self.domain_id)
-        localhost_discovery_env(env)
+        localhost_discovery_env(env, peer_range)
         return env
 
     def release(self) -> None:

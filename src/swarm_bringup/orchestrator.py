@@ -37,10 +37,12 @@ from pathlib import Path
 from quad_controller.lqr import DESIGNS_ENV
 from swarm_bringup import fork_server, kernel_cache
 from swarm_bringup.domains import (
+    LOCALHOST_PARTICIPANTS,
     DomainLease,
     allocate_domain,
     localhost_discovery_env,
     network_discovery_env,
+    run_peer_range,
 )
 from swarm_bringup.hosts import Placement, check_namespaces
 from swarm_bringup.mission import Mission, MissionError
@@ -449,6 +451,8 @@ class Orchestrator:
         self._env: dict[str, str] = {}
         """The environment of the run's processes (a restart gets the same)."""
         self._domain_id: int | None = None
+        self._peer_range = LOCALHOST_PARTICIPANTS
+        """The participant ids the run's processes announce themselves to (``domains``)."""
         self._fork_server: fork_server.ForkServer | None = None
         """Forks the node processes (``swarm_bringup.fork_server``); None: each starts afresh."""
         self._fork_failure: str | None = None
@@ -614,6 +618,7 @@ class Orchestrator:
         and the tests read), replaced atomically."""
         run_info = {
             "domain_id": self._domain_id,
+            "peer_range": self._peer_range,
             "processes": {c.label: c.popen.pid for c in self.children},
         }
         if self.placement is not None:
@@ -748,7 +753,19 @@ class Orchestrator:
         from swarm_interfaces.ros import INIT_ARGS
 
         outcome = RunOutcome(self.out_dir, self.out_dir / "bag", lease.domain_id)
-        env = lease.env()
+        roles = plan_roles(self.mission)
+        expected = {node_name(r, self.mission) for r in roles}
+        groups = self._process_groups(roles)
+        standins = [
+            u for u in self.mission.bridged_uavs if self.mission.bridge(u).standin is not None
+        ]
+        # A domain of the run's own (not a user's, with its drivers on it): announced to the
+        # ids of its processes (and a few spare) rather than to LOCALHOST_PARTICIPANTS.
+        own = self.fixed_domain is None
+        self._peer_range = (
+            run_peer_range(len(groups) + len(standins)) if own else LOCALHOST_PARTICIPANTS
+        )
+        env = lease.env(peer_range=self._peer_range)
         env["ROS_LOG_DIR"] = str(self.out_dir / "logs")
         env["PYTHONUNBUFFERED"] = "1"
         # The controllers' LQR designs, made once here rather than in every controller process.
@@ -760,9 +777,6 @@ class Orchestrator:
             network_discovery_env(
                 os.environ, self.placement.orchestrator_address, self.placement.addresses
             )
-        roles = plan_roles(self.mission)
-        expected = {node_name(r, self.mission) for r in roles}
-        groups = self._process_groups(roles)
         context = rclpy.Context()
         rclpy.init(
             args=INIT_ARGS,
