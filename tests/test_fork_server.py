@@ -13,9 +13,11 @@ import os
 import signal
 import sys
 
+import pytest
+
 from helpers import wait_for
 from swarm_bringup.domains import allocate_domain
-from swarm_bringup.fork_server import ForkServer
+from swarm_bringup.fork_server import ForkServer, ForkServerError
 
 _PR_GET_CHILD_SUBREAPER = 37
 
@@ -63,6 +65,18 @@ def test_forked_processes_are_the_callers_children_with_their_logs_and_exit_code
     assert server._server.returncode == 0  # it ended with its stdin
     assert _subreaper() == 0
     assert (tmp_path / "server.log").read_text() == ""
+
+
+def test_a_server_that_died_is_an_error_for_the_caller_to_start_afresh(tmp_path):
+    server = ForkServer(dict(os.environ), tmp_path / "server.log")
+    try:
+        server._server.kill()
+        assert server._server.wait(timeout=60) == -signal.SIGKILL
+        with pytest.raises(ForkServerError, match="the fork server is gone"):
+            server.spawn([(["--help"], tmp_path / "help.log")])
+    finally:
+        server.close()
+    assert not (tmp_path / "help.log").exists()
 
 
 def test_a_forked_clock_joins_its_domain_in_a_session_of_its_own_and_stops_on_sigint(tmp_path):

@@ -515,7 +515,9 @@ class Orchestrator:
         if failures:
             raise PreflightError(f"pre-flight check failed: {failures[0]}")
 
-    def _spawn(self, groups: list[list[str]], env: dict[str, str], restart: int = 0):
+    def _spawn(
+        self, groups: list[list[str]], env: dict[str, str], restart: int = 0
+    ) -> list[ChildProcess]:
         """Start a process for each group of roles: forked from the run's fork server, all in
         one batch, where the server can (``swarm_bringup.fork_server``), else afresh."""
         planned = [self._command(roles, env, restart) for roles in groups]
@@ -535,7 +537,9 @@ class Orchestrator:
             _start(cmd, e, roles, log) for roles, (cmd, e, log) in zip(groups, planned, strict=True)
         ]
 
-    def _command(self, roles: list[str], env: dict[str, str], restart: int):
+    def _command(
+        self, roles: list[str], env: dict[str, str], restart: int
+    ) -> tuple[list[str], dict[str, str], Path]:
         """The command line, environment and log of the process of ``roles``."""
         logs = self.out_dir / "logs"
         owners = {role.split("/")[0] for role in roles}

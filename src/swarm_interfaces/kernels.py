@@ -51,15 +51,17 @@ def quaternion_to_euler_rows(q, out):
 
 def quaternion_to_yaw_rows(q, out):
     for i in range(q.shape[0]):
-        qx, qy, qz, qw = q[i, 0], q[i, 1], q[i, 2], q[i, 3]
-        if qx == 0.0 and qy == 0.0 and qz == 0.0 and qw == 0.0:
-            qw = 1.0  # unset reads as heading 0
-        norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
-        if norm == 0.0:
-            out[i] = np.nan
-            continue
-        x, y, z, w = qx / norm, qy / norm, qz / norm, qw / norm
-        out[i] = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        out[i] = _quaternion_yaw(q[i, 0], q[i, 1], q[i, 2], q[i, 3])
+
+
+def _quaternion_yaw(qx, qy, qz, qw):
+    if qx == 0.0 and qy == 0.0 and qz == 0.0 and qw == 0.0:
+        qw = 1.0  # unset reads as heading 0
+    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    if norm == 0.0:
+        return np.nan
+    x, y, z, w = qx / norm, qy / norm, qz / norm, qw / norm
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 def yaw_to_quaternion_rows(yaw, out):
@@ -71,20 +73,33 @@ def yaw_to_quaternion_rows(yaw, out):
         out[i, 3] = cy + 0.0 * sy
 
 
+def yaw_through_quaternion_rows(yaw, out):
+    """ψ after yaw -> quaternion -> yaw (the two kernels above in one pass, the same
+    operations): what a setpoint's heading is once it has crossed the wire."""
+    for i in range(yaw.shape[0]):
+        cy, sy = math.cos(0.5 * yaw[i]), math.sin(0.5 * yaw[i])
+        out[i] = _quaternion_yaw(
+            0.0 * cy - 0.0 * sy, 0.0 * cy + 0.0 * sy, sy - 0.0 * cy, cy + 0.0 * sy
+        )
+
+
 _NAMES = (
     "euler_to_quaternion_rows",
     "quaternion_to_euler_rows",
     "quaternion_to_yaw_rows",
     "yaw_to_quaternion_rows",
+    "yaw_through_quaternion_rows",
 )
 if BACKEND == "numba" and not aot.bind("swarm_interfaces", globals(), _NAMES):
     import numba
 
     _jit = numba.njit(cache=True)
+    _quaternion_yaw = _jit(_quaternion_yaw)
     euler_to_quaternion_rows = _jit(euler_to_quaternion_rows)
     quaternion_to_euler_rows = _jit(quaternion_to_euler_rows)
     quaternion_to_yaw_rows = _jit(quaternion_to_yaw_rows)
     yaw_to_quaternion_rows = _jit(yaw_to_quaternion_rows)
+    yaw_through_quaternion_rows = _jit(yaw_through_quaternion_rows)
 COMPILED = BACKEND == "numba"
 
 
@@ -97,3 +112,4 @@ def warm_up() -> None:
     quaternion_to_euler_rows(q, np.empty((1, 3)))
     quaternion_to_yaw_rows(q, np.empty(1))
     yaw_to_quaternion_rows(np.zeros(1), np.empty((1, 4)))
+    yaw_through_quaternion_rows(np.zeros(1), np.empty(1))

@@ -303,7 +303,13 @@ def quaternion_to_yaw(q: np.ndarray) -> np.ndarray:
 
 
 def yaw_through_quaternion(yaw: np.ndarray) -> np.ndarray:
-    """ψ after the round trip yaw -> quaternion -> yaw that a setpoint message imposes."""
+    """ψ after the round trip yaw -> quaternion -> yaw that a setpoint message imposes (compiled:
+    one kernel for both, the same bits)."""
+    yaw = np.asarray(yaw, dtype=float)
+    if BACKEND == "numba" and (yaw.size > ROW_PATH_MAX_ROWS or _runs_compiled()):
+        out = np.empty(yaw.size)
+        _kernels.yaw_through_quaternion_rows(np.ascontiguousarray(yaw.ravel()), out)
+        return out.reshape(yaw.shape)
     return quaternion_to_yaw(yaw_to_quaternion(yaw))
 
 
