@@ -43,6 +43,9 @@ import sys
 import time
 import traceback
 from pathlib import Path
+from typing import NoReturn
+
+import setproctitle
 
 SERVER_MODULE = "swarm_bringup.fork_server"
 NODE_MODULE = "swarm_bringup.node_process"
@@ -228,37 +231,11 @@ class _LttngForkHooks:
             self._lib.ust_after_fork_child(self._sigset)
 
 
-def _import_node_code() -> None:
-    """What a node process imports (``node_process.main`` and ``build_node``), no more."""
-    from swarm_interfaces import aot
+def _run_node(args: list[str], log_path: str) -> NoReturn:
+    """In the forked node process: its session, its log, its title; then ``node_process.run``
+    (its ``main`` and the end of a node process)."""
+    from swarm_bringup import node_process
 
-    os.environ.setdefault(aot.KERNELS_ENV, "aot")  # as node_process.main does, before the kernels
-
-    import rclpy.executors  # noqa: F401
-    import rclpy.experimental  # noqa: F401
-    import rclpy.signals  # noqa: F401
-    import rclpy.task  # noqa: F401
-    import setproctitle  # noqa: F401
-
-    import drone_bridge.node  # noqa: F401
-    import fire_gcs.ground_station  # noqa: F401
-    import fire_gcs.node  # noqa: F401
-    import formation_controller.node  # noqa: F401
-    import quad_controller.node  # noqa: F401
-    import quad_dynamics.model  # noqa: F401
-    import quad_dynamics.node  # noqa: F401
-    import swarm_bringup.clock_node  # noqa: F401
-    import swarm_bringup.node_process  # noqa: F401
-    import swarm_bringup.planner_node  # noqa: F401
-    import swarm_bringup.recorder_node  # noqa: F401
-    import swarm_bringup.reference_node  # noqa: F401
-    import swarm_interfaces.ros  # noqa: F401
-
-
-def _run_node(args: list[str], log_path: str) -> None:
-    """In the forked node process: its session, its log, its title; then ``node_process.main``
-    and the end the module's ``__main__`` gives it. Never returns."""
-    code = 1
     try:
         os.setsid()
         devnull = os.open(os.devnull, os.O_RDONLY)
@@ -268,24 +245,13 @@ def _run_node(args: list[str], log_path: str) -> None:
         os.dup2(log, 2)
         os.close(devnull)
         os.close(log)
-        import setproctitle
-
-        from swarm_bringup import node_process
-
         setproctitle.setproctitle(" ".join([sys.executable, "-m", NODE_MODULE, *args]))
-        _prctl(_PR_SET_NAME, args[-1].replace("/", "_").encode()[:15])  # top's name: the role
+        _prctl(_PR_SET_NAME, Path(log_path).stem.encode()[:15])  # top's name: the log's
         sys.argv = [node_process.__file__, *args]
-        code = node_process.main(args)
-    except SystemExit as e:  # argparse
-        code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
     except BaseException:
         traceback.print_exc()
-    finally:
-        try:
-            sys.stdout.flush()
-            sys.stderr.flush()
-        finally:
-            os._exit(code)
+        os._exit(1)
+    node_process.run(args)
 
 
 def _fork(hooks: _LttngForkHooks, batch: list[dict], closing: list[int]) -> list[int]:
@@ -343,7 +309,9 @@ def serve() -> int:
     os.dup2(devnull, 0)
     os.dup2(2, 1)  # anything printed goes to the server's log
     os.close(devnull)
-    _import_node_code()
+    from swarm_bringup import node_process
+
+    node_process.import_node_code()
     hooks = _LttngForkHooks()
     gc.freeze()  # the imported objects stay in pages the forked processes share
     pending = b""

@@ -18,7 +18,9 @@ import math
 import os
 import signal
 import sys
+import traceback
 from pathlib import Path
+from typing import NoReturn
 
 from swarm_bringup.mission import Mission, load_mission
 from swarm_interfaces import aot, topics
@@ -104,6 +106,30 @@ def node_name(role: str, mission: Mission | None = None) -> str:
         return "ground_station" if mission is not None and mission.has_fire else "formation_planner"
     uav, kind = role.split("/")
     return f"{uav}_{kind}"
+
+
+def import_node_code() -> None:
+    """Import what :func:`main` and :func:`build_node` import, for every role, without
+    initialising rclpy (the fork server, ``swarm_bringup.fork_server``, does it once a run)."""
+    os.environ.setdefault(aot.KERNELS_ENV, "aot")  # as main() does, before any kernel module
+
+    import rclpy.executors  # noqa: F401
+    import rclpy.experimental  # noqa: F401
+    import rclpy.signals  # noqa: F401
+    import rclpy.task  # noqa: F401
+
+    import drone_bridge.node  # noqa: F401
+    import fire_gcs.ground_station  # noqa: F401
+    import fire_gcs.node  # noqa: F401
+    import formation_controller.node  # noqa: F401
+    import quad_controller.node  # noqa: F401
+    import quad_dynamics.model  # noqa: F401
+    import quad_dynamics.node  # noqa: F401
+    import swarm_bringup.clock_node  # noqa: F401
+    import swarm_bringup.planner_node  # noqa: F401
+    import swarm_bringup.recorder_node  # noqa: F401
+    import swarm_bringup.reference_node  # noqa: F401
+    import swarm_interfaces.ros  # noqa: F401
 
 
 def build_node(role: str, mission: Mission, run_dir: Path, lockstep: bool, recover: bool = False):
@@ -331,10 +357,29 @@ def arm_teardown_watchdog(timeout_s: float = TEARDOWN_S) -> None:
     signal.alarm(math.ceil(timeout_s) + 1)
 
 
+def run(argv: list[str] | None = None) -> NoReturn:
+    """:func:`main`, then the end of a node process, started afresh or forked: its exit code
+    (argparse's, or 1 with the traceback for an exception), and no interpreter teardown."""
+    code = 1
+    try:
+        code = main(argv)  # the teardown watchdog is armed from here on
+    except SystemExit as e:  # argparse
+        if e.code is None or isinstance(e.code, int):
+            code = e.code or 0
+        else:
+            print(e.code, file=sys.stderr)
+    except BaseException:
+        traceback.print_exc()
+    finally:
+        # Everything is closed (the bag is finalised in the recorder's close()); skip the
+        # interpreter's teardown of numba, scipy and rclpy, which takes seconds on a loaded
+        # machine.
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        finally:
+            os._exit(code)
+
+
 if __name__ == "__main__":
-    code = main()  # the teardown watchdog is armed from here on
-    # Everything is closed (the bag is finalised in the recorder's close()); skip the
-    # interpreter's teardown of numba, scipy and rclpy, which takes seconds on a loaded machine.
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
+    run()
