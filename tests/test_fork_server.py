@@ -91,13 +91,20 @@ def test_a_forked_clock_joins_its_domain_in_a_session_of_its_own_and_stops_on_si
             title = f"{sys.executable} -m swarm_bringup.node_process --mission fire" + (
                 f" --run-dir {tmp_path} clock"
             )
+            # setproctitle writes comm too (the title's first 15 bytes), then the process names
+            # itself after its log: both set once both read so
             wait_for(
-                lambda: open(f"/proc/{clock.pid}/cmdline").read().rstrip("\0") == title,
+                lambda: (
+                    (
+                        open(f"/proc/{clock.pid}/cmdline").read().rstrip("\0"),
+                        open(f"/proc/{clock.pid}/comm").read().strip(),
+                    )
+                    == (title, "clock")
+                ),
                 60,
-                "the clock's title",
+                "the clock's title and name",
             )
             assert _parent_and_session(clock.pid) == (os.getpid(), clock.pid)
-            assert open(f"/proc/{clock.pid}/comm").read().strip() == "clock"
             # it waits for the run's other nodes: up once its participant holds its sockets
             wait_for(lambda: _udp_sockets(clock.pid) >= 2, 120, "the clock's DDS sockets")
             assert clock.poll() is None
