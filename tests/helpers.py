@@ -153,14 +153,21 @@ def assert_stopped_cleanly(summary: dict, other_notes: int = 0) -> None:
     """A run's summary says every process ended on its own: exit code 0, or its teardown
     watchdog (``TEARDOWN_SIGNAL``, after its files were closed) with a note that says so;
     ``other_notes``: how many notes of another kind it holds (a restart's)."""
+    assert summary["failure"] is None, summary["failure"]
+    cut_short = _ended_on_their_own(summary, summary["exit_codes"])
+    assert len(summary["notes"]) == len(cut_short) + other_notes, summary["notes"]
+
+
+def _ended_on_their_own(summary: dict, exit_codes: dict[str, int]) -> list[str]:
+    """Every process of ``exit_codes`` exited 0 or was cut short by its teardown watchdog
+    (after its files were closed) with a note of the summary naming it; those cut short."""
     from swarm_bringup.node_process import TEARDOWN_SIGNAL
 
-    assert summary["failure"] is None, summary["failure"]
-    cut_short = [p for p, code in summary["exit_codes"].items() if code == -TEARDOWN_SIGNAL]
-    assert all(c in (0, -TEARDOWN_SIGNAL) for c in summary["exit_codes"].values()), summary
-    assert len(summary["notes"]) == len(cut_short) + other_notes, summary["notes"]
+    cut_short = [p for p, code in exit_codes.items() if code == -TEARDOWN_SIGNAL]
+    assert all(c in (0, -TEARDOWN_SIGNAL) for c in exit_codes.values()), summary
     for process in cut_short:
-        assert any(f"process {process} " in note for note in summary["notes"])
+        assert any(f"process {process} " in note for note in summary["notes"]), summary["notes"]
+    return cut_short
 
 
 def wait_for(condition, timeout: float, what: str, interval: float = 0.02):
@@ -269,7 +276,9 @@ def assert_lost(out: Path, err: str, lost: dict[str, str | None], info: dict) ->
             assert summary["lost_uavs"][uav]["exit_code"] == -signal.SIGKILL
             assert f"process {role} exited with code -9 at t = " in err and f"{uav} lost" in err
             assert codes.pop(role) == -signal.SIGKILL
-    assert set(codes.values()) == {0}, codes  # the others were stopped cleanly
+    # The others were stopped cleanly (a teardown that hung in DDS after the files were closed
+    # is cut short by its watchdog, with a note: seen once in a fresh-clone CI run).
+    _ended_on_their_own(summary, codes)
     for pid in info["processes"].values():
         wait_for(lambda pid=pid: not pid_alive(pid), 30, f"process {pid} to end")
     failed = [c for c in summary["metrics"]["checks"] if not c["passed"]]

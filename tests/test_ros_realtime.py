@@ -143,13 +143,17 @@ def test_a_frozen_follower_in_realtime_is_declared_lost_by_the_clock(tmp_path):
     # liveliness lapses a lease (0.5 s) after the freeze; the clock looks again a lease later
     # and finds no health report for a lease: 1-1.5 s, more on a loaded host (0.89 s alone
     # here; 3.19 s and 4.31 s in fresh-clone CI runs sharing the machine). Its commands
-    # resume for a moment after (the SIGCONT that lets it stop lets it answer what queued up
-    # first): the freeze is the gap before them.
+    # may resume for a moment after (the SIGCONT that lets it stop lets it answer what queued
+    # up first), or not at all: the freeze began with the last command before the loss. (The
+    # largest gap between commands is not it when none follow: then it is some 10 ms gap of
+    # the first seconds, and a fresh-clone CI run read 4.01 s for a loss 0.95 s after the
+    # freeze.)
     cmd_ns = np.asarray(follower.cmd_ns, dtype=np.int64)
-    frozen = int(np.argmax(np.diff(cmd_ns)))
-    frozen_for_s = (lost["stamp_ns"] - int(cmd_ns[frozen])) / 1e9
+    frozen_ns = int(cmd_ns[cmd_ns < lost["stamp_ns"]].max())
+    frozen_for_s = (lost["stamp_ns"] - frozen_ns) / 1e9
     assert 0.5 <= frozen_for_s <= 4.0, frozen_for_s
-    assert (cmd_ns[frozen] - data.start_ns) / 1e9 < 9.0  # frozen mid-flight
+    assert (frozen_ns - data.start_ns) / 1e9 < 9.0  # frozen mid-flight
+    assert np.diff(cmd_ns[cmd_ns <= frozen_ns]).max() < 0.5e9  # its commands flowed till then
     assert (leader.odom_ns[-1] - data.start_ns) / 1e9 > 9.0
     assert data.plans[-1].active.tolist() == [True, False]
 

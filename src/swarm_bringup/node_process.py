@@ -292,6 +292,7 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signum, lambda signum, _frame: stop_signals.append(signum))
     rclpy.init(args=INIT_ARGS, signal_handler_options=SignalHandlerOptions.NO)
     nodes = []
+    executor = None
     try:
         lockstep = args.mode == "lockstep"
         kind = executor_kind()
@@ -343,9 +344,17 @@ def main(argv: list[str] | None = None) -> int:
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
-        # The watchdog stays armed to the end: freeing the executor's rclpy objects once main()
-        # returns hung a dynamics process of a 20-UAV run (in an event handler's __exit__).
+        # Freeing the executor's rclpy objects as main() returned hung a dynamics process of a
+        # 20-UAV run and, in a fresh-clone CI run, a UAV's process of a realtime pair (in an
+        # event handler's __exit__, as the executor's wait generator closed): they are kept
+        # until the process ends (run() skips the interpreter's teardown). The watchdog stays
+        # armed to the end all the same.
+        _KEPT_UNTIL_EXIT.append((executor, nodes))
     return 0
+
+
+_KEPT_UNTIL_EXIT: list = []
+"""A node process's executor and nodes, once destroyed: never freed (:func:`main`)."""
 
 
 def arm_teardown_watchdog(timeout_s: float = TEARDOWN_S) -> None:
