@@ -264,6 +264,98 @@ def test_nodes_of_one_process_share_a_reader_and_the_samples_it_hands_them(
             node.destroy_node()
 
 
+def test_a_lockstep_process_hands_its_own_per_step_messages_to_its_own_nodes(
+    ros_context, monkeypatch
+):
+    """After ``deliver_locally``: a per-step message a node of the process writes reaches the
+    process's readers of it without DDS (they hold no DDS reader of it), once the callback
+    that published it has returned, in publication order, messages published in a delivery
+    after those before them; it still goes to DDS, where a reader outside hears every one; a
+    node subscribing after the topic's first message is refused."""
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import Header
+
+    from swarm_interfaces import ros
+
+    monkeypatch.setattr(rclpy.node.Node, "__init__", _with_context(ros_context))
+    monkeypatch.setattr(ros, "_SHARED_READERS", {})
+    odom, cmd = topics.odom("uav0"), topics.cmd("uav0")
+    monkeypatch.setattr(ros, "_LOCAL_BUS", ros._LocalBus([odom, cmd]))
+    dynamics, controller = (ros.SwarmNode(n, lockstep=True) for n in ("dynamics", "controller"))
+    step = qos(topics.STEP_QOS)
+    odom_pub = dynamics.create_publisher(OdometryMsg, odom, step)
+    cmd_pub = controller.create_publisher(WrenchStamped, cmd, step)
+    log: list = []
+
+    def on_odom(data):  # answers each sample with a command of its stamp
+        stamp = cdr_header_stamp_ns(data)
+        log.append(("odom", stamp))
+        cmd_pub.publish(serialize_message(WrenchStamped(header=Header(stamp=time_msg(stamp)))))
+        log.append(("answered", stamp))
+
+    local = controller.subscribe_raw(OdometryMsg, odom, on_odom, step)
+    dynamics.subscribe_raw(
+        WrenchStamped, cmd, lambda data: log.append(("cmd", cdr_header_stamp_ns(data))), step
+    )
+    outside = rclpy.create_node("outside", context=ros_context)
+    heard: list[int] = []
+    outside.create_subscription(
+        OdometryMsg, odom, lambda data: heard.append(cdr_header_stamp_ns(data)), step, raw=True
+    )
+
+    def publish_two() -> None:
+        timer.cancel()
+        for k in (0, 1):
+            odom_pub.publish(serialize_message(_odom_msg(k * PERIOD)))
+            log.append(("published", k * PERIOD))
+
+    timer = dynamics.create_timer(0.01, publish_two)
+    executor = SingleThreadedExecutor(context=ros_context)
+    try:
+        for node in (dynamics, controller, outside):
+            executor.add_node(node)
+
+        def all_heard():
+            executor.spin_once(timeout_sec=0.05)
+            return len(heard) == 2 and len(log) == 8
+
+        wait_for(all_heard, 10.0, "two samples heard outside and answered inside")
+        assert log == [
+            ("published", 0),
+            ("published", PERIOD),
+            ("odom", 0),
+            ("answered", 0),
+            ("odom", PERIOD),
+            ("answered", PERIOD),
+            ("cmd", 0),
+            ("cmd", PERIOD),
+        ]
+        assert heard == [0, PERIOD]
+        assert {i.node_name for i in outside.get_subscriptions_info_by_topic(odom)} == {"outside"}
+        assert {i.node_name for i in outside.get_subscriptions_info_by_topic(cmd)} == set()
+        assert local.get_publisher_count() == 1
+        with pytest.raises(RuntimeError, match="subscribed to /uav0/odom after its first message"):
+            dynamics.subscribe_raw(OdometryMsg, odom, on_odom, step)
+    finally:
+        executor.shutdown()
+        for node in (dynamics, controller, outside):
+            node.destroy_node()
+
+
+def test_the_nodes_of_a_lockstep_process_read_the_per_step_topics_it_writes_locally():
+    """The topics a process's roles write each step: those its nodes read in the process."""
+    from swarm_bringup.node_process import written_per_step_topics
+
+    assert written_per_step_topics(["clock", "recorder", "planner"]) == {"/clock", "/swarm/state"}
+    assert written_per_step_topics(["uav1/dynamics", "uav1/controller", "uav1/formation"]) == {
+        "/uav1/odom",
+        topics.tick_odom("uav1"),
+        "/uav1/cmd",
+        "/uav1/setpoint",
+    }
+    assert written_per_step_topics(["uav0/reference"]) == {"/uav0/setpoint"}
+
+
 def _with_context(context):
     original = rclpy.node.Node.__init__
 
@@ -546,6 +638,40 @@ def _plan_msg():
     graph = np.array([[0, 1], [0, 0]])
     slots = np.array([[0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
     return plan_to_msg(Formation(graph, slots, 1, np.array([True, True]), 1.0), 0, ["uav0", "uav1"])
+
+
+def test_a_plan_like_the_last_valid_one_is_not_checked_again_and_any_other_is(monkeypatch):
+    """``planned_formation`` checks a plan once: the same plan again (every planner tick, to
+    every formation node) is taken as it passed; a plan that differs in its graph, its slots or
+    its team is checked again, and refused if wrong."""
+    from formation_controller import graph
+    from swarm_interfaces.conversions import msg_to_formation, plan_to_msg
+
+    checks = []
+    validate = graph.Formation.validate
+    monkeypatch.setattr(
+        graph.Formation, "validate", lambda f, *a, **k: (checks.append(1), validate(f, *a, **k))
+    )
+    monkeypatch.setattr(graph, "_LAST_VALID_PLAN", [None])
+    team = ["uav0", "uav1"]
+    first = graph.planned_formation(msg_to_formation(_plan_msg()), team)
+    again = graph.planned_formation(msg_to_formation(_plan_msg()), team)
+    assert len(checks) == 1
+    np.testing.assert_array_equal(again.slots, first.slots)
+    np.testing.assert_array_equal(again.graph, first.graph)
+    moved = plan_to_msg(
+        graph.Formation(first.graph, first.slots + [[0, 0, 0], [0, 0, 0.5]], 1, None, 1.0), 0, team
+    )  # uav1's slot 0.5 m up
+    assert graph.planned_formation(msg_to_formation(moved), team).slots[1, 2] == 0.5
+    assert len(checks) == 2
+    cycle = msg_to_formation(_plan_msg())
+    cycle.graph[1, 0] = 1  # uav0 now follows uav1 too: no leader
+    with pytest.raises(graph.GraphError, match="exactly one leader"):
+        graph.planned_formation(cycle, team)
+    with pytest.raises(graph.GraphError, match="formation for UAVs"):
+        graph.planned_formation(msg_to_formation(_plan_msg()), ["uav1", "uav0"])
+    graph.planned_formation(msg_to_formation(_plan_msg()), team)
+    assert len(checks) == 4  # the one before was refused: the first plan is checked again
 
 
 @pytest.mark.parametrize(

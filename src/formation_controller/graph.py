@@ -302,5 +302,25 @@ def planned_formation(plan, uavs: list[str]) -> Formation:
         active=plan.active,
         speed_factor=plan.speed_factor,
     )
-    formation.validate(list(uavs), min_separation=0.0)
+    # A plan comes every planner tick, mostly the one before again, to every formation node
+    # (several of them in one process): what passed the checks once is not checked again.
+    try:
+        checked = (
+            tuple(uavs),
+            formation.graph.shape,
+            formation.graph.tobytes(),
+            np.shape(formation.slots),
+            np.asarray(formation.slots, dtype=float).tobytes(),
+            np.asarray(formation.active_mask, dtype=bool).tobytes(),
+            float(formation.speed_factor),
+        )
+    except (TypeError, ValueError):  # not even numbers: the checks say what is wrong
+        checked = None
+    if checked is None or checked != _LAST_VALID_PLAN[0]:
+        formation.validate(list(uavs), min_separation=0.0)
+        _LAST_VALID_PLAN[0] = checked
     return formation
+
+
+_LAST_VALID_PLAN: list[tuple | None] = [None]
+"""What the last plan that passed :func:`planned_formation`'s checks was made of."""

@@ -61,6 +61,9 @@ TEARDOWN_SIGNAL = signal.SIGALRM
 STACK_DUMP_SIGNAL = signal.SIGUSR1
 """Makes a node process write every thread's Python stack to its log (the orchestrator sends it
 before it kills a process that did not stop)."""
+LOCAL_DELIVERY_ENV = "SWARM_LOCAL_DELIVERY"
+"""``0``: a lockstep process of several nodes reads its own per-step messages through DDS too
+(for comparison; the default hands them over in the process, ``swarm_interfaces.ros``)."""
 EXECUTOR_ENV = "SWARM_EXECUTOR"
 """Which rclpy executor spins a node process's nodes:
 
@@ -106,6 +109,25 @@ def node_name(role: str, mission: Mission | None = None) -> str:
         return "ground_station" if mission is not None and mission.has_fire else "formation_planner"
     uav, kind = role.split("/")
     return f"{uav}_{kind}"
+
+
+def written_per_step_topics(roles: list[str]) -> set[str]:
+    """The per-step topics whose one writer is a node of ``roles`` (CDR bytes each step): a
+    lockstep process of several nodes hands them to its own readers directly
+    (``swarm_interfaces.ros.deliver_locally``)."""
+    written = set()
+    for role in roles:
+        if role == CLOCK:
+            written |= {topics.CLOCK, topics.SWARM_STATE}
+        elif "/" in role:
+            uav, kind = role.split("/")
+            if kind == "dynamics":
+                written |= {topics.odom(uav), topics.tick_odom(uav)}
+            elif kind == "controller":
+                written.add(topics.cmd(uav))
+            elif kind in ("formation", "reference"):
+                written.add(topics.setpoint(uav))
+    return written
 
 
 def import_node_code() -> None:
@@ -281,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.signals import SignalHandlerOptions
     from rclpy.task import Future
 
-    from swarm_interfaces.ros import INIT_ARGS, share_readers
+    from swarm_interfaces.ros import INIT_ARGS, deliver_locally, share_readers
 
     mission = load_mission(args.mission)
     faulthandler.register(STACK_DUMP_SIGNAL, all_threads=True)
@@ -298,6 +320,8 @@ def main(argv: list[str] | None = None) -> int:
         kind = executor_kind()
         if len(args.roles) > 1:
             share_readers()
+            if lockstep and os.environ.get(LOCAL_DELIVERY_ENV, "1") != "0":
+                deliver_locally(written_per_step_topics(args.roles))
         nodes = [
             build_node(r, mission, args.run_dir, lockstep, recover=args.recover) for r in args.roles
         ]

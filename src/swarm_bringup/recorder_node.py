@@ -98,12 +98,12 @@ class RecorderNode(SwarmNode):
                 if spec.per_step and spec.name != topics.CLOCK:  # no /clock in realtime
                     self._awaited.append(sub)
                 continue
-            self.create_subscription(
+            self.subscribe_raw(
                 cls,
                 spec.name,
                 lambda data, name=spec.name: self.on_message(name, data),
                 qos(spec.qos),
-                raw=True,
+                shared=False,
             )
         if self._taps is not None:
             self.create_timer(DRAIN_PERIOD_S, self.drain)

@@ -10,7 +10,8 @@ from __future__ import annotations
 import struct
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
+from collections.abc import Iterable
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.duration import Duration
@@ -139,6 +140,102 @@ def share_readers() -> None:
     twice) and are destroyed together."""
     global _SHARED_READERS
     _SHARED_READERS = {}
+
+
+class _LocalBus:
+    """Lockstep, a process of several nodes: the per-step messages (CDR bytes) its own nodes
+    write, handed to its own nodes that read them in the process, as rclcpp's intra-process
+    communication does for composed nodes (rclpy has none).
+
+    A message published on a local topic still goes to DDS (the recorder of another process,
+    ``ros2 topic echo``, a late joiner's transient-local history), but the nodes of this
+    process read no DDS copy of it: a reader of a local topic is a callback here, not a DDS
+    reader (its only writer is in this process). Each message is taken, parsed and checked
+    once for all of them (:meth:`SwarmNode.read_sample`).
+
+    Deliveries wait until the callback that published them returns, as a DDS delivery would:
+    the callbacks the executor runs (a node's subscriptions and timers, through
+    :meth:`SwarmNode.create_subscription` and :meth:`SwarmNode.create_timer`) drain the queue
+    when they end, in publication order, each message to its readers in the order they
+    subscribed. A message published outside any callback is delivered at once."""
+
+    __slots__ = ("topics", "readers", "published", "queue", "depth")
+
+    def __init__(self, topic_names: Iterable[str]) -> None:
+        self.topics = frozenset(topic_names)
+        self.readers: dict[str, list] = {name: [] for name in self.topics}
+        self.published: set[str] = set()
+        self.queue: deque = deque()
+        self.depth = 0
+
+    def subscribe(self, node_name: str, topic: str, callback) -> None:
+        if topic in self.published:
+            raise RuntimeError(f"{node_name} subscribed to {topic} after its first message")
+        self.readers[topic].append(callback)
+
+    def publisher(self, topic: str, publish):
+        """``publish`` (a DDS publisher's) that also hands each message to this process's
+        readers of ``topic``."""
+        readers = self.readers[topic]
+
+        def publish_here_too(data: bytes) -> None:
+            publish(data)
+            self.published.add(topic)
+            for callback in readers:
+                self.queue.append((callback, data))
+            if self.depth == 0:
+                self._drain()
+
+        return publish_here_too
+
+    def run(self, callback):
+        """``callback`` as the executor runs it: the deliveries it publishes follow its end."""
+
+        def run_then_deliver(*args):
+            self.depth += 1
+            try:
+                result = callback(*args)
+            finally:
+                self.depth -= 1
+            if self.depth == 0 and self.queue:
+                self._drain()
+            return result
+
+        return run_then_deliver
+
+    def _drain(self) -> None:
+        queue = self.queue
+        self.depth += 1
+        try:
+            while queue:
+                callback, data = queue.popleft()
+                callback(data)
+        finally:
+            self.depth -= 1
+
+
+class _LocalReader:
+    """What :meth:`SwarmNode.subscribe_raw` returns for a topic of the process's local bus:
+    it has as many writers as the process has publishers on it."""
+
+    __slots__ = ("node", "topic_name")
+
+    def __init__(self, node: Node, topic: str) -> None:
+        self.node, self.topic_name = node, topic
+
+    def get_publisher_count(self) -> int:
+        return self.node.count_publishers(self.topic_name)
+
+
+_LOCAL_BUS: _LocalBus | None = None
+
+
+def deliver_locally(topic_names: Iterable[str]) -> None:
+    """From now on, ``topic_names`` (per-step topics whose every writer is a node of this
+    process, CDR bytes) reach this process's readers through :class:`_LocalBus`. Call it
+    before any node of the process exists, with :func:`share_readers`."""
+    global _LOCAL_BUS
+    _LOCAL_BUS = _LocalBus(topic_names)
 
 
 def _qos_key(profile: QoSProfile) -> tuple:
@@ -330,11 +427,38 @@ class SwarmNode(Node):
         self.counters["rejected"] += 1
         self.get_logger().warning(f"rejected input on {topic}: {reason}", throttle_duration_sec=1.0)
 
-    def subscribe_raw(self, msg_type, topic: str, callback, qos_profile: QoSProfile):
+    def create_publisher(self, msg_type, topic: str, qos_profile, **kwargs):
+        """rclpy's; on a topic of the process's local bus (:func:`deliver_locally`), its
+        ``publish`` also hands each message to the process's readers."""
+        publisher = super().create_publisher(msg_type, topic, qos_profile, **kwargs)
+        if _LOCAL_BUS is not None and topic in _LOCAL_BUS.topics:
+            publisher.publish = _LOCAL_BUS.publisher(topic, publisher.publish)
+        return publisher
+
+    def create_subscription(self, msg_type, topic: str, callback, qos_profile, **kwargs):
+        """rclpy's; with a local bus, its deliveries follow each callback."""
+        if _LOCAL_BUS is not None:
+            callback = _LOCAL_BUS.run(callback)
+        return super().create_subscription(msg_type, topic, callback, qos_profile, **kwargs)
+
+    def create_timer(self, timer_period_sec: float, callback, *args, **kwargs):
+        """rclpy's; with a local bus, its deliveries follow each callback."""
+        if _LOCAL_BUS is not None:
+            callback = _LOCAL_BUS.run(callback)
+        return super().create_timer(timer_period_sec, callback, *args, **kwargs)
+
+    def subscribe_raw(
+        self, msg_type, topic: str, callback, qos_profile: QoSProfile, shared: bool = True
+    ):
         """A subscription that hands ``callback`` each message's CDR bytes
         (:mod:`swarm_interfaces.cdr`); after :func:`share_readers`, one reader per topic and QoS
-        serves every node of the process. Returns the (possibly shared) subscription."""
-        if _SHARED_READERS is None:
+        serves every node of the process (``shared``: this one too), and a topic of the local
+        bus (:func:`deliver_locally`) has no DDS reader here at all. Returns the (possibly
+        shared) subscription, or a :class:`_LocalReader`."""
+        if _LOCAL_BUS is not None and topic in _LOCAL_BUS.topics:
+            _LOCAL_BUS.subscribe(self.get_name(), topic, callback)
+            return _LocalReader(self, topic)
+        if _SHARED_READERS is None or not shared:
             return self.create_subscription(msg_type, topic, callback, qos_profile, raw=True)
         key = (id(self.context), topic, msg_type, _qos_key(qos_profile))
         reader = _SHARED_READERS.get(key)
