@@ -264,9 +264,7 @@ def test_nodes_of_one_process_share_a_reader_and_the_samples_it_hands_them(
             node.destroy_node()
 
 
-def test_a_lockstep_process_hands_its_own_per_step_messages_to_its_own_nodes(
-    ros_context, monkeypatch
-):
+def test_a_process_hands_its_own_per_step_messages_to_its_own_nodes(ros_context, monkeypatch):
     """After ``deliver_locally``: a per-step message a node of the process writes reaches the
     process's readers of it without DDS (they hold no DDS reader of it), once the callback
     that published it has returned, in publication order, messages published in a delivery
@@ -342,7 +340,7 @@ def test_a_lockstep_process_hands_its_own_per_step_messages_to_its_own_nodes(
             node.destroy_node()
 
 
-def test_the_nodes_of_a_lockstep_process_read_the_per_step_topics_it_writes_locally():
+def test_the_nodes_of_a_process_read_the_per_step_topics_it_writes_locally():
     """The topics a process's roles write each step: those its nodes read in the process."""
     from swarm_bringup.node_process import written_per_step_topics
 

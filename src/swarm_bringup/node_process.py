@@ -62,8 +62,8 @@ STACK_DUMP_SIGNAL = signal.SIGUSR1
 """Makes a node process write every thread's Python stack to its log (the orchestrator sends it
 before it kills a process that did not stop)."""
 LOCAL_DELIVERY_ENV = "SWARM_LOCAL_DELIVERY"
-"""``0``: a lockstep process of several nodes reads its own per-step messages through DDS too
-(for comparison; the default hands them over in the process, ``swarm_interfaces.ros``)."""
+"""``0``: a process of several nodes reads its own per-step messages through DDS too (for
+comparison; the default hands them over in the process, ``swarm_interfaces.ros``)."""
 EXECUTOR_ENV = "SWARM_EXECUTOR"
 """Which rclpy executor spins a node process's nodes:
 
@@ -113,7 +113,7 @@ def node_name(role: str, mission: Mission | None = None) -> str:
 
 def written_per_step_topics(roles: list[str]) -> set[str]:
     """The per-step topics whose one writer is a node of ``roles`` (CDR bytes each step): a
-    lockstep process of several nodes hands them to its own readers directly
+    process of several nodes hands them to its own readers directly
     (``swarm_interfaces.ros.deliver_locally``)."""
     written = set()
     for role in roles:
@@ -320,7 +320,7 @@ def main(argv: list[str] | None = None) -> int:
         kind = executor_kind()
         if len(args.roles) > 1:
             share_readers()
-            if lockstep and os.environ.get(LOCAL_DELIVERY_ENV, "1") != "0":
+            if os.environ.get(LOCAL_DELIVERY_ENV, "1") != "0":
                 deliver_locally(written_per_step_topics(args.roles))
         nodes = [
             build_node(r, mission, args.run_dir, lockstep, recover=args.recover) for r in args.roles

@@ -143,8 +143,8 @@ def share_readers() -> None:
 
 
 class _LocalBus:
-    """Lockstep, a process of several nodes: the per-step messages (CDR bytes) its own nodes
-    write, handed to its own nodes that read them in the process, as rclcpp's intra-process
+    """A process of several nodes: the per-step messages (CDR bytes) its own nodes write,
+    handed to its own nodes that read them in the process, as rclcpp's intra-process
     communication does for composed nodes (rclpy has none).
 
     A message published on a local topic still goes to DDS (the recorder of another process,
