@@ -141,13 +141,13 @@ def test_a_frozen_follower_in_realtime_is_declared_lost_by_the_clock(tmp_path):
     (lost,) = events_of(data, "uav.lost")
     assert lost["values"]["uav"] == "uav1" and lost["source"] == "lockstep_clock"
     # liveliness lapses a lease (0.5 s) after the freeze; the clock looks again a lease later
-    # and finds no health report for a lease: 1-1.5 s, more on a loaded host (0.89 s alone
-    # here; 3.19 s and 4.31 s in fresh-clone CI runs sharing the machine). Its commands
+    # and finds no health report for a lease: 1-1.5 s, more on a loaded host (0.89-0.99 s
+    # alone here, 0.88-1.0 s beside 4 and 8 busy loops; fresh-clone CI runs read 3.19, 4.31,
+    # 4.04 and 4.01 s the way this was measured before, and the 4.01 s was 0.95 s). Its commands
     # may resume for a moment after (the SIGCONT that lets it stop lets it answer what queued
-    # up first), or not at all: the freeze began with the last command before the loss. (The
-    # largest gap between commands is not it when none follow: then it is some 10 ms gap of
-    # the first seconds, and a fresh-clone CI run read 4.01 s for a loss 0.95 s after the
-    # freeze.)
+    # up first), or not at all: the freeze began with the last command before the loss (the
+    # largest gap between commands, as taken before, is some 10 ms gap of the first seconds
+    # when none follow).
     cmd_ns = np.asarray(follower.cmd_ns, dtype=np.int64)
     frozen_ns = int(cmd_ns[cmd_ns < lost["stamp_ns"]].max())
     frozen_for_s = (lost["stamp_ns"] - frozen_ns) / 1e9
