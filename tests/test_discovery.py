@@ -257,8 +257,12 @@ from swarm_interfaces.ros import SwarmNode
 rclpy.init()
 node = SwarmNode(f"uav{INDEX}_dynamics", lockstep=True)
 node.keep_alive(f"uav{INDEX}", LEASE_S)
-deadline = time.monotonic() + 60.0
-while time.monotonic() < deadline:  # until the watcher is done with it (SIGTERM)
+# Until the watcher is done with it (the script's kill): the deadline is only a backstop, past
+# the watcher's longest (60 s to see every writer, up to 6 windows) on a loaded machine (a
+# fresh-clone CI run's 17 processes took so long to start that writers which lived 60 s ended
+# in the watcher's second window).
+deadline = time.monotonic() + 200.0
+while time.monotonic() < deadline:
     rclpy.spin_once(node, timeout_sec=0.1)
 """
 
