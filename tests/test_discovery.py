@@ -9,10 +9,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from swarm_bringup.domains import (
     LOCALHOST_PARTICIPANTS,
     SPARE_PARTICIPANTS,
     allocate_domain,
+    duration_xml,
     localhost_profile,
     network_discovery_env,
     run_peer_range,
@@ -116,6 +119,17 @@ def test_a_tool_past_a_runs_peer_range_still_discovers_the_run(tmp_path):
     assert _talk(tmp_path, "SYSTEM_DEFAULT", listen_s=60.0, profile=profile) == (
         "heard 5 characters"
     )
+
+
+def test_profile_durations_keep_their_nanoseconds_below_one_second():
+    """Fast DDS loops on a ``<nanosec>`` of 10⁹ or more (a run hung at its first writer): a
+    duration's whole seconds go to ``<sec>``."""
+    assert duration_xml(100_000_000) == "<sec>0</sec><nanosec>100000000</nanosec>"
+    assert duration_xml(1_000_000_000) == "<sec>1</sec><nanosec>0</nanosec>"
+    assert duration_xml(2_500_000_001) == "<sec>2</sec><nanosec>500000001</nanosec>"
+    with pytest.raises(ValueError, match="-1 ns"):
+        duration_xml(-1)
+    assert "<heartbeatPeriod><sec>0</sec><nanosec>100000000</nanosec>" in localhost_profile()
 
 
 def test_localhost_range_leaves_participants_past_id_32_apart(tmp_path):

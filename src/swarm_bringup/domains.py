@@ -83,6 +83,17 @@ def _xml(flag: bool) -> str:
     return "true" if flag else "false"
 
 
+def duration_xml(period_ns: int) -> str:
+    """A Fast DDS profile's duration: whole seconds and the nanoseconds below one. (Fast DDS
+    reads ``<nanosec>`` of 10⁹ or more by looping in ``Time_t::set_nanosec``: with
+    ``<sec>0</sec><nanosec>1000000000</nanosec>`` every process of a run hung at its first
+    writer, at 100 % CPU.)"""
+    sec, nanosec = divmod(int(period_ns), 1_000_000_000)
+    if sec < 0:
+        raise ValueError(f"a duration must not be negative: {period_ns} ns")
+    return f"<sec>{sec}</sec><nanosec>{nanosec}</nanosec>"
+
+
 def _localhost_profile_text(peer_range: int) -> str:
     return f"""<?xml version="1.0" encoding="UTF-8" ?>
 <!-- Written by firefly-swarm (swarm_bringup/domains.py): discovery and data on this host only. -->
@@ -116,7 +127,7 @@ def _localhost_profile_text(peer_range: int) -> str:
       <disable_heartbeat_piggyback>{_xml(not PIGGYBACK_HEARTBEATS)}</disable_heartbeat_piggyback>
     </qos>
     <times>
-      <heartbeatPeriod><sec>0</sec><nanosec>{WRITER_HEARTBEAT_NS}</nanosec></heartbeatPeriod>
+      <heartbeatPeriod>{duration_xml(WRITER_HEARTBEAT_NS)}</heartbeatPeriod>
     </times>
   </data_writer>
 </profiles>
