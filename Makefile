@@ -21,6 +21,7 @@ test: $(STAMP)
 	$(PY) -m pytest -q -n auto --dist loadscope --no-loadscope-reorder --durations=30
 
 bench: $(STAMP)
+	$(PY) -m pip install --quiet -e '.[bench]' || echo "make bench: the bench extra (RotorPy) did not install: its figure is quoted, not measured"
 	$(PY) scripts/bench.py
 
 fault-sweep: $(STAMP)

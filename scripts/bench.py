@@ -10,8 +10,12 @@ curves (``docs/img/scaling.png``: simulated seconds per wall second against N, t
 step split into physics, control, formation, planner and recording, and the CPU of a ROS 2
 lockstep step split into the same parts plus messaging); the per-step cost of controller and
 dynamics; the controller comparison. Each figure is the median of ``--repeats`` runs with its
-spread (min..max). Peers (RotorPy, crazyflow, gym-pybullet-drones, Crazyswarm2) are quoted
-from the issue's measurements on this machine unless installed (none is, by default).
+spread (min..max). RotorPy's one-quadrotor figure is measured in the same run when it is
+installed (the ``bench`` extra, which ``make bench`` installs); the other peers (RotorPy's
+batched torch mode, crazyflow, gym-pybullet-drones, Crazyswarm2) are quoted from the issue's
+measurements on this machine. The host's pace (a fixed Python loop, timed at the start and the
+end) is in the table: this host's speed moves twofold by the hour, and a figure read against
+another bench's needs it.
 """
 
 from __future__ import annotations
@@ -299,12 +303,56 @@ def dropped_samples(data, mission) -> int:
     )
 
 
+def host_pace_s(repeats: int = 3) -> list[float]:
+    """Wall time [s] of a fixed pure-Python loop (3 million additions), ``repeats`` times: the
+    host's pace when the bench ran (about 0.3 s in a fast hour here, 1 s in a slow one)."""
+    out = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        total = 0
+        for i in range(3_000_000):
+            total += i
+        out.append(time.perf_counter() - started)
+    return out
+
+
+def rotorpy_rtf(duration_s: float, repeats: int) -> tuple[str, list[float]] | None:
+    """RotorPy's own simulator, if installed: one quadrotor (its Hummingbird parameters, its
+    SE3 controller) flying a 2 m circle at 100 Hz for ``duration_s``, ``repeats`` times;
+    ``(version, simulated s per wall s)``, or None without RotorPy. It integrates its model with
+    scipy's ``solve_ivp`` every step; its default sensors (IMU, motion capture) run too."""
+    try:
+        from importlib.metadata import version
+
+        from rotorpy.controllers.quadrotor_control import SE3Control
+        from rotorpy.environments import Environment
+        from rotorpy.trajectories.circular_traj import ThreeDCircularTraj
+        from rotorpy.vehicles.hummingbird_params import quad_params
+        from rotorpy.vehicles.multirotor import Multirotor
+    except ImportError:
+        return None
+    rtfs = []
+    for _ in range(repeats):
+        env = Environment(
+            vehicle=Multirotor(quad_params),
+            controller=SE3Control(quad_params),
+            trajectory=ThreeDCircularTraj(radius=np.array([2.0, 2.0, 0.0])),
+            sim_rate=100,
+        )
+        started = time.perf_counter()
+        result = env.run(t_final=duration_s, plot=False, animate_bool=False, verbose=False)
+        wall = time.perf_counter() - started
+        rtfs.append(float(result["time"][-1]) / wall)
+    return version("rotorpy"), rtfs
+
+
 PEERS = {
     "fire3": "RotorPy 1 UAV ~5x; crazyflow 1 drone ~30x",
     "grid100": "RotorPy (torch) 100 ~1x; crazyflow 100 ~19x; gym-pybullet-drones 100 ~0.5x",
     "ros5": "Crazyswarm2 sim 5 drones through ROS ~0.07x",
 }
-"""The peers' figures measured on this machine (the issue's numbers; not installed here)."""
+"""The peers' figures measured on this machine, quoted from the issue (RotorPy's one-vehicle
+figure is measured in the run instead when it is installed: :func:`rotorpy_rtf`)."""
 
 
 STEP_PARTS = ("physics", "control", "formation", "planner", "recording")
@@ -443,9 +491,24 @@ def main() -> int:
     # Every node kind's kernels compiled or loaded first, as a ROS run does before its nodes
     # start: from a fresh clone the first in-process repeat timed the compiler too.
     kernel_cache.ensure_warm(Path(tempfile.gettempdir()) / "firefly-bench-kernel-fill.log")
+    pace = host_pace_s()
+    rotorpy = rotorpy_rtf(20.0 * scale, repeats)
+    fire_peer = PEERS["fire3"]
+    if rotorpy is not None:
+        fire_peer = (
+            f"RotorPy {rotorpy[0]} 1 UAV {median_spread(rotorpy[1])[0]:.1f}x (measured in this"
+            " run, below); crazyflow 1 drone ~30x"
+        )
     fire = load_mission("fire").with_duration(200.0 * scale)
     rtfs, fire_split = in_process(fire, repeats)
-    add("in-process, fire (3 UAVs)", rtfs, "sim s / wall s", 100.0, peer=PEERS["fire3"])
+    add("in-process, fire (3 UAVs)", rtfs, "sim s / wall s", 100.0, peer=fire_peer)
+    if rotorpy is not None:
+        add(
+            f"  peer: RotorPy {rotorpy[0]}, 1 quadrotor at 100 Hz (its own simulator)",
+            rotorpy[1],
+            "sim s / wall s",
+            peer="measured in this run",
+        )
     rtfs, split100 = in_process(grid_mission(100, duration_s=5.0 * scale), repeats)
     med100 = add(
         "in-process, 100 UAVs in one formation", rtfs, "sim s / wall s", 20.0, peer=PEERS["grid100"]
@@ -577,6 +640,12 @@ def main() -> int:
         in_proc_curve, ros_curve, splits, ros_splits, args.out.parent / "img" / "scaling.png"
     )
     comparison = [] if args.quick else controller_comparison(repeats)
+    add(
+        "host pace: 3 million Python additions (at the start and the end)",
+        pace + host_pace_s(),
+        "s",
+        fmt="{:.3f}",
+    )
     names = {"formation": "formation (the leaders' references and the formation layer)"}
     split_text = ", ".join(f"{names.get(k, k)} {100 * v:.0f} %" for k, v in fire_split.items())
     lines = [
