@@ -13,9 +13,9 @@ dynamics; the controller comparison. Each figure is the median of ``--repeats`` 
 spread (min..max). RotorPy's one-quadrotor figure is measured in the same run when it is
 installed (the ``bench`` extra, which ``make bench`` installs); the other peers (RotorPy's
 batched torch mode, crazyflow, gym-pybullet-drones, Crazyswarm2) are quoted from the issue's
-measurements on this machine. The host's pace (a fixed Python loop, timed at the start and the
-end) is in the table: this host's speed moves twofold by the hour, and a figure read against
-another bench's needs it.
+measurements on this machine. The host's pace (two fixed loops, pure Python and small numpy
+operations, timed at the start and the end) is in the table: this host's speed moves twofold
+by the hour, and a figure read against another bench's needs it.
 """
 
 from __future__ import annotations
@@ -303,16 +303,27 @@ def dropped_samples(data, mission) -> int:
     )
 
 
-def host_pace_s(repeats: int = 3) -> list[float]:
-    """Wall time [s] of a fixed pure-Python loop (3 million additions), ``repeats`` times: the
-    host's pace when the bench ran (about 0.3 s in a fast hour here, 1 s in a slow one)."""
-    out = []
+def host_pace_s(repeats: int = 3) -> dict[str, list[float]]:
+    """Wall time [s] of two fixed loops, ``repeats`` times each: 3 million pure-Python additions,
+    and 50,000 rounds of numpy operations on 3-vectors (an addition, a norm, a division: the
+    stack's per-step Python is mostly such calls). The host's pace when the bench ran, roughly:
+    these loops are short and move with the moment as well as the hour (the Python loop read
+    0.108 s and 0.17 s a minute apart on 2026-12-21 at 16:25, and 0.175 s in the bench of 16:04,
+    whose stack and RotorPy ran at about two thirds of their speed of 16:25). RotorPy's figure
+    measured in the same run (:func:`rotorpy_rtf`) is the steadier yardstick."""
+    out: dict[str, list[float]] = {"python": [], "numpy": []}
+    a, b = np.array([1.0, 2.0, 3.0]), np.array([0.5, -1.0, 0.25])
     for _ in range(repeats):
         started = time.perf_counter()
         total = 0
         for i in range(3_000_000):
             total += i
-        out.append(time.perf_counter() - started)
+        out["python"].append(time.perf_counter() - started)
+        started = time.perf_counter()
+        for _ in range(50_000):
+            v = a + b
+            v = v / np.linalg.norm(v)
+        out["numpy"].append(time.perf_counter() - started)
     return out
 
 
@@ -640,9 +651,16 @@ def main() -> int:
         in_proc_curve, ros_curve, splits, ros_splits, args.out.parent / "img" / "scaling.png"
     )
     comparison = [] if args.quick else controller_comparison(repeats)
+    pace_end = host_pace_s()
     add(
         "host pace: 3 million Python additions (at the start and the end)",
-        pace + host_pace_s(),
+        pace["python"] + pace_end["python"],
+        "s",
+        fmt="{:.3f}",
+    )
+    add(
+        "host pace: 50,000 numpy operations on 3-vectors (start and end)",
+        pace["numpy"] + pace_end["numpy"],
         "s",
         fmt="{:.3f}",
     )
