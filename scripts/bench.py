@@ -309,8 +309,9 @@ def host_pace_s(repeats: int = 3) -> dict[str, list[float]]:
     stack's per-step Python is mostly such calls). The host's pace when the bench ran, roughly:
     these loops are short and move with the moment as well as the hour (the Python loop read
     0.108 s and 0.17 s a minute apart on 2026-12-21 at 16:25, and 0.175 s in the bench of 16:04,
-    whose stack and RotorPy ran at about two thirds of their speed of 16:25). RotorPy's figure
-    measured in the same run (:func:`rotorpy_rtf`) is the steadier yardstick."""
+    whose in-process ``fire`` ran at two thirds of its speed of 16:25 and RotorPy at 0.86).
+    RotorPy's figure measured in the same run (:func:`rotorpy_rtf`) is the steadier
+    yardstick."""
     out: dict[str, list[float]] = {"python": [], "numpy": []}
     a, b = np.array([1.0, 2.0, 3.0]), np.array([0.5, -1.0, 0.25])
     for _ in range(repeats):

@@ -84,10 +84,10 @@ def _xml(flag: bool) -> str:
 
 
 def duration_xml(period_ns: int) -> str:
-    """A Fast DDS profile's duration: whole seconds and the nanoseconds below one. (Fast DDS
-    reads ``<nanosec>`` of 10⁹ or more by looping in ``Time_t::set_nanosec``: with
-    ``<sec>0</sec><nanosec>1000000000</nanosec>`` every process of a run hung at its first
-    writer, at 100 % CPU.)"""
+    """A Fast DDS profile's duration: whole seconds and the nanoseconds below one. (With
+    ``<sec>0</sec><nanosec>1000000000</nanosec>`` as the writers' heartbeat period, a run's
+    orchestrator hung creating its first writer, inside Fast DDS's ``Time_t::set_nanosec``, at
+    100 % CPU, deaf to SIGTERM, until killed.)"""
     sec, nanosec = divmod(int(period_ns), 1_000_000_000)
     if sec < 0:
         raise ValueError(f"a duration must not be negative: {period_ns} ns")
