@@ -308,10 +308,8 @@ def host_pace_s(repeats: int = 3) -> dict[str, list[float]]:
     and 50,000 rounds of numpy operations on 3-vectors (an addition, a norm, a division: the
     stack's per-step Python is mostly such calls). The host's pace when the bench ran, roughly:
     these loops are short and move with the moment as well as the hour (the Python loop read
-    0.108 s and 0.17 s a minute apart on 2026-12-21 at 16:25, and 0.175 s in the bench of 16:04,
-    whose in-process ``fire`` ran at two thirds of its speed of 16:25 and RotorPy at 0.86).
-    RotorPy's figure measured in the same run (:func:`rotorpy_rtf`) is the steadier
-    yardstick."""
+    0.108 s and 0.17 s a minute apart on 2026-12-21 at 16:25). Neither they nor RotorPy's
+    figure (:func:`rotorpy_rtf`) track the stack exactly: they are the hour's context."""
     out: dict[str, list[float]] = {"python": [], "numpy": []}
     a, b = np.array([1.0, 2.0, 3.0]), np.array([0.5, -1.0, 0.25])
     for _ in range(repeats):
