@@ -5,6 +5,7 @@ message far beyond one datagram still arrives with the stack's synchronous publi
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -122,14 +123,18 @@ def test_a_tool_past_a_runs_peer_range_still_discovers_the_run(tmp_path):
 
 
 def test_profile_durations_keep_their_nanoseconds_below_one_second():
-    """Fast DDS loops on a ``<nanosec>`` of 10⁹ or more (a run hung at its first writer): a
-    duration's whole seconds go to ``<sec>``."""
+    """A heartbeat of ``<sec>0</sec><nanosec>1000000000</nanosec>`` hung the orchestrator inside
+    Fast DDS as it created its first writer: a duration's whole seconds go to ``<sec>``, and no
+    ``<nanosec>`` of the stack's profile reaches one second."""
     assert duration_xml(100_000_000) == "<sec>0</sec><nanosec>100000000</nanosec>"
     assert duration_xml(1_000_000_000) == "<sec>1</sec><nanosec>0</nanosec>"
     assert duration_xml(2_500_000_001) == "<sec>2</sec><nanosec>500000001</nanosec>"
     with pytest.raises(ValueError, match="-1 ns"):
         duration_xml(-1)
-    assert "<heartbeatPeriod><sec>0</sec><nanosec>100000000</nanosec>" in localhost_profile()
+    profile = localhost_profile()
+    nanosecs = [int(v) for v in re.findall(r"<nanosec>(\d+)</nanosec>", profile)]
+    assert "<heartbeatPeriod>" in profile and nanosecs
+    assert all(0 <= v < 1_000_000_000 for v in nanosecs)
 
 
 def test_localhost_range_leaves_participants_past_id_32_apart(tmp_path):
