@@ -97,6 +97,18 @@ def ellipse_front(ignition, rates: SpreadRates, t: float, vertices: int = 360) -
     return pts if polygon_area(pts) >= 0 else pts[::-1].copy()
 
 
+def next_vertices(points: np.ndarray) -> np.ndarray:
+    """Each vertex's successor round the closed polygon: ``np.roll(points, -1, axis=0)``
+    (vertex i + 1, the first after the last), at a tenth of its cost on a front's 120 rows
+    (2 µs against 20 µs)."""
+    return np.concatenate((points[1:], points[:1]))
+
+
+def edge_lengths(points: np.ndarray) -> np.ndarray:
+    """Length [m] of edge i, from vertex i to vertex i + 1 (the last closes the polygon)."""
+    return np.linalg.norm(next_vertices(points) - points, axis=1)
+
+
 def polygon_area(points: np.ndarray) -> float:
     """Signed area (shoelace): positive for counter-clockwise vertices [m²]."""
     x, y = points[:, 0], points[:, 1]
@@ -104,7 +116,7 @@ def polygon_area(points: np.ndarray) -> float:
 
 
 def polygon_perimeter(points: np.ndarray) -> float:
-    return float(np.sum(np.linalg.norm(np.roll(points, -1, axis=0) - points, axis=1)))
+    return float(np.sum(edge_lengths(points)))
 
 
 def support(points: np.ndarray, directions: np.ndarray) -> np.ndarray:
@@ -138,16 +150,16 @@ def remove_loops(points: np.ndarray) -> np.ndarray:
     pts = np.ascontiguousarray(points, dtype=float)
     for _ in range(50):
         n = len(pts)
-        p, q = pts, np.roll(pts, -1, axis=0)
-        d = q - p
-        hit = _first_crossing(p, q, d)
+        hit = _first_crossing(pts)
         if hit is None:
             return pts
         i, j = hit
-        # Crossing point of edges i and j.
-        den = d[i, 0] * d[j, 1] - d[i, 1] * d[j, 0]
-        u = ((p[j, 0] - p[i, 0]) * d[j, 1] - (p[j, 1] - p[i, 1]) * d[j, 0]) / den
-        x = p[i] + u * d[i]
+        # Crossing point of edges i and j (edge k runs from p[k] along d[k] to its successor).
+        p = pts
+        d_i, d_j = p[(i + 1) % n] - p[i], p[(j + 1) % n] - p[j]
+        den = d_i[0] * d_j[1] - d_i[1] * d_j[0]
+        u = ((p[j, 0] - p[i, 0]) * d_j[1] - (p[j, 1] - p[i, 1]) * d_j[0]) / den
+        x = p[i] + u * d_i
         inner = j - i  # vertices i+1 .. j form one side, the rest the other
         if inner <= n - inner:
             pts = np.vstack([pts[: i + 1], x[None], pts[j + 1 :]])
@@ -158,12 +170,15 @@ def remove_loops(points: np.ndarray) -> np.ndarray:
     return pts
 
 
-def _first_crossing(p: np.ndarray, q: np.ndarray, d: np.ndarray) -> tuple[int, int] | None:
-    """The first ``(i, j)`` (row-major) of non-adjacent edges that cross, or None."""
+def _first_crossing(p: np.ndarray) -> tuple[int, int] | None:
+    """The first ``(i, j)`` (row-major) of non-adjacent edges of the polygon ``p`` that cross,
+    or None."""
     if _kernels.COMPILED:
         i, j = _kernels.first_crossing(p)
         return None if i < 0 else (int(i), int(j))
     n = len(p)
+    q = next_vertices(p)
+    d = q - p
     # Edges i and j cross when each separates the other's end points.
     cross = d[:, None, 0] * (p[None, :, 1] - p[:, None, 1]) - d[:, None, 1] * (
         p[None, :, 0] - p[:, None, 0]
@@ -234,18 +249,21 @@ class FireFront:
         return cls(pts, rates, **kwargs)
 
     def rates_at(self, t: float) -> tuple:
+        """``(a, b, c, theta)`` of every vertex at ``t`` [s] (m/s, rad), suppression applied."""
         if isinstance(self.rates, SpreadRates):
             r = self.rates
-            a, b, c, theta = (np.full(len(self.points), v) for v in (r.a, r.b, r.c, r.theta))
+            a, b, c, theta = np.empty((4, len(self.points)))  # one allocation, four rows
+            a[:], b[:], c[:], theta[:] = r.a, r.b, r.c, r.theta
         else:
             a, b, c, theta = (
                 np.broadcast_to(np.asarray(v, dtype=float), (len(self.points),)).copy()
                 for v in self.rates(self.points, t)
             )
-        # Releases that have run out never come back (time only moves forward).
-        active = [entry for entry in self._suppression if t < entry[2]]
-        if len(active) != len(self._suppression):
-            self.suppression = active
+        # Releases that have run out never come back (time only moves forward); none has
+        # before the earliest end among them.
+        if t >= self._earliest_end:
+            self.suppression = [entry for entry in self._suppression if t < entry[2]]
+        active = self._suppression
         if not active:
             return a, b, c, theta
         # Smooth in space (Gaussian of width ``radius``) so the front stays smooth; every
@@ -287,6 +305,7 @@ class FireFront:
     @suppression.setter
     def suppression(self, entries) -> None:
         self._suppression = list(entries)
+        self._earliest_end = min((entry[2] for entry in self._suppression), default=np.inf)
         self._suppression_arrays = None  # rebuilt on the next step
         self._sorted_releases = None
 
@@ -313,8 +332,9 @@ class FireFront:
             moved = self.points + dt * vertex_velocity(outward_normals(self.points), a, b, c, theta)
         self.points = remove_loops(moved)
         self.t += dt
-        spacing = np.linalg.norm(np.roll(self.points, -1, axis=0) - self.points, axis=1)
-        if spacing.max() > self.max_spacing_m or spacing.max() > self.max_spacing_ratio * max(
+        spacing = edge_lengths(self.points)
+        widest = spacing.max()
+        if widest > self.max_spacing_m or widest > self.max_spacing_ratio * max(
             spacing.min(), 1e-12
         ):
             self.resample(min(self.max_spacing_m / 2.0, float(np.mean(spacing))))

@@ -130,8 +130,10 @@ class FaultTolerantController:
         self.events.append((t, i, f"fault.{mode}", message, values))
 
     def _update_modes(self, odom: Odometry, newly_flagged: np.ndarray) -> None:
-        if self._all_nominal and not self.fdd.faulty.any():
-            return  # no rotor flagged (so none newly) and γ_j = 0 everywhere: nothing to do
+        if self._all_nominal and not np.count_nonzero(self.fdd.faulty):
+            # No rotor flagged (so none newly) and γ_j = 0 everywhere: nothing to do. (Tests
+            # of small masks that run every step count: 0.3 µs against ndarray.any's 1.3 µs.)
+            return
         t = odom.stamp
         gamma_j = self.fault_factor
         # A nominal UAV with nothing flagged and γ_j = 0 has no transition to make: only the
@@ -218,7 +220,7 @@ class FaultTolerantController:
         """Ask each flagged rotor for ``F_i / (1 - γ̂_i)`` (clipped to [0, F_max]) so that it
         produces the force the cascade wants. Only vehicles with a flagged rotor are touched:
         each vehicle's command is its own business, as in its own controller node."""
-        if not self.fdd.faulty.any():
+        if not np.count_nonzero(self.fdd.faulty):
             return inputs
         rows = np.flatnonzero(self.fdd.faulty.any(axis=1))
         p = self.params
