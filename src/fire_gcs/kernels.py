@@ -138,19 +138,14 @@ def nearest_release_rows(points, centres, radii, slow, out):
     ``1 - (1 - slow) exp(-d²)`` of the release with the smallest ``d² = |p - centre|² /
     radius²`` (the C library's ``exp`` is monotone). The search runs outwards in x from the
     vertex, both ways, and stops where ``dx² / max radius²`` passes the smallest ``d²`` found
-    (no release further in x can be nearer). For ``slow`` in [0, 1) the search starts from
-    ``d² = NEGLIGIBLE_D2``: a vertex no nearer release reaches gets exactly 1.0 from it, as from
-    the nearest one, and the search stops ``sqrt(NEGLIGIBLE_D2)`` widest radii away in x
-    instead of scanning to the nearest release however far (101 µs a fire step on average
-    where releases are active, against 45 µs)."""
+    (no release further in x can be nearer)."""
     count = centres.shape[0]
     widest = 0.0
     for k in range(count):
         widest = max(widest, radii[k] * radii[k])
-    start_d2 = NEGLIGIBLE_D2 if slow >= 0.0 else np.inf
     for i in range(points.shape[0]):
         px, py = points[i, 0], points[i, 1]
-        best = start_d2
+        best = np.inf
         start = _first_at_or_after(centres, px)
         for k in range(start, count):
             dx = centres[k, 0] - px
