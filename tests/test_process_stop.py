@@ -71,3 +71,40 @@ def test_a_process_that_does_not_stop_is_killed_with_its_stacks_in_its_log(tmp_p
     assert child.popen.returncode == -signal.SIGKILL
     log = child.log_path.read_text()
     assert "spinning_forever" in log, log
+
+
+def test_an_orchestrator_stuck_in_c_while_joining_its_domain_ends_with_its_stacks(tmp_path):
+    """The orchestrator's monitor node hangs while it is created, holding the GIL (as Fast DDS
+    did on a heartbeat of 10⁹ ns): deaf to SIGTERM, it would hold a core until killed. The join
+    watchdog ends it with exit code 1 and its stack on stderr, and the fork server it started
+    ends with it (its stdin closes)."""
+    from helpers import pid_alive, wait_for
+
+    pid_file = tmp_path / "fork_server.pid"
+    code = (
+        "import ctypes, sys\n"
+        "from pathlib import Path\n"
+        "from swarm_bringup import fork_server, orchestrator\n"
+        "from swarm_bringup.mission import load_mission\n"
+        "orchestrator.JOIN_WATCHDOG_S = 2.0\n"
+        "orchestrator.kernel_cache.is_warm = lambda: True  # no kernel runs before the hang\n"
+        "start_server = fork_server.ForkServer.__init__\n"
+        "def noting_its_pid(self, *args, **kwargs):\n"
+        "    start_server(self, *args, **kwargs)\n"
+        f"    Path({str(pid_file)!r}).write_text(str(self._server.pid))\n"
+        "fork_server.ForkServer.__init__ = noting_its_pid\n"
+        "def stuck_creating_the_monitor(context):\n"
+        f"    {HANG_HOLDING_THE_GIL}\n"
+        "orchestrator._monitor_node = stuck_creating_the_monitor\n"
+        "mission = load_mission('diamond').with_duration(1.0)\n"
+        f"out = Path({str(tmp_path / 'run')!r})\n"
+        "orchestrator.Orchestrator(mission, out, progress=False).run()\n"
+    )
+    started = time.monotonic()
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=110)
+    elapsed = time.monotonic() - started
+    assert proc.returncode == 1, proc.stderr
+    assert elapsed < 60.0  # not the hang's 120 s
+    assert "Timeout" in proc.stderr and "stuck_creating_the_monitor" in proc.stderr, proc.stderr
+    server = int(pid_file.read_text())
+    wait_for(lambda: not pid_alive(server), 30.0, "the fork server to end")

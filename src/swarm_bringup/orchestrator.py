@@ -24,6 +24,7 @@ mission's ground station dying ends the run; a recorder's torn bag is recovered.
 
 from __future__ import annotations
 
+import faulthandler
 import json
 import os
 import shutil
@@ -31,6 +32,7 @@ import signal
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -74,6 +76,22 @@ FIRST_STEP_S_PER_PROCESS = 4.0
 """Before the first step advances, every process loads its compiled kernels at once (numba's
 cache): the stall allowance grows by this much per process (64 processes for 20 UAVs)."""
 FINAL_ACK_TIMEOUT_S = 10.0
+JOIN_WATCHDOG_S = 60.0
+"""Longest the orchestrator may take to join its run's domain: rclpy's init, its monitor node
+and executor (well under a second normally) [s]. See :func:`_hang_watchdog`."""
+
+
+@contextmanager
+def _hang_watchdog(seconds: float):
+    """End this process (exit code 1) with its Python stacks on stderr if the block takes more
+    than ``seconds``. A hang inside C++ holds the GIL, so neither Ctrl-C nor SIGTERM reaches
+    Python then (Fast DDS looping on a profile's ``<nanosec>1000000000</nanosec>`` ate a core
+    for 40 minutes that way); faulthandler's watchdog is a thread of its own in C."""
+    faulthandler.dump_traceback_later(seconds, exit=True)
+    try:
+        yield
+    finally:
+        faulthandler.cancel_dump_traceback_later()
 
 
 class PreflightError(MissionError):
@@ -782,12 +800,13 @@ class Orchestrator:
                 os.environ, self.placement.orchestrator_address, self.placement.addresses
             )
         context = rclpy.Context()
-        rclpy.init(
-            args=INIT_ARGS,
-            context=context,
-            domain_id=lease.domain_id,
-            signal_handler_options=SignalHandlerOptions.NO,
-        )
+        with _hang_watchdog(JOIN_WATCHDOG_S):
+            rclpy.init(
+                args=INIT_ARGS,
+                context=context,
+                domain_id=lease.domain_id,
+                signal_handler_options=SignalHandlerOptions.NO,
+            )
         previous = signal.signal(signal.SIGINT, self._on_sigint)
         previous_term = signal.signal(signal.SIGTERM, self._on_sigint)
         started = time.monotonic()
@@ -797,9 +816,10 @@ class Orchestrator:
                 # it imports the nodes' code while the monitor starts
                 log = self.out_dir / "logs" / "fork_server.log"
                 self._fork_server = fork_server.ForkServer(env, log)
-            monitor = _monitor_node(context)
-            executor = SingleThreadedExecutor(context=context)
-            executor.add_node(monitor)
+            with _hang_watchdog(JOIN_WATCHDOG_S):
+                monitor = _monitor_node(context)
+                executor = SingleThreadedExecutor(context=context)
+                executor.add_node(monitor)
             self._spawn_standins(env)
             self._preflight(monitor, executor)
             monitor.spawned = time.monotonic()
