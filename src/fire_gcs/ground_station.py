@@ -40,7 +40,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fire_gcs.detection import DetectionModel, SensorSpec
-from fire_gcs.fire_model import FireFront, SpreadRates, ellipse_front, support, wind_axes
+from fire_gcs.fire_model import (
+    FireFront,
+    SpreadRates,
+    edge_lengths,
+    ellipse_front,
+    support,
+    wind_axes,
+)
 from fire_gcs.planning import (
     clip_half_plane,
     lawnmower,
@@ -115,6 +122,7 @@ class FireGroundStation:
         self.cfg = config
         self.phase = SEARCH
         self.front: FireFront | None = None
+        self._downwind_of = self._downwind_vector = None  # (see _downwind)
         self.detection = DetectionModel(
             list(config.sensors),
             seed=config.seed,
@@ -259,8 +267,13 @@ class FireGroundStation:
     hand-over takes ``PATH_BLEND_S`` of it)."""
 
     def _downwind(self) -> np.ndarray:
-        theta = self.front.rates.theta if isinstance(self.front.rates, SpreadRates) else 0.0
-        return wind_axes(theta)[1]
+        """The world unit vector downwind (kept while the front's rates stay: wind_axes took
+        19 µs a call, on every tick of the observation phase)."""
+        rates = self.front.rates
+        if self._downwind_of is not rates:
+            theta = rates.theta if isinstance(rates, SpreadRates) else 0.0
+            self._downwind_vector, self._downwind_of = wind_axes(theta)[1], rates
+        return self._downwind_vector
 
     def fighting_front(self) -> np.ndarray:
         """The current front with its head cut off across the wind, ``perimeter_offset_m +
@@ -284,8 +297,7 @@ class FireGroundStation:
         return float(ahead_t[lap][i])
 
     def _lap_s(self) -> float:
-        ring = self._ring
-        length = float(np.sum(np.linalg.norm(np.roll(ring, -1, axis=0) - ring, axis=1)))
+        length = float(np.sum(edge_lengths(self._ring)))
         return length / (self.cfg.perimeter_speed_m_s * self.speed_factor)
 
     def _pass_due(self, t: float, leader_xy: np.ndarray) -> bool:
