@@ -99,8 +99,8 @@ def ellipse_front(ignition, rates: SpreadRates, t: float, vertices: int = 360) -
 
 def next_vertices(points: np.ndarray) -> np.ndarray:
     """Each vertex's successor round the closed polygon: ``np.roll(points, -1, axis=0)``
-    (vertex i + 1, the first after the last), at a tenth of its cost on a front's 120 rows
-    (2 µs against 20 µs)."""
+    (vertex i + 1, the first after the last), at a fifth of its cost or less on a front's 120
+    rows (2 µs against 11-20 µs)."""
     return np.concatenate((points[1:], points[:1]))
 
 
