@@ -17,6 +17,15 @@ from swarm_bringup.node_process import STACK_DUMP_SIGNAL, TEARDOWN_SIGNAL
 HANG_HOLDING_THE_GIL = "import ctypes; ctypes.PyDLL(None).sleep(120)"
 
 
+def _run_python(code: str, timeout: float) -> tuple[subprocess.CompletedProcess, float]:
+    """Run ``code`` in a fresh interpreter: its outcome and how long it took [s]."""
+    started = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout
+    )
+    return proc, time.monotonic() - started
+
+
 def test_teardown_watchdog_ends_a_process_stuck_holding_the_gil():
     code = (
         "import sys\n"
@@ -26,9 +35,7 @@ def test_teardown_watchdog_ends_a_process_stuck_holding_the_gil():
         f"    {HANG_HOLDING_THE_GIL}\n"
         "stuck_in_teardown()\n"
     )
-    started = time.monotonic()
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
-    elapsed = time.monotonic() - started
+    proc, elapsed = _run_python(code, timeout=60)
     assert proc.returncode == -TEARDOWN_SIGNAL
     # ceil(0.5) + 1 s after arming, not the 120 s of the hang (interpreter start-up on top)
     assert elapsed < 30.0
@@ -100,9 +107,7 @@ def test_an_orchestrator_stuck_in_c_while_joining_its_domain_ends_with_its_stack
         f"out = Path({str(tmp_path / 'run')!r})\n"
         "orchestrator.Orchestrator(mission, out, progress=False).run()\n"
     )
-    started = time.monotonic()
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=110)
-    elapsed = time.monotonic() - started
+    proc, elapsed = _run_python(code, timeout=110)
     assert proc.returncode == 1, proc.stderr
     assert elapsed < 60.0  # not the hang's 120 s
     assert "Timeout" in proc.stderr and "stuck_creating_the_monitor" in proc.stderr, proc.stderr
