@@ -15,7 +15,10 @@ installed (the ``bench`` extra, which ``make bench`` installs); the other peers 
 batched torch mode, crazyflow, gym-pybullet-drones, Crazyswarm2) are quoted from the issue's
 measurements on this machine. The host's pace (two fixed loops, pure Python and small numpy
 operations, timed at the start and the end) is in the table: this host's speed moves twofold
-by the hour, and a figure read against another bench's needs it.
+by the hour, and a figure read against another bench's needs it. So does a figure read against
+the same bench's: the host has halved its speed halfway through one (2026-12-21, 18:18), so each
+row's "host" column gives the pace just before and just after that figure was measured
+(:func:`host_probe_us`).
 """
 
 from __future__ import annotations
@@ -57,6 +60,14 @@ def bench_controller_us(calls: int, repeats: int) -> list[float]:
             ctrl.compute(odom, sp)
         out.append((time.perf_counter() - t0) / calls * 1e6)
     return out
+
+
+def host_probe_us() -> float:
+    """The host's pace now [µs]: the median of three timings of 2,000 controller steps (LQR +
+    SMC, one UAV, compiled), about 25 ms. The same compiled code read 1.6 µs a step in the
+    benches of 2026-12-21 until 16:41 and 3.2 µs at the end of the 18:18 one, while the
+    host-pace loops at its start and end moved 12 %."""
+    return statistics.median(bench_controller_us(2000, 3))
 
 
 def bench_dynamics_us(calls: int, repeats: int) -> list[float]:
@@ -463,17 +474,29 @@ def main() -> int:
     repeats = 1 if args.quick else args.repeats
     scale = 0.25 if args.quick else 1.0
     rows = []
+    probe = {"last": host_probe_us(), "bracket": "-"}
 
-    def add(name, values, unit, target=None, at_least=True, fmt="{:.2f}", peer="-"):
+    def mark() -> None:
+        """The host's pace just before the next figure's measurement."""
+        probe["last"] = host_probe_us()
+
+    def add(name, values, unit, target=None, at_least=True, fmt="{:.2f}", peer="-", host="after"):
         """One figure; ``target`` a number (>= or < it passes) or ``"runs"`` (finishing
-        passes)."""
+        passes). ``host``: ``"after"`` brackets the figure with the pace taken at the last
+        :func:`mark` (or figure) and one taken now; ``"same"`` repeats the last figure's
+        bracket (a figure of the same runs); ``None`` leaves it out."""
+        if host == "after":
+            now = host_probe_us()
+            probe["bracket"] = f"{probe['last']:.1f}..{now:.1f}"
+            probe["last"] = now
+        bracket = probe["bracket"] if host is not None else "-"
         values = [v for v in values if v is not None]
         if target == "runs":
             goal = "runs"
         else:
             goal = "-" if target is None else f"{'>=' if at_least else '<'} {target:g}"
         if not values:
-            rows.append((name, "-", "-", unit, goal, "short (did not finish)", peer))
+            rows.append((name, "-", "-", unit, goal, "short (did not finish)", bracket, peer))
             print(f"{name:62s} did not finish", flush=True)
             return None
         med, lo, hi = median_spread(values)
@@ -490,10 +513,14 @@ def main() -> int:
                 unit,
                 goal,
                 verdict,
+                bracket,
                 peer,
             )
         )
-        print(f"{name:62s} {fmt.format(med):>9s} {unit:16s} {goal:>8s}  {verdict}", flush=True)
+        print(
+            f"{name:62s} {fmt.format(med):>9s} {unit:16s} {goal:>8s}  {verdict:5s}  host {bracket}",
+            flush=True,
+        )
         return med
 
     from swarm_bringup import kernel_cache
@@ -518,6 +545,7 @@ def main() -> int:
             rotorpy[1],
             "sim s / wall s",
             peer="measured in this run",
+            host="same",
         )
     rtfs, split100 = in_process(grid_mission(100, duration_s=5.0 * scale), repeats)
     med100 = add(
@@ -530,7 +558,9 @@ def main() -> int:
             "UAV s / wall s",
             2000.0,
             fmt="{:.0f}",
+            host="same",
         )
+    mark()
     rtf1000 = in_process_subprocess(1000, 0.2, timeout=60.0 if args.quick else 900.0)
     add(
         "in-process, 1,000 UAVs in one formation (0.2 s, warm)",
@@ -549,6 +579,7 @@ def main() -> int:
     ros_curve, ros_splits = {}, {}
     if not args.no_ros:
         fire_ros = load_mission("fire").with_duration(20.0 * scale * 2)
+        mark()
         runs = ros(fire_ros, repeats)
         add(
             "ROS 2 lockstep, fire (3 UAVs), one process per node",
@@ -564,6 +595,7 @@ def main() -> int:
             100.0,
             at_least=False,
             fmt="{:.0f}",
+            host="same",
         )
         minutes = fire_ros.duration_s / 60.0
         add(
@@ -571,6 +603,7 @@ def main() -> int:
             [info["bag_bytes"] / 1e6 / (3 * minutes)],
             "MB",
             fmt="{:.2f}",
+            host="same",
         )
         add(
             "  per-step samples dropped",
@@ -579,6 +612,7 @@ def main() -> int:
             1.0,
             at_least=False,
             fmt="{:.0f}",
+            host="same",
         )
         for n, target, dur in ((5, 1.5, 10.0), (20, 0.3, 5.0)):
             runs = ros(grid_mission(n, duration_s=dur * scale * 2), repeats)
@@ -611,6 +645,7 @@ def main() -> int:
             ros_curve[n] = runs[0][0]
             if runs[0][0] is not None:
                 ros_splits[n] = ros_step_split(runs[0][1], mission, splits[n])
+        mark()
         # one process per UAV is `swarm run --realtime`'s layout; one per node for comparison
         for per_uav, how in ((True, ""), (False, " --process-per-node")):
             runs = ros(
@@ -633,10 +668,11 @@ def main() -> int:
             latencies = [i["latency_p99_ms"] for _, _, i in runs if i["latency_p99_ms"] is not None]
             name = f"ROS 2 realtime{how}, 5 UAVs: odometry-to-command latency p99"
             if latencies:
-                add(name, latencies, "ms", 5.0, at_least=False, fmt="{:.2f}")
+                add(name, latencies, "ms", 5.0, at_least=False, fmt="{:.2f}", host="same")
             else:
-                rows.append((name, "-", "-", "ms", "< 5", "not measured", "-"))
+                rows.append((name, "-", "-", "ms", "< 5", "not measured", "-", "-"))
                 print(f"{name:62s} not measured", flush=True)
+    mark()
     add(
         "controller step (LQR + SMC, 1 UAV)", bench_controller_us(5000, repeats), "µs", fmt="{:.1f}"
     )
@@ -656,12 +692,14 @@ def main() -> int:
         pace["python"] + pace_end["python"],
         "s",
         fmt="{:.3f}",
+        host=None,
     )
     add(
         "host pace: 50,000 numpy operations on 3-vectors (start and end)",
         pace["numpy"] + pace_end["numpy"],
         "s",
         fmt="{:.3f}",
+        host=None,
     )
     names = {"formation": "formation (the leaders' references and the formation layer)"}
     split_text = ", ".join(f"{names.get(k, k)} {100 * v:.0f} %" for k, v in fire_split.items())
@@ -671,13 +709,16 @@ def main() -> int:
         "Written by `make bench` (`scripts/bench.py`); each figure is the median of "
         f"{repeats} runs, with min..max. ROS runs exclude process start-up (measured from "
         "the run's start event to its end). 'grid' missions: one leader and N - 1 l-ψ followers"
-        " in rows behind it (`swarm_bringup/scale.py`).",
+        " in rows behind it (`swarm_bringup/scale.py`). 'host': the host's pace just before and"
+        " just after the figure was measured, as the time of one compiled controller step"
+        " (LQR + SMC, one UAV) in µs: 1.6 in 2026-12-21's benches until 16:41; twice that is a"
+        " host at half its speed, and the figures measured then read about that much lower.",
         "",
         f"Machine: {machine()}. Measured {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
         "",
-        "| figure | median | spread | unit | target | verdict | peers on this machine |",
-        "|---|---:|---:|---|---:|---|---|",
-        *[f"| {n} | {m} | {s} | {u} | {g} | {v} | {p} |" for n, m, s, u, g, v, p in rows],
+        "| figure | median | spread | unit | target | verdict | host µs | peers on this machine |",
+        "|---|---:|---:|---|---:|---|---:|---|",
+        *[f"| {' | '.join(row)} |" for row in rows],
         "",
         f"Where the in-process `fire` run's wall time goes: {split_text}.",
         *(["", "ROS 2 figures: not measured in this run (`--no-ros`)."] if args.no_ros else []),
