@@ -269,6 +269,19 @@ def test_a_full_writer_history_does_not_ask_for_an_acknowledgement_of_every_samp
     assert received[0] <= talker["datagrams"] < 1.75 * received[0]
 
 
+STOP_THE_JOBS = """
+kill $(jobs -p) 2>/dev/null
+for _ in $(seq 100); do [ -z "$(jobs -pr)" ] && break; sleep 0.1; done
+kill -9 $(jobs -pr) 2>/dev/null
+wait
+"""
+"""The end of a bash script that started processes in the background: SIGTERM to each, and
+SIGKILL to any still running 10 s later. (A UAV process of the liveliness test once spun for
+ever at exit, after SIGTERM, inside Fast DDS's participant factory destructor while its
+discovery thread waited on a lock: ``DomainParticipant::set_listener`` polling against
+``onParticipantDiscovery``; a plain ``wait`` then held the test until its timeout and left the
+process running.)"""
+
 ALIVE_PROCESS = """
 import sys, time
 import rclpy
@@ -353,7 +366,7 @@ def test_liveliness_is_asserted_to_its_watcher_alone():
         script = "ip link set lo up\n"
         for i in range(count):
             script += f'{sys.executable} -c "INDEX = {i}; $UAV" &\n'
-        script += f'{sys.executable} -c "$WATCHER"\nkill $(jobs -p) 2>/dev/null\nwait\n'
+        script += f'{sys.executable} -c "$WATCHER"\n' + STOP_THE_JOBS
         env = lease.env(dict(os.environ, UAV=head + ALIVE_PROCESS, WATCHER=head + ALIVE_WATCHER))
         done = _in_a_network_namespace(script, env)
     lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
