@@ -687,20 +687,11 @@ def main() -> int:
     )
     comparison = [] if args.quick else controller_comparison(repeats)
     pace_end = host_pace_s()
-    add(
-        "host pace: 3 million Python additions (at the start and the end)",
-        pace["python"] + pace_end["python"],
-        "s",
-        fmt="{:.3f}",
-        host=None,
-    )
-    add(
-        "host pace: 50,000 numpy operations on 3-vectors (start and end)",
-        pace["numpy"] + pace_end["numpy"],
-        "s",
-        fmt="{:.3f}",
-        host=None,
-    )
+    for loop, name in (
+        ("python", "3 million Python additions (at the start and the end)"),
+        ("numpy", "50,000 numpy operations on 3-vectors (start and end)"),
+    ):
+        add(f"host pace: {name}", pace[loop] + pace_end[loop], "s", fmt="{:.3f}", host=None)
     names = {"formation": "formation (the leaders' references and the formation layer)"}
     split_text = ", ".join(f"{names.get(k, k)} {100 * v:.0f} %" for k, v in fire_split.items())
     lines = [

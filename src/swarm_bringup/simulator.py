@@ -397,8 +397,9 @@ class Simulation:
                 self.dynamics.disturbance_force[:] = force
                 self.dynamics.disturbance_torque[:] = torque
                 gamma = self.faults.at(stamp, self.vehicles)
-                changed = gamma != injected  # on most steps no rotor: count first (0.8 µs
-                # against 2.5 µs for a loop over an empty np.nonzero)
+                # Most steps change no rotor: counting first costs 0.8 µs, a loop over an
+                # empty np.nonzero 2.5 µs.
+                changed = gamma != injected
                 onsets = np.nonzero(changed) if np.count_nonzero(changed) else ((), ())
                 for i, rotor in zip(*onsets, strict=True):
                     onboard_events.append(
