@@ -43,7 +43,16 @@ class SensorSpec:
 
     def footprint_radius(self, altitude_m: float) -> float:
         """Radius of the footprint on the ground [m] (0 on the ground)."""
-        return max(0.0, float(altitude_m)) * float(np.tan(0.5 * self.field_of_view_rad))
+        return max(0.0, float(altitude_m)) * self._half_angle_tan
+
+    @property
+    def _half_angle_tan(self) -> float:
+        # tan(FOV/2), kept: every look of every UAV asks (a frozen dataclass, so by hand).
+        cached = self.__dict__.get("_tan")
+        if cached is None:
+            cached = float(np.tan(0.5 * self.field_of_view_rad))
+            object.__setattr__(self, "_tan", cached)
+        return cached
 
 
 @dataclass(frozen=True)
@@ -117,7 +126,7 @@ class DetectionModel:
                 and sees_fire(front_points, inside, centre, radius)
             )
             # Draw both numbers every look so the stream does not depend on the outcome.
-            miss, false_positive = self.rng.random(), self.rng.random()
+            miss, false_positive = self.rng.random(2).tolist()
             if truth and miss >= spec.miss_probability:
                 new.append(Detection(t, uav, (float(centre[0]), float(centre[1])), True))
             elif not truth and radius > 0 and false_positive < spec.false_positive_rate:

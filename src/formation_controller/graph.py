@@ -112,8 +112,8 @@ def validate_graph(
 def roles(graph: np.ndarray, active: np.ndarray | None = None) -> list[str]:
     """Role of every UAV from its column sum (0 leader, 1 l-ψ, 2 l-l); inactive UAVs have
     none."""
-    sums = np.asarray(graph).sum(axis=0)
-    active = np.ones(len(sums), dtype=bool) if active is None else active
+    sums = np.asarray(graph).sum(axis=0).tolist()  # Python ints: no numpy scalar per UAV
+    active = [True] * len(sums) if active is None else np.asarray(active, dtype=bool).tolist()
     return [ROLE_OF_SUM[int(s)] if a else INACTIVE for s, a in zip(sums, active, strict=True)]
 
 
@@ -198,7 +198,7 @@ class Formation:
         return self.roles().index(LEADER)
 
     def roles(self) -> list[str]:
-        return roles(self.graph, self.active_mask)
+        return roles(self.graph, self.active)
 
     def parents(self, m: int) -> list[int]:
         return parents(self.graph, m)

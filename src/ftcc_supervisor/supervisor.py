@@ -38,6 +38,7 @@ Every change is an event ``(t, kind, message, values)``. Pure numpy; no ROS.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -188,11 +189,16 @@ class FtccSupervisor:
     def update_team(self, t: float, fault_factors: np.ndarray, intended: Formation) -> list[dict]:
         """Read the fault factors: mark lost UAVs, promote a leader, set the speed."""
         events = []
-        gamma = np.nan_to_num(np.clip(np.asarray(fault_factors, dtype=float), 0.0, 1.0))
-        self.fault_factor = gamma
-        lost_now = [
-            i for i in range(len(gamma)) if self.active[i] and gamma[i] >= self.landing_gamma[i]
+        # Floats, not numpy: a tick reads a handful of UAVs (np.clip and np.nan_to_num on
+        # three values cost more than the loop). NaN reads 0, as np.nan_to_num makes it.
+        gamma = [
+            0.0 if g != g else min(max(g, 0.0), 1.0)
+            for g in np.asarray(fault_factors, dtype=float).reshape(-1).tolist()
         ]
+        self.fault_factor = np.array(gamma)
+        active = self.active.tolist()
+        landing = self.landing_gamma.tolist()
+        lost_now = [i for i, g in enumerate(gamma) if active[i] and g >= landing[i]]
         for i in lost_now:
             self.active[i] = False
             self.team_changes += 1
@@ -218,12 +224,13 @@ class FtccSupervisor:
                     "previous": self.names[old],
                 }
             )
-        degraded = [i for i in np.flatnonzero(self.active) if gamma[i] > 0.0]
+        active = self.active.tolist()
+        degraded = [i for i, g in enumerate(gamma) if active[i] and g > 0.0]
         worst = max((gamma[i] for i in degraded), default=0.0)
-        speed = max(self.settings.min_speed_factor, 1.0 - np.ceil(worst * 10.0 - 1e-9) / 10.0)
+        speed = max(self.settings.min_speed_factor, 1.0 - math.ceil(worst * 10.0 - 1e-9) / 10.0)
         for i in degraded:
             if i not in self._degraded_reported:
-                self._degraded_reported.add(int(i))
+                self._degraded_reported.add(i)
                 events.append(
                     {
                         "kind": "ftcc.degraded",

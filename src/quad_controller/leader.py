@@ -147,6 +147,9 @@ class LeaderReference:
     def sample(self, t: float) -> ReferenceSample:
         return self.reference.sample(t)
 
+    def sample_floats(self, t: float) -> tuple[list, list, list, float, float]:
+        return self.reference.sample_floats(t)
+
 
 class PlannedLeader:
     """A :class:`LeaderReference` driven by the plans of ``/swarm/formation``: each plan names

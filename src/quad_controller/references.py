@@ -71,6 +71,13 @@ class Reference:
         return p.tolist(), v.tolist(), a.tolist()
 
     def sample(self, t: float) -> ReferenceSample:
+        p, v, a, yaw, yaw_rate = self.sample_floats(t)
+        return ReferenceSample(np.array(p), np.array(v), np.array(a), yaw, yaw_rate)
+
+    def sample_floats(self, t: float) -> tuple[list, list, list, float, float]:
+        """:meth:`sample` as floats: position [m], velocity [m/s] and acceleration [m/s²] as
+        lists of three, ψ_r [rad] and its rate [rad/s]; what a caller writing the sample into
+        rows of its own arrays reads (no arrays built for it)."""
         p, v, a = self.kinematics_floats(float(t))
         if self.yaw == "velocity":
             speed2 = v[0] ** 2 + v[1] ** 2
@@ -83,7 +90,7 @@ class Reference:
                 yaw, yaw_rate = self._held_yaw(t), 0.0
         else:
             yaw, yaw_rate = float(self.yaw), 0.0
-        return ReferenceSample(np.array(p), np.array(v), np.array(a), yaw, yaw_rate)
+        return p, v, a, yaw, yaw_rate
 
     def _held_yaw(self, t: float) -> float:
         # Heading of the first moving sample after t (or 0): keeps yaw continuous at a stop.
@@ -359,12 +366,15 @@ class TimedPath(_FloatReference):
         self._coefficients = cubic_spline_pieces(t, pts, start, end).tolist()
         self._knots = t.tolist()
         self._ends = (pts[0].tolist(), pts[-1].tolist())
+        self._legs: tuple[np.ndarray, np.ndarray] | None = None
 
     def _held_yaw(self, t: float) -> float:
         # Before the path starts (or while it starts from rest) face its first leg; after it
-        # ends, its last leg.
-        steps = np.diff(self.points[:, :2], axis=0)
-        moving = np.flatnonzero(np.hypot(steps[:, 0], steps[:, 1]) > 1e-9)
+        # ends, its last leg. The legs are found once (a hovering leader asks every step).
+        if self._legs is None:
+            steps = np.diff(self.points[:, :2], axis=0)
+            self._legs = steps, np.flatnonzero(np.hypot(steps[:, 0], steps[:, 1]) > 1e-9)
+        steps, moving = self._legs
         if not len(moving):
             return 0.0
         if t <= self.times[min(moving[0] + 1, len(self.times) - 1)]:

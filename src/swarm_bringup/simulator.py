@@ -25,7 +25,7 @@ from quad_controller.leader import LeaderReference
 from quad_dynamics.model import QuadrotorDynamics, initial_state
 from swarm_bringup.mission import Mission
 from swarm_interfaces.conversions import ns_to_s, path_through_wire
-from swarm_interfaces.state import Odometry, Setpoint
+from swarm_interfaces.state import Odometry, Setpoint, yaw_through_quaternion
 
 
 @dataclass
@@ -279,8 +279,8 @@ class Simulation:
         n = odometry.count
         plan = self.plan_in_force(step)
         self._lead(stamp, odometry, plan)
-        zeros = np.zeros((n, 3))
-        sp = Setpoint(stamp, zeros, zeros.copy(), zeros.copy(), np.zeros(n), np.zeros(n))
+        vectors, angles = np.zeros((3, n, 3)), np.zeros((2, n))  # two allocations, not five
+        sp = Setpoint(stamp, *vectors, *angles)
         if self.formation is not None:
             if step == 0:
                 self.formation.set_formation(self.planner.initial_formation, stamp, odometry)
@@ -292,14 +292,10 @@ class Simulation:
             sp.acceleration[rows] = followers.acceleration
             sp.yaw[rows], sp.yaw_rate[rows] = followers.yaw, followers.yaw_rate
         for i, ref in self.references.items():
-            lead = ref.sample(stamp)
-            sp.position[i], sp.velocity[i], sp.acceleration[i] = (
-                lead.position,
-                lead.velocity,
-                lead.acceleration,
-            )
-            sp.yaw[i], sp.yaw_rate[i] = lead.yaw, lead.yaw_rate
-        return sp.through_wire()
+            p, v, a, sp.yaw[i], sp.yaw_rate[i] = ref.sample_floats(stamp)
+            sp.position[i], sp.velocity[i], sp.acceleration[i] = p, v, a
+        sp.yaw = yaw_through_quaternion(sp.yaw)  # as Setpoint.through_wire, on this one
+        return sp
 
     def plan_in_force(self, step: int) -> Plan | None:
         """The plan published at the last tick, applied at the step after it (else None)."""
