@@ -35,6 +35,7 @@ Pure numpy; imports neither rclpy nor messages.
 
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -123,6 +124,8 @@ class FireGroundStation:
         self.phase = SEARCH
         self.front: FireFront | None = None
         self._downwind_of = self._downwind_vector = None  # (see _downwind)
+        self._prediction: tuple | None = None  # (see predicted_front)
+        self._ring_length: tuple = (object(), 0.0)  # (ring, its length [m]; see _lap_s)
         self.detection = DetectionModel(
             list(config.sensors),
             seed=config.seed,
@@ -198,13 +201,21 @@ class FireGroundStation:
 
     def predicted_front(self, horizon_s: float) -> np.ndarray:
         """The front advanced ``horizon_s`` ahead with the model (a copy; the world is not
-        touched)."""
-        ahead = FireFront(
-            self.front.points.copy(), self.front.rates, self.front.max_spacing_m, self.front.t
-        )
-        ahead.suppression = list(self.front.suppression)
+        touched). The last prediction is kept while the front stays as it was: a drift check
+        that finds the orbit moved re-plans it from the same prediction (50 model steps, 4 ms).
+        The front's points, rates and releases are replaced, never changed in place, when it
+        moves, so the objects themselves tell."""
+        front = self.front
+        state = (front.points, front.rates, front.suppression)
+        key = (front.t, float(horizon_s), self.cfg.fire_step_s)
+        kept = self._prediction
+        if kept is not None and kept[1] == key and all(map(operator.is_, kept[0], state)):
+            return kept[2].copy()
+        ahead = FireFront(front.points.copy(), front.rates, front.max_spacing_m, front.t)
+        ahead.suppression = list(front.suppression)
         ahead.advance(horizon_s, max(self.cfg.fire_step_s, horizon_s / 50.0))
-        return ahead.points
+        self._prediction = (state, key, ahead.points)
+        return ahead.points.copy()
 
     def _orbit(self, t: float, start_xy: np.ndarray, laps: float = 3.0):
         """(times, points) from ``start_xy`` at ``t`` onto the orbit of the predicted front."""
@@ -297,8 +308,11 @@ class FireGroundStation:
         return float(ahead_t[lap][i])
 
     def _lap_s(self) -> float:
-        length = float(np.sum(edge_lengths(self._ring)))
-        return length / (self.cfg.perimeter_speed_m_s * self.speed_factor)
+        """Time [s] of one lap of the orbit flown (its length kept while the ring stays: the
+        observation phase asks on every tick)."""
+        if self._ring_length[0] is not self._ring:
+            self._ring_length = (self._ring, float(np.sum(edge_lengths(self._ring))))
+        return self._ring_length[1] / (self.cfg.perimeter_speed_m_s * self.speed_factor)
 
     def _pass_due(self, t: float, leader_xy: np.ndarray) -> bool:
         at_head = self._time_at_head(t, leader_xy)
