@@ -113,3 +113,35 @@ def test_an_orchestrator_stuck_in_c_while_joining_its_domain_ends_with_its_stack
     assert "Timeout" in proc.stderr and "stuck_creating_the_monitor" in proc.stderr, proc.stderr
     server = int(pid_file.read_text())
     wait_for(lambda: not pid_alive(server), 30.0, "the fork server to end")
+
+
+def test_the_swarm_command_skips_the_exit_teardown_after_ros_and_keeps_its_exit_code():
+    """After a command that ran ROS, ``swarm`` (``cli.console``) ends without the handlers that
+    run at exit: an exit handler that never returns (as Fast DDS's participant factory span in
+    its destructor at exit once) does not hold the command, which exits with its own code and
+    has written all its output. Without ROS the exit is the interpreter's usual one."""
+    command = (
+        "import atexit\n"
+        "from swarm_bringup import cli\n"
+        "def reporting(argv=None):\n"
+        "    print('report written', end='')  # no newline: still in the buffer at the end\n"
+        "    return 3\n"
+        "cli.main = reporting\n"
+    )
+    after_ros = (
+        "import rclpy  # what a run imports\n" + command + "def stuck_at_exit():\n"
+        f"    {HANG_HOLDING_THE_GIL}\n"
+        "atexit.register(stuck_at_exit)\n"
+        "cli.console()\n"
+    )
+    proc, elapsed = _run_python(after_ros, timeout=100)
+    assert proc.returncode == 3, proc.stderr
+    assert proc.stdout == "report written"
+    assert elapsed < 60.0  # not the exit handler's 120 s
+
+    without_ros = (
+        command + "atexit.register(lambda: print(' | exit handlers ran'))\ncli.console()\n"
+    )
+    proc, _ = _run_python(without_ros, timeout=100)
+    assert proc.returncode == 3, proc.stderr
+    assert proc.stdout == "report written | exit handlers ran\n"

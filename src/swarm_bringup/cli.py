@@ -24,6 +24,7 @@ import sys
 import time
 from datetime import datetime
 from pathlib import Path
+from typing import NoReturn
 
 from swarm_bringup.mission import Mission, builtin_missions, load_mission, parse_mission
 from swarm_bringup.schema import MissionError
@@ -676,5 +677,23 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_OK
 
 
+def console() -> NoReturn:
+    """The ``swarm`` command: :func:`main`, then the end of the process. After a command that
+    ran ROS (rclpy imported: every file is written and closed by then) the interpreter's own
+    teardown is skipped, as node processes skip theirs: the C++ destructors that run at
+    ``exit()`` include Fast DDS's participant factory, which was seen spinning at full CPU in
+    its destructor against a discovery thread (docs/architecture.md, "When a process does not
+    stop"), and that would hang the command after its report."""
+    code = main()
+    if "rclpy" not in sys.modules:
+        sys.exit(code)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # closed (a reader of the output went away)
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()
