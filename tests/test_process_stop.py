@@ -117,7 +117,7 @@ def test_an_orchestrator_stuck_in_c_while_joining_its_domain_ends_with_its_stack
 
 def test_the_swarm_command_skips_the_exit_teardown_after_ros_and_keeps_its_exit_code():
     """After a command that ran ROS, ``swarm`` (``cli.console``) ends without the handlers that
-    run at exit: an exit handler that never returns (as Fast DDS's participant factory span in
+    run at exit: an exit handler that never returns (as Fast DDS's participant factory spun in
     its destructor at exit once) does not hold the command, which exits with its own code and
     has written all its output. Without ROS the exit is the interpreter's usual one."""
     command = (
