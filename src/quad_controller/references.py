@@ -363,7 +363,11 @@ class TimedPath(_FloatReference):
             start = (2, np.zeros(3))
         # Piece k on [t_k, t_k+1): p = c0 s³ + c1 s² + c2 s + c3 with s = t - t_k, coefficients
         # (K - 1, 4, 3). Evaluated by hand: scipy's PPoly call costs ~45 µs, three per sample.
-        self._coefficients = cubic_spline_pieces(t, pts, start, end).tolist()
+        self._coefficients = [
+            tuple(row for axis in zip(*piece, strict=True) for row in axis)
+            for piece in cubic_spline_pieces(t, pts, start, end).tolist()
+        ]
+        """Per piece the 12 floats (c0, c1, c2, c3) of x, then of y, then of z."""
         self._knots = t.tolist()
         self._ends = (pts[0].tolist(), pts[-1].tolist())
         self._legs: tuple[np.ndarray, np.ndarray] | None = None
@@ -392,12 +396,21 @@ class TimedPath(_FloatReference):
             return list(self._ends[1]), [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
         piece = min(bisect.bisect_right(self._knots, t) - 1, len(self._knots) - 2)
         s = t - self._knots[piece]
-        p, v, a = [], [], []
-        for c0, c1, c2, c3 in zip(*self._coefficients[piece], strict=True):  # x, y, z
-            p.append(((c0 * s + c1) * s + c2) * s + c3)
-            v.append((3.0 * c0 * s + 2.0 * c1) * s + c2)
-            a.append(6.0 * c0 * s + 2.0 * c1)
-        return p, v, a
+        x0, x1, x2, x3, y0, y1, y2, y3, z0, z1, z2, z3 = self._coefficients[piece]
+        # Written out per axis: a loop over the axes took 1.6 µs a call, this 1.1 µs.
+        return (
+            [
+                ((x0 * s + x1) * s + x2) * s + x3,
+                ((y0 * s + y1) * s + y2) * s + y3,
+                ((z0 * s + z1) * s + z2) * s + z3,
+            ],
+            [
+                (3.0 * x0 * s + 2.0 * x1) * s + x2,
+                (3.0 * y0 * s + 2.0 * y1) * s + y2,
+                (3.0 * z0 * s + 2.0 * z1) * s + z2,
+            ],
+            [6.0 * x0 * s + 2.0 * x1, 6.0 * y0 * s + 2.0 * y1, 6.0 * z0 * s + 2.0 * z1],
+        )
 
 
 class BlendedReference(_FloatReference):

@@ -279,8 +279,8 @@ class Simulation:
         n = odometry.count
         plan = self.plan_in_force(step)
         self._lead(stamp, odometry, plan)
-        vectors, angles = np.zeros((3, n, 3)), np.zeros((2, n))  # two allocations, not five
-        sp = Setpoint(stamp, *vectors, *angles)
+        zeros = np.zeros((n, 3))
+        sp = Setpoint(stamp, zeros, zeros.copy(), zeros.copy(), np.zeros(n), np.zeros(n))
         if self.formation is not None:
             if step == 0:
                 self.formation.set_formation(self.planner.initial_formation, stamp, odometry)
