@@ -77,6 +77,30 @@ def test_unknown_executor_is_refused_before_anything_starts(tmp_path, monkeypatc
     assert not out.exists()
 
 
+def test_unknown_scheduling_policy_is_refused_before_anything_starts(tmp_path, monkeypatch):
+    monkeypatch.setenv("SWARM_SCHED", "fifo")
+    out = tmp_path / "out"
+    proc = swarm("run", "hover", "--out", str(out), check=False, timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "error: SWARM_SCHED='fifo': must be one of auto, batch, normal"
+    ]
+    assert not out.exists()
+
+
+def test_scheduling_policy_choice(monkeypatch):
+    from swarm_bringup import scheduling
+
+    # auto: no wakeup preemption in lockstep, the usual policy in realtime
+    monkeypatch.delenv("SWARM_SCHED", raising=False)
+    assert scheduling.policy(lockstep=True) == "batch"
+    assert scheduling.policy(lockstep=False) == "normal"
+    monkeypatch.setenv("SWARM_SCHED", "normal")
+    assert scheduling.policy(lockstep=True) == "normal"
+    monkeypatch.setenv("SWARM_SCHED", "batch")
+    assert scheduling.policy(lockstep=False) == "batch"
+
+
 def test_executor_choice(monkeypatch):
     from swarm_bringup.node_process import executor_kind
 

@@ -184,6 +184,50 @@ def test_sigint_stops_every_process_and_finalises_the_bag(tmp_path):
     assert json.loads((out / "summary.json").read_text())["interrupted"] is True
 
 
+def _thread_policies(pid: int) -> dict[str, int]:
+    """Scheduling policy of each thread of process ``pid`` (``name/tid``: policy)."""
+    out = {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        name = Path(f"/proc/{pid}/task/{tid}/comm").read_text().strip()
+        out[f"{name}/{tid}"] = os.sched_getscheduler(int(tid))
+    return out
+
+
+@pytest.mark.parametrize(
+    ("mode", "policy"), [("lockstep", os.SCHED_BATCH), ("realtime", os.SCHED_OTHER)]
+)
+def test_node_processes_run_under_their_modes_scheduling_policy(tmp_path, mode, policy):
+    """Lockstep's node processes run without wakeup preemption (``SCHED_BATCH``), every thread
+    of them (rclpy's and Fast DDS's, numpy's in the forked ones); realtime's under the usual
+    policy (``swarm_bringup.scheduling``)."""
+    out = tmp_path / "run"
+    with machine():
+        proc = start_run(out, "hover", "--duration", "30", *(["--realtime"] * (mode == "realtime")))
+        info = wait_for(
+            lambda: (
+                (out / "processes.json").exists()
+                and json.loads((out / "processes.json").read_text())
+            ),
+            180,
+            "processes.json",
+        )
+        # The run is under way once the bag holds some seconds (hover: ~30 kB a second).
+        mcap = out / "bag" / "bag_0.mcap"
+        wait_for(lambda: mcap.exists() and mcap.stat().st_size > 60_000, 180, "a flushed bag")
+        policies = {label: _thread_policies(pid) for label, pid in info["processes"].items()}
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=120)
+    assert proc.returncode == 130
+    uav = ["uav0/dynamics", "uav0/controller", "uav0/reference"]
+    # realtime composes a UAV's nodes into one process (its default layout)
+    uav = uav if mode == "lockstep" else ["+".join(uav)]
+    assert sorted(policies) == sorted(["clock", "recorder", *uav])
+    for label, threads in policies.items():
+        # the node's own threads and Fast DDS's (dds.ev, dds.udp.*, dds.asyn) are there
+        assert sum(name.startswith("dds.") for name in threads) >= 3, (label, threads)
+        assert set(threads.values()) == {policy}, (label, threads)
+
+
 def test_single_process_equals_in_process(tmp_path):
     """All nodes in one process give the in-process numbers, with random wind and sensor noise
     (each DynamicsNode draws its vehicle's own stream, as the simulator does). The nodes share

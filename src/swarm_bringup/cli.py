@@ -151,11 +151,13 @@ def process_per_uav(args) -> bool:
 
 
 def cmd_run(args) -> int:
+    from swarm_bringup import scheduling
     from swarm_bringup.node_process import executor_kind
     from swarm_bringup.orchestrator import Orchestrator
 
     try:
         executor_kind()
+        scheduling.policy(not args.realtime)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

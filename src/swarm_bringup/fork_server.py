@@ -309,6 +309,10 @@ def serve() -> int:
     os.dup2(devnull, 0)
     os.dup2(2, 1)  # anything printed goes to the server's log
     os.close(devnull)
+    from swarm_bringup import scheduling
+
+    # Before the nodes' code is imported (numpy's threads): the forked processes inherit it.
+    scheduling.apply(os.environ.get(scheduling.ENV, "normal"))
     from swarm_bringup import node_process
 
     node_process.import_node_code()

@@ -22,6 +22,7 @@ import traceback
 from pathlib import Path
 from typing import NoReturn
 
+from swarm_bringup import scheduling
 from swarm_bringup.mission import Mission, load_mission
 from swarm_interfaces import aot, topics
 
@@ -294,6 +295,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("roles", nargs="+")
     args = parser.parse_args(argv)
+    # Before rclpy starts its threads and Fast DDS its own: they inherit the policy.
+    scheduling.apply(scheduling.policy(args.mode == "lockstep"))
     # The kernels compiled ahead of time, without numba, unless the environment says otherwise
     # (swarm_interfaces.aot; the orchestrator built them before this process started).
     os.environ.setdefault(aot.KERNELS_ENV, "aot")

@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from quad_controller.lqr import DESIGNS_ENV
-from swarm_bringup import fork_server, kernel_cache
+from swarm_bringup import fork_server, kernel_cache, scheduling
 from swarm_bringup.domains import (
     LOCALHOST_PARTICIPANTS,
     DomainLease,
@@ -790,6 +790,7 @@ class Orchestrator:
         env = lease.env(peer_range=self._peer_range)
         env["ROS_LOG_DIR"] = str(self.out_dir / "logs")
         env["PYTHONUNBUFFERED"] = "1"
+        env[scheduling.ENV] = scheduling.policy(not self.realtime, env)  # the fork server's too
         # The controllers' LQR designs, made once here rather than in every controller process.
         env[DESIGNS_ENV] = str(self.mission.save_lqr_designs(self.out_dir / "lqr_designs.json"))
         self._env = env
