@@ -538,7 +538,7 @@ def main() -> int:
         )
     fire = load_mission("fire").with_duration(200.0 * scale)
     rtfs, fire_split = in_process(fire, repeats)
-    add("in-process, fire (3 UAVs)", rtfs, "sim s / wall s", 100.0, peer=fire_peer)
+    add("in-process, fire (3 UAVs, 200 s)", rtfs, "sim s / wall s", 100.0, peer=fire_peer)
     if rotorpy is not None:
         add(
             f"  peer: RotorPy {rotorpy[0]}, 1 quadrotor at 100 Hz (its own simulator)",
@@ -578,11 +578,13 @@ def main() -> int:
         splits[n] = {k: v * (mission.duration_s / r[0]) / steps * 1e3 for k, v in split.items()}
     ros_curve, ros_splits = {}, {}
     if not args.no_ros:
-        fire_ros = load_mission("fire").with_duration(20.0 * scale * 2)
+        # The whole mission, as in-process: its fighting phase (the ground station's
+        # heaviest ticks) and its end are part of the figure (its first 40 s ran ~1.5x faster).
+        fire_ros = fire
         mark()
         runs = ros(fire_ros, repeats)
         add(
-            "ROS 2 lockstep, fire (3 UAVs), one process per node",
+            "ROS 2 lockstep, fire (3 UAVs, 200 s), one process per node",
             [r for r, _, _ in runs],
             "sim s / wall s",
             2.0,
@@ -626,7 +628,7 @@ def main() -> int:
             ros_curve[n] = med
         runs = ros(fire_ros, repeats, single_process=True)
         add(
-            "ROS 2 lockstep --single-process, fire (3 UAVs)",
+            "ROS 2 lockstep --single-process, fire (3 UAVs, 200 s)",
             [r for r, _, _ in runs],
             "sim s / wall s",
             10.0,
