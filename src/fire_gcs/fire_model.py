@@ -309,6 +309,13 @@ class FireFront:
         self._suppression_arrays = None  # rebuilt on the next step
         self._sorted_releases = None
 
+    def __getstate__(self) -> dict:
+        # The releases' arrays are derived (rebuilt on the next step): a ground station's
+        # checkpoint (every half second, fire_gcs.node) need not carry them.
+        state = self.__dict__.copy()
+        state["_suppression_arrays"] = state["_sorted_releases"] = None
+        return state
+
     def suppress(self, centre, radius_m: float, until_s: float, factor: float) -> int:
         """Suppressant released around ``centre``: vertices spread at down to ``factor`` of
         their rate (smoothly: ``1 - (1 - factor) exp(-(d/radius)²)``) until ``until_s``;

@@ -199,6 +199,19 @@ class FireGroundStation:
         front.t = t
         return front
 
+    def __getstate__(self) -> dict:
+        # Caches are not state: a checkpoint (fire_gcs.node) leaves them out (the kept
+        # prediction was a sixth of its bytes); they are rebuilt when next asked for.
+        state = self.__dict__.copy()
+        state["_prediction"] = None
+        state["_ring_length"] = None
+        state["_downwind_of"] = state["_downwind_vector"] = None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._ring_length = (object(), 0.0)
+
     def predicted_front(self, horizon_s: float) -> np.ndarray:
         """The front advanced ``horizon_s`` ahead with the model (a copy; the world is not
         touched). The last prediction is kept while the front stays as it was: a drift check
