@@ -231,16 +231,21 @@ def start_run(out: Path, mission: str, *args: str) -> subprocess.Popen:
     )
 
 
-def wait_until_recorded(out: Path, recorded_bytes: int, proc: subprocess.Popen) -> dict:
-    """The run's ``processes.json`` once its bag holds ``recorded_bytes`` (the recorder
-    flushes every simulated second in lockstep, every 0.5 s of wall time in realtime)."""
-    info = wait_for(
+def run_processes(out: Path, timeout: float = 180.0) -> dict:
+    """The run's ``processes.json`` (its processes' pids, by label), once it is written."""
+    return wait_for(
         lambda: (
             (out / "processes.json").exists() and json.loads((out / "processes.json").read_text())
         ),
-        180,
+        timeout,
         "processes.json",
     )
+
+
+def wait_until_recorded(out: Path, recorded_bytes: int, proc: subprocess.Popen) -> dict:
+    """The run's ``processes.json`` once its bag holds ``recorded_bytes`` (the recorder
+    flushes every simulated second in lockstep, every 0.5 s of wall time in realtime)."""
+    info = run_processes(out)
     mcap = out / "bag" / "bag_0.mcap"
     wait_for(
         lambda: proc.poll() is not None or (mcap.exists() and mcap.stat().st_size > recorded_bytes),

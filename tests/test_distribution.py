@@ -15,6 +15,7 @@ from helpers import (
     assert_stopped_cleanly,
     machine,
     max_position_difference,
+    run_processes,
     start_run,
     swarm,
     wait_for,
@@ -70,14 +71,7 @@ def test_fire_across_three_network_namespaces_equals_the_one_host_run(three_host
         proc = start_run(
             out, "fire", "--duration", DURATION_S, "--no-figures", "--hosts", str(hosts)
         )
-        info = wait_for(
-            lambda: (
-                (out / "processes.json").exists()
-                and json.loads((out / "processes.json").read_text())
-            ),
-            180,
-            "processes.json",
-        )
+        info = run_processes(out)
         # Every process runs in the namespace of its host, none in the orchestrator's (looked
         # at once `ip netns exec` has entered it and become the node's Python).
         where = {}

@@ -66,25 +66,21 @@ def test_duration_override_is_checked_with_the_whole_mission(tmp_path):
         assert not out.exists()
 
 
-def test_unknown_executor_is_refused_before_anything_starts(tmp_path, monkeypatch):
-    monkeypatch.setenv("SWARM_EXECUTOR", "fast")
+@pytest.mark.parametrize(
+    ("variable", "value", "error"),
+    [
+        ("SWARM_EXECUTOR", "fast", "SWARM_EXECUTOR='fast': must be one of auto, single, events"),
+        ("SWARM_SCHED", "fifo", "SWARM_SCHED='fifo': must be one of auto, batch, normal"),
+    ],
+)
+def test_an_unknown_process_setting_is_refused_before_anything_starts(
+    tmp_path, monkeypatch, variable, value, error
+):
+    monkeypatch.setenv(variable, value)
     out = tmp_path / "out"
     proc = swarm("run", "hover", "--out", str(out), check=False, timeout=60)
     assert proc.returncode == 2
-    assert proc.stderr.strip().splitlines() == [
-        "error: SWARM_EXECUTOR='fast': must be one of auto, single, events"
-    ]
-    assert not out.exists()
-
-
-def test_unknown_scheduling_policy_is_refused_before_anything_starts(tmp_path, monkeypatch):
-    monkeypatch.setenv("SWARM_SCHED", "fifo")
-    out = tmp_path / "out"
-    proc = swarm("run", "hover", "--out", str(out), check=False, timeout=60)
-    assert proc.returncode == 2
-    assert proc.stderr.strip().splitlines() == [
-        "error: SWARM_SCHED='fifo': must be one of auto, batch, normal"
-    ]
+    assert proc.stderr.strip().splitlines() == [f"error: {error}"]
     assert not out.exists()
 
 

@@ -25,6 +25,7 @@ from helpers import (
     max_position_difference,
     pid_alive,
     positions_by_stamp,
+    run_processes,
     signal_when_recorded,
     start_run,
     swarm,
@@ -203,14 +204,7 @@ def test_node_processes_run_under_their_modes_scheduling_policy(tmp_path, mode, 
     out = tmp_path / "run"
     with machine():
         proc = start_run(out, "hover", "--duration", "30", *(["--realtime"] * (mode == "realtime")))
-        info = wait_for(
-            lambda: (
-                (out / "processes.json").exists()
-                and json.loads((out / "processes.json").read_text())
-            ),
-            180,
-            "processes.json",
-        )
+        info = run_processes(out)
         # The run is under way once the bag holds some seconds (hover: ~30 kB a second).
         mcap = out / "bag" / "bag_0.mcap"
         wait_for(lambda: mcap.exists() and mcap.stat().st_size > 60_000, 180, "a flushed bag")
