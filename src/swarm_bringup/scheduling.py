@@ -5,8 +5,9 @@ waking several readers in other processes. Under the default policy a woken read
 the CPU from the publisher at once (wakeup preemption), so on 2 cores with 18 processes a
 publish to three readers was cut into as many context switches, and every hop paid for them.
 ``SCHED_BATCH`` is the same priority without wakeup preemption: the reader runs when the
-publisher blocks (or at the tick). Lockstep ran faster so in every pair measured (5 and 20
-UAVs, ``fire``: docs/performance.md); its results do not depend on timing. Realtime keeps the
+publisher blocks (or at the tick). A 5-UAV lockstep run switched contexts 2.2 times less so,
+and lockstep ran faster in every pair measured (5 and 20 UAVs, ``fire``:
+docs/performance.md); its results do not depend on timing. Realtime keeps the
 usual policy: its control deadlines are wall-clock time, and a reader should run at once.
 
 This module imports nothing heavy: the fork server applies the policy before it imports the
