@@ -122,9 +122,14 @@ def _print_result(out: Path, summary: dict) -> None:
     if summary.get("figures"):
         print(f"figures:  {out / 'figures'} ({len(summary['figures'])} PNG)")
     rtf = summary.get("real_time_factor")
+    stepping = summary.get("stepping_wall_time_s")
+    # The factor is the stepping's (ROS runs: start-up and teardown are not simulated time).
+    pace = "" if not rtf else f" ({rtf:.2f}x real time)"
+    if rtf and stepping and stepping < summary["wall_time_s"]:
+        pace = f", {stepping:.2f} s of it stepping ({rtf:.2f}x real time)"
     print(
         f"run:      {summary['runner']} {summary['mode']}, {summary['sim_time_s']:.2f} s simulated"
-        f" in {summary['wall_time_s']:.2f} s" + (f" ({rtf:.2f}x real time)" if rtf else "")
+        f" in {summary['wall_time_s']:.2f} s{pace}"
     )
     for check in metrics["checks"]:
         verdict = "pass" if check["passed"] else "FAIL"
