@@ -290,7 +290,7 @@ rclpy.init()
 node = SwarmNode(f"uav{INDEX}_dynamics", lockstep=True)
 node.keep_alive(f"uav{INDEX}", LEASE_S)
 # Until the watcher is done with it (the script's kill): the deadline is only a backstop, past
-# the watcher's longest (60 s to see every writer, up to 6 windows) on a loaded machine (a
+# the watcher's longest (150 s to see every writer, up to 6 windows) on a loaded machine (a
 # fresh-clone CI run's 17 processes took so long to start that writers which lived 60 s ended
 # in the watcher's second window).
 deadline = time.monotonic() + 200.0
@@ -331,7 +331,9 @@ subs = [
     )
     for i in range(COUNT)
 ]
-deadline = time.monotonic() + 60.0
+# Every writer's process starts its interpreter and rclpy first: at a third of the host's pace,
+# with a fresh-clone suite's other worker beside it, one writer was not alive after 60 s.
+deadline = time.monotonic() + 150.0
 while sum(alive.values()) < COUNT and time.monotonic() < deadline:
     rclpy.spin_once(node, timeout_sec=0.1)
 # Discovery among the 17 participants goes on after the watcher has seen every writer (longer
