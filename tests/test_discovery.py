@@ -331,8 +331,8 @@ subs = [
     )
     for i in range(COUNT)
 ]
-# Every writer's process starts its interpreter and rclpy first: at a third of the host's pace,
-# with a fresh-clone suite's other worker beside it, one writer was not alive after 60 s.
+# Every writer's process starts its interpreter and rclpy first: in a fresh-clone suite on a
+# slow host (12:29 against 7:11), its other worker beside it, one writer was not alive at 60 s.
 deadline = time.monotonic() + 150.0
 while sum(alive.values()) < COUNT and time.monotonic() < deadline:
     rclpy.spin_once(node, timeout_sec=0.1)
