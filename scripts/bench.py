@@ -578,11 +578,10 @@ def main() -> int:
         splits[n] = {k: v * (mission.duration_s / r[0]) / steps * 1e3 for k, v in split.items()}
     ros_curve, ros_splits = {}, {}
     if not args.no_ros:
-        # The whole mission, as in-process: its fighting phase (the ground station's
-        # heaviest ticks) and its end are part of the figure (its first 40 s ran ~1.5x faster).
-        fire_ros = fire
+        # The whole mission (``fire``), as in-process: its fighting phase (the ground
+        # station's heaviest ticks) is part of the figure (its first 40 s ran ~1.5x faster).
         mark()
-        runs = ros(fire_ros, repeats)
+        runs = ros(fire, repeats)
         add(
             "ROS 2 lockstep, fire (3 UAVs, 200 s), one process per node",
             [r for r, _, _ in runs],
@@ -599,7 +598,7 @@ def main() -> int:
             fmt="{:.0f}",
             host="same",
         )
-        minutes = fire_ros.duration_s / 60.0
+        minutes = fire.duration_s / 60.0
         add(
             "  bag size per UAV-minute (fire)",
             [info["bag_bytes"] / 1e6 / (3 * minutes)],
@@ -626,7 +625,7 @@ def main() -> int:
                 peer=PEERS["ros5"] if n == 5 else "-",
             )
             ros_curve[n] = med
-        runs = ros(fire_ros, repeats, single_process=True)
+        runs = ros(fire, repeats, single_process=True)
         add(
             "ROS 2 lockstep --single-process, fire (3 UAVs, 200 s)",
             [r for r, _, _ in runs],

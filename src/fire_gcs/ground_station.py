@@ -125,7 +125,7 @@ class FireGroundStation:
         self.front: FireFront | None = None
         self._downwind_of = self._downwind_vector = None  # (see _downwind)
         self._prediction: tuple | None = None  # (see predicted_front)
-        self._ring_length: tuple = (object(), 0.0)  # (ring, its length [m]; see _lap_s)
+        self._ring_length: tuple = (None, 0.0)  # (ring, its length [m]; see _lap_s)
         self.detection = DetectionModel(
             list(config.sensors),
             seed=config.seed,
@@ -204,13 +204,9 @@ class FireGroundStation:
         # prediction was a sixth of its bytes); they are rebuilt when next asked for.
         state = self.__dict__.copy()
         state["_prediction"] = None
-        state["_ring_length"] = None
+        state["_ring_length"] = (None, 0.0)
         state["_downwind_of"] = state["_downwind_vector"] = None
         return state
-
-    def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state)
-        self._ring_length = (object(), 0.0)
 
     def predicted_front(self, horizon_s: float) -> np.ndarray:
         """The front advanced ``horizon_s`` ahead with the model (a copy; the world is not

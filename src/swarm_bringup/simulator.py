@@ -25,7 +25,7 @@ from quad_controller.leader import LeaderReference
 from quad_dynamics.model import QuadrotorDynamics, initial_state
 from swarm_bringup.mission import Mission
 from swarm_interfaces.conversions import ns_to_s, path_through_wire
-from swarm_interfaces.state import Odometry, Setpoint, yaw_through_quaternion
+from swarm_interfaces.state import Odometry, Setpoint
 
 
 @dataclass
@@ -294,8 +294,7 @@ class Simulation:
         for i, ref in self.references.items():
             p, v, a, sp.yaw[i], sp.yaw_rate[i] = ref.sample_floats(stamp)
             sp.position[i], sp.velocity[i], sp.acceleration[i] = p, v, a
-        sp.yaw = yaw_through_quaternion(sp.yaw)  # as Setpoint.through_wire, on this one
-        return sp
+        return sp.through_wire()
 
     def plan_in_force(self, step: int) -> Plan | None:
         """The plan published at the last tick, applied at the step after it (else None)."""
