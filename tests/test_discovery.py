@@ -294,8 +294,12 @@ node.keep_alive(f"uav{INDEX}", LEASE_S)
 # fresh-clone CI run's 17 processes took so long to start that writers which lived 60 s ended
 # in the watcher's second window).
 deadline = time.monotonic() + 200.0
+readers, started = 0, time.monotonic()
 while time.monotonic() < deadline:
     rclpy.spin_once(node, timeout_sec=0.1)
+    if node._alive_pubs[0].get_subscription_count() != readers:  # for a failure's message
+        readers = node._alive_pubs[0].get_subscription_count()
+        print(f"uav{INDEX} readers {readers} at {time.monotonic() - started:.2f} s", flush=True)
 """
 
 ALIVE_WATCHER = """
@@ -316,11 +320,17 @@ def udp_in():
 rclpy.init()
 node = rclpy.create_node("watcher")
 alive, lapses = {}, {}
+started = time.monotonic()
+
+
+history = {}
 
 
 def changed(uav, info):
     alive[uav] = info.alive_count
     lapses[uav] = info.not_alive_count
+    history.setdefault(uav, []).append(
+        (round(time.monotonic() - started, 2), info.alive_count, info.not_alive_count))
 
 
 subs = [
@@ -347,8 +357,13 @@ while len(windows) < 6 and not (
     while time.monotonic() < start + WINDOW_S:
         rclpy.spin_once(node, timeout_sec=0.1)
     windows.append(udp_in() - before)
+# Each reader's events and matched writers, for a failure's message
+late = {f"uav{i}": {"events": history.get(f"uav{i}", []), "writers": sub.get_publisher_count()}
+        for i, sub in enumerate(subs) if alive.get(f"uav{i}", 0) != 1}
 print(json.dumps({"alive": sum(alive.values()), "lapses": sum(lapses.values()),
-                  "datagrams": min(windows), "windows": windows}), flush=True)
+                  "datagrams": min(windows), "windows": windows, "late": late,
+                  "seen_at": max(h[-1][0] for h in history.values()) if history else None}),
+      flush=True)
 """
 
 
@@ -374,7 +389,8 @@ def test_liveliness_is_asserted_to_its_watcher_alone():
     lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
     assert lines, done.stdout + done.stderr
     seen = json.loads(lines[-1])
-    assert seen["alive"] == count and seen["lapses"] == 0, seen
+    matched = [line for line in done.stdout.splitlines() if " readers " in line]
+    assert seen["alive"] == count and seen["lapses"] == 0, (seen, matched)
     per_writer_per_s = seen["datagrams"] / count / window_s
     # 4 assertions a lease: 8 heartbeats a second, each acknowledged; SPDP besides (20 here)
     assert per_writer_per_s < 40.0, seen
