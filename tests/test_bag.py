@@ -718,6 +718,7 @@ def test_fast_cdr_codec_equals_rclpy_on_the_per_step_messages():
             )
             assert deserialize_message(raw, OdometryMsg) == msg
             assert len(raw) == len(serialize_message(msg))
+            assert cv.odometry_to_cdr(odom, 0, uav, stamp) == raw  # the layout's writer
             got = cdr.odometry_pose(serialize_message(msg))
             assert got == (stamp, tuple(odom.position[0]), tuple(odom.orientation[0]))
             sp = Setpoint(
@@ -738,11 +739,13 @@ def test_fast_cdr_codec_equals_rclpy_on_the_per_step_messages():
                 sp.acceleration[0],
             )
             assert deserialize_message(raw, MultiDOFJointTrajectory) == msg
+            assert cv.setpoint_to_cdr(sp, 0, uav, stamp) == raw
             assert cdr.setpoint_position(serialize_message(msg)) == (stamp, tuple(sp.position[0]))
             inputs = rng.normal(size=(1, 4))
             msg = cv.wrench_to_msg(inputs, 0, uav, stamp)
             raw = cdr.wrench_bytes(stamp, f"{uav}/base_link", inputs[0])
             assert deserialize_message(raw, WrenchStamped) == msg
+            assert cv.wrench_to_cdr(inputs, 0, uav, stamp) == raw
             assert cdr.wrench(serialize_message(msg)) == (stamp, tuple(inputs[0]))
             assert deserialize_message(cdr.clock_bytes(stamp), Clock) == cv.clock_msg(stamp)
     empty = serialize_message(MultiDOFJointTrajectory())
@@ -996,3 +999,72 @@ def test_fixed_layout_reads_equal_the_general_readers():
     fast = cv.cdr_to_setpoint(raw, joint="uav1")[1]
     _assert_images_equal(cv.msg_to_setpoint(msg), fast)
     assert fast.velocity.tolist() == [[0.0, 0.0, 0.0]]
+
+
+def test_tick_messages_written_as_cdr_deserialize_to_the_message_objects():
+    """What the ground station and the controllers publish every tick is written straight as
+    CDR (markers, the formation plan, the fire front, detections, events, health, the fault
+    estimate): each deserializes with rclpy into exactly what rclpy makes of its message object
+    (float32 fields rounded alike), has the length of rclpy's serialization, and with the
+    padding left zero is the same every time."""
+    from geometry_msgs.msg import PolygonStamped
+    from rclpy.serialization import deserialize_message
+
+    from formation_controller.graph import Formation
+    from swarm_interfaces import conversions as cv
+
+    def same(raw: bytes, msg, kind) -> None:
+        reference = serialize_message(msg)
+        assert len(raw) == len(reference), kind
+        assert deserialize_message(raw, kind) == deserialize_message(reference, kind), kind
+
+    rng = np.random.default_rng(11)
+    for n in (1, 3, 7):
+        uavs = [f"uav{i}" for i in range(n)]
+        positions = rng.normal(scale=30.0, size=(n, 3))
+        graph = np.zeros((n, n))
+        for child in range(1, n):
+            graph[int(rng.integers(0, child)), child] = 1.0
+        front = rng.normal(scale=100.0, size=(int(rng.integers(3, 40)), 2))
+        path = rng.normal(scale=100.0, size=(5, 3))
+        stamp = int(rng.integers(0, 10**12))
+        for args in (
+            (graph, None, None),
+            (graph, front, None),
+            (None, front, path),
+            (graph, front, path[:, :2]),
+        ):
+            same(
+                cv.markers_to_cdr(stamp, uavs, positions, *args),
+                cv.markers_msg(stamp, uavs, positions, *args),
+                MarkerArray,
+            )
+        slots = rng.normal(size=(n, 3))
+        for active in (None, rng.random(n) > 0.3):
+            plan = Formation(graph, slots, version=4, active=active, speed_factor=0.6)
+            same(
+                cv.plan_to_cdr(plan, stamp, uavs, stamp - 7),
+                cv.plan_to_msg(plan, stamp, uavs, stamp - 7),
+                Float64MultiArray,
+            )
+        same(cv.polygon_to_cdr(front, stamp), cv.polygon_msg(front, stamp), PolygonStamped)
+        rows = [
+            {"uav": uavs[i % n], "x": x, "y": y, "genuine": bool(i % 2), "message": "sees fire"}
+            for i, (x, y) in enumerate(rng.normal(size=(n, 2)).tolist())
+        ]
+        same(cv.detections_to_cdr(stamp, rows), cv.detections_msg(stamp, rows), DiagnosticArray)
+        same(cv.detections_to_cdr(stamp, []), cv.detections_msg(stamp, []), DiagnosticArray)
+        est, flags = rng.random(4), rng.random(4) > 0.5
+        for mode in ("nominal", "degraded", "landed"):
+            health = (stamp, uavs[-1], mode, 0.3, est, flags)
+            same(cv.health_to_cdr(*health), cv.health_msg(*health), DiagnosticArray)
+        same(cv.fault_to_cdr(stamp, 0.25, est), cv.fault_msg(stamp, 0.25, est), Float64MultiArray)
+        event = (stamp, "ground_station", "fire.phase", "fighting now")
+        same(cv.event_to_cdr(*event), cv.event_msg(*event), DiagnosticArray)
+        same(
+            cv.event_to_cdr(*event, level="error", gamma=0.5, uav="uav1", count=3),
+            cv.event_msg(*event, level="error", gamma=0.5, uav="uav1", count=3),
+            DiagnosticArray,
+        )
+    raw = cv.markers_to_cdr(5, ["uav0", "uav1"], np.ones((2, 3)), np.eye(2)[::-1], front)
+    assert raw == cv.markers_to_cdr(5, ["uav0", "uav1"], np.ones((2, 3)), np.eye(2)[::-1], front)

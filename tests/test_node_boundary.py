@@ -749,6 +749,7 @@ def _restarted_planner(ros_context, monkeypatch):
     events are collected, and the feeds of its writers' histories: ``odometry(step)`` (every
     UAV's odometry and fault report at a step) and ``clock(step)``."""
     from rclpy.serialization import serialize_message as serialize
+    from std_msgs.msg import Float64MultiArray
 
     from swarm_bringup.mission import load_mission
     from swarm_bringup.planner_node import FormationPlannerNode
@@ -766,7 +767,9 @@ def _restarted_planner(ros_context, monkeypatch):
         recover=True,
     )
     plans, events = [], []
-    node.pub.publish = lambda msg: plans.append(msg_to_formation(msg).stamp_ns)
+    node.pub.publish = lambda raw: plans.append(  # the planner publishes CDR bytes
+        msg_to_formation(deserialize_message(raw, Float64MultiArray)).stamp_ns
+    )
     node.publish_event = lambda stamp_ns, kind, *args, **kw: events.append((stamp_ns, kind))
     start = mission.initial_positions()
 

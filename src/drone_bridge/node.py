@@ -34,7 +34,7 @@ from swarm_interfaces.bag import message_class
 from swarm_interfaces.conversions import (
     MalformedMessageError,
     cdr_to_setpoint,
-    health_msg,
+    health_to_cdr,
     odometry_to_cdr,
 )
 from swarm_interfaces.ros import SwarmNode, qos
@@ -175,7 +175,7 @@ class DroneAdapterNode(SwarmNode):
             return
         gamma = 1.0 if self.adapter.lost else 0.0
         self.health_pub.publish(
-            health_msg(self.now_ns(), self.uav, mode, gamma, np.zeros(4), [False] * 4)
+            health_to_cdr(self.now_ns(), self.uav, mode, gamma, np.zeros(4), [False] * 4)
         )
 
     def on_done(self, stamp_ns: int) -> None:

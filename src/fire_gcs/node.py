@@ -67,7 +67,9 @@ def tick_messages(
     phase: str | None,
     time_offset_ns: int = 0,
 ) -> list[tuple[str, object]]:
-    """``(topic, message)`` pairs of one ground-station tick, in publishing order.
+    """``(topic, message)`` pairs of one ground-station tick, in publishing order: the
+    messages of every tick (formation, markers, front, detections) as their CDR bytes, the
+    leader's path and the phase as message objects.
 
     ``path`` is ``(times, points)`` when the leader's path changed at this tick (its message is
     stamped ``stamp_ns`` and ``leader_path_stamp_ns`` must then equal it); ``phase`` is the
@@ -79,12 +81,12 @@ def tick_messages(
     out.append(
         (
             topics.FORMATION,
-            cv.plan_to_msg(formation, stamp_ns, uavs, leader_path_stamp_ns),
+            cv.plan_to_cdr(formation, stamp_ns, uavs, leader_path_stamp_ns),
         )
     )
     publish_front = front is not None and tick % topics.FRONT_PERIOD_TICKS == 0
     if publish_front:
-        out.append((topics.FIRE_FRONT, cv.polygon_msg(front, stamp_ns)))
+        out.append((topics.FIRE_FRONT, cv.polygon_to_cdr(front, stamp_ns)))
     if detections:
         rows = [
             {
@@ -96,7 +98,7 @@ def tick_messages(
             }
             for d in detections
         ]
-        out.append((topics.FIRE_DETECTIONS, cv.detections_msg(stamp_ns, rows)))
+        out.append((topics.FIRE_DETECTIONS, cv.detections_to_cdr(stamp_ns, rows)))
     if phase is not None:
         from std_msgs.msg import String
 
@@ -104,7 +106,7 @@ def tick_messages(
     out.append(
         (
             topics.MARKERS,
-            cv.markers_msg(
+            cv.markers_to_cdr(
                 stamp_ns,
                 uavs,
                 positions,

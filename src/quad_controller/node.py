@@ -24,8 +24,8 @@ from swarm_interfaces import topics
 from swarm_interfaces.conversions import (
     cdr_to_odometry,
     cdr_to_setpoint,
-    fault_msg,
-    health_msg,
+    fault_to_cdr,
+    health_to_cdr,
     wrench_to_cdr,
 )
 from swarm_interfaces.ros import SwarmNode, qos
@@ -154,7 +154,7 @@ class ControllerNode(SwarmNode):
             due, self.reported_tick = tick != self.reported_tick, tick
         if due:
             gamma, est = float(ftc.fault_factor[0]), ftc.fdd.gamma[0]
-            self.fault_pub.publish(fault_msg(stamp, gamma, est))
+            self.fault_pub.publish(fault_to_cdr(stamp, gamma, est))
             self.health_pub.publish(
-                health_msg(stamp, self.uav, ftc.mode[0], gamma, est, ftc.fdd.faulty[0])
+                health_to_cdr(stamp, self.uav, ftc.mode[0], gamma, est, ftc.fdd.faulty[0])
             )

@@ -16,7 +16,7 @@ from formation_controller.schedule import FormationSchedule
 from ftcc_supervisor.node import SUPERVISOR, SupervisedPlannerNode
 from ftcc_supervisor.supervisor import FtccSupervisor
 from swarm_interfaces import topics
-from swarm_interfaces.conversions import plan_to_msg
+from swarm_interfaces.conversions import plan_to_cdr
 from swarm_interfaces.ros import qos
 
 
@@ -51,7 +51,7 @@ class FormationPlannerNode(SupervisedPlannerNode):
         formation, reform = self.supervisor.adapt(t, intended, positions, yaws)
         if self.replaying:  # a restart catching up on ticks its predecessor published
             if self.repeating:
-                self.pub.publish(plan_to_msg(formation, stamp_ns, self.uavs))
+                self.pub.publish(plan_to_cdr(formation, stamp_ns, self.uavs))
             return
         self.publish_events(stamp_ns, events + reform, SUPERVISOR)
-        self.pub.publish(plan_to_msg(formation, stamp_ns, self.uavs))
+        self.pub.publish(plan_to_cdr(formation, stamp_ns, self.uavs))

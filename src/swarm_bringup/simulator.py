@@ -505,9 +505,9 @@ def write_run_bag(result: SimulationResult, bag_dir: Path) -> Path:
                 modes = result.mode_at(k)
                 for i, uav in enumerate(uavs):
                     gamma, est = result.fault_factor[k, i], result.gamma_estimate[k, i]
-                    bag.write_message(topics.fault(uav), cv.fault_msg(t_ns, gamma, est), t_ns)
-                    health = cv.health_msg(t_ns, uav, modes[i], gamma, est, result.flagged[k, i])
-                    bag.write_message(topics.health(uav), health, t_ns)
+                    bag.write(topics.fault(uav), cv.fault_to_cdr(t_ns, gamma, est), t_ns)
+                    health = cv.health_to_cdr(t_ns, uav, modes[i], gamma, est, result.flagged[k, i])
+                    bag.write(topics.health(uav), health, t_ns)
             if k in fire_ticks:
                 plan = fire_ticks[k]
                 if plan.path is not None:
@@ -529,8 +529,7 @@ def write_run_bag(result: SimulationResult, bag_dir: Path) -> Path:
                     bag.write_message(topic, msg, t_ns)
             elif k in plans:
                 f = plans[k]
-                msg = cv.plan_to_msg(f, t_ns, uavs)
-                bag.write_message(topics.FORMATION, msg, t_ns)
+                bag.write(topics.FORMATION, cv.plan_to_cdr(f, t_ns, uavs), t_ns)
         for event in result.events[1:]:
             bag.write_message(topics.EVENTS, _event(event), event["stamp_ns"])
     return bag_dir

@@ -795,20 +795,22 @@ class BagWriter:
                 self._flush_locked()
 
     def write_message(self, topic: str, msg: Any, log_time_ns: int) -> None:
-        """Serialize a ROS message with rclpy and :meth:`write` it.
+        """Serialize a ROS message with rclpy and :meth:`write` it (CDR bytes as they are).
 
         Parameters
         ----------
         topic : str
             A topic registered with :meth:`add_topic`.
         msg : object
-            A ROS 2 Python message instance of the topic's type.
+            A ROS 2 Python message instance of the topic's type, or its CDR bytes.
         log_time_ns : int
             Record time in nanoseconds.
         """
-        from rclpy.serialization import serialize_message
+        if not isinstance(msg, bytes):
+            from rclpy.serialization import serialize_message
 
-        self.write(topic, serialize_message(msg), log_time_ns)
+            msg = serialize_message(msg)
+        self.write(topic, msg, log_time_ns)
 
     def flush(self) -> None:
         """Close the open chunk and flush the file now (no-op when nothing is pending)."""

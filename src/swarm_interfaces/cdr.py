@@ -229,10 +229,13 @@ class FramedLayout:
     is wrong.
     """
 
-    def __init__(self, head, numbers: struct.Struct):
+    def __init__(self, head, numbers: struct.Struct, tail: bytes = b""):
         """``head(fill)``: the message's bytes up to its numbers (any stamp), with padding bytes
-        ``fill``; ``numbers``: the struct of what follows."""
+        ``fill``; ``numbers``: the struct of what follows; ``tail``: the bytes after the numbers
+        in every message :meth:`pack` writes (zero covariances)."""
         zeros, ones = head(b"\x00"), head(b"\xff")
+        self._lead, self._after_stamp = bytes(zeros[:_HEAD]), bytes(zeros[_HEAD + 8 :])
+        self._tail = tail
         same = [a == b for a, b in zip(zeros, ones, strict=True)]
         self.parts: list[tuple[int, bytes]] = []
         """``(offset, bytes)`` of every run of bytes that is not padding, after the stamp."""
@@ -268,6 +271,14 @@ class FramedLayout:
         at = self.offset + np.asarray(self.doubles)
         raw = rows[:, at[:, None] + np.arange(8)].reshape(n, -1)
         return fits, sec * 1_000_000_000 + nanosec, raw.copy().view("<f8")
+
+    def pack(self, stamp_ns: int, *numbers) -> bytes:
+        """The message with these strings, stamp [ns] and numbers (``numbers``' items in
+        order, its pad bytes zero): byte for byte what the general writers
+        (:func:`odometry_bytes`, :func:`setpoint_bytes`, :func:`wrench_bytes`) build, in a
+        tenth of their time (no padding worked out per message)."""
+        stamp = _TIME.pack(stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
+        return self._lead + stamp + self._after_stamp + self.numbers.pack(*numbers) + self._tail
 
     def read(self, data: bytes) -> tuple[int, tuple] | None:
         """``(stamp_ns, numbers)``, or None when ``data`` does not have this layout."""
@@ -320,7 +331,7 @@ def odometry_layout(frame_id: str, child_frame_id: str) -> FramedLayout:
         _pad(buf, 8, fill)
         return buf
 
-    return FramedLayout(head, struct.Struct("<7d288x6d"))
+    return FramedLayout(head, struct.Struct("<7d288x6d"), _ZERO36)
 
 
 def setpoint_layout(frame_id: str, joint: str) -> FramedLayout:
@@ -358,6 +369,84 @@ def wrench_bytes(stamp_ns, frame_id, inputs) -> bytes:
     buf = _start(stamp_ns, frame_id)
     _pad(buf, 8)
     buf += _D6.pack(0.0, 0.0, inputs[0], inputs[1], inputs[2], inputs[3])
+    return bytes(buf)
+
+
+def _count(buf: bytearray, n: int) -> None:
+    """A sequence's length (uint32, aligned to 4)."""
+    _pad(buf, 4)
+    buf += _U32.pack(n)
+
+
+def diagnostic_array_bytes(stamp_ns: int, frame_id: str, statuses) -> bytes:
+    """``diagnostic_msgs/DiagnosticArray``: ``statuses`` ``(level, name, message, hardware_id,
+    values)`` with ``level`` the octet (0 OK, 1 WARN, 2 ERROR) and ``values`` ``(key, value)``
+    string pairs."""
+    buf = _start(stamp_ns, frame_id)
+    _count(buf, len(statuses))
+    for level, name, message, hardware_id, values in statuses:
+        buf.append(level)
+        _string(buf, name)
+        _string(buf, message)
+        _string(buf, hardware_id)
+        _count(buf, len(values))
+        for key, value in values:
+            _string(buf, key)
+            _string(buf, value)
+    return bytes(buf)
+
+
+def polygon_bytes(stamp_ns: int, frame_id: str, points) -> bytes:
+    """``geometry_msgs/PolygonStamped``: ``points`` ``(x, y, z)`` [m], written as float32."""
+    buf = _start(stamp_ns, frame_id)
+    _count(buf, len(points))
+    buf += struct.pack(f"<{3 * len(points)}f", *(v for p in points for v in p))
+    return bytes(buf)
+
+
+_MARKER_NUMBERS = struct.Struct("<10d4f")  # pose (position, orientation), scale, color RGBA
+_MARKER_AFTER_POINTS = b"".join(
+    (
+        _U32.pack(0),  # colors
+        _U32.pack(1) + b"\x00\x00\x00\x00",  # texture_resource ""
+        bytes(8),  # texture.header.stamp
+        (_U32.pack(1) + b"\x00\x00\x00\x00") * 2,  # texture.header.frame_id, texture.format
+        _U32.pack(0) * 2,  # texture.data, uv_coordinates
+    )
+)
+"""A marker's bytes from its colors to its text: every field of those left at its default. Each
+item starts 4-aligned and is a multiple of 4 long, so they follow the points with no padding."""
+
+
+def marker_array_bytes(markers) -> bytes:
+    """``visualization_msgs/MarkerArray`` (Jazzy's ``Marker``, texture and mesh file included):
+    ``markers`` ``(stamp_ns, frame_id, ns, id, type, action, pose, scale, color, points,
+    text)`` with ``pose`` ``(x, y, z, qx, qy, qz, qw)``, ``scale`` ``(x, y, z)``, ``color``
+    ``(r, g, b, a)`` (float32) and ``points`` ``(x, y, z)`` [m]; lifetime, colors, texture,
+    UV coordinates and mesh empty."""
+    buf = bytearray(_ENCAPSULATION)
+    buf += _U32.pack(len(markers))
+    for stamp_ns, frame_id, ns, ident, kind, action, pose, scale, color, points, text in markers:
+        _pad(buf, 4)
+        buf += _TIME.pack(stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
+        _string(buf, frame_id)
+        _string(buf, ns)
+        _pad(buf, 4)
+        buf += struct.pack("<3i", ident, kind, action)
+        _pad(buf, 8)
+        buf += _MARKER_NUMBERS.pack(*pose, *scale, *color)
+        buf += bytes(9)  # lifetime (0 s), frame_locked (false)
+        _count(buf, len(points))
+        if points:
+            _pad(buf, 8)
+            buf += struct.pack(f"<{3 * len(points)}d", *(v for p in points for v in p))
+        _pad(buf, 4)
+        buf += _MARKER_AFTER_POINTS
+        _string(buf, text)
+        _string(buf, "")  # mesh_resource
+        _string(buf, "")  # mesh_file.filename
+        _count(buf, 0)  # mesh_file.data
+        buf.append(0)  # mesh_use_embedded_materials
     return bytes(buf)
 
 

@@ -94,15 +94,14 @@ def msg_to_odometry(msg: OdometryMsg) -> Odometry:
 
 
 def odometry_to_cdr(odom: Odometry, row: int, uav: str, stamp_ns: int) -> bytes:
-    """The CDR bytes of :func:`odometry_to_msg`'s message (what the nodes publish)."""
-    return cdr.odometry_bytes(
+    """The CDR bytes of :func:`odometry_to_msg`'s message (what the nodes publish), those of
+    :func:`~swarm_interfaces.cdr.odometry_bytes`."""
+    return _layout(cdr.odometry_layout, WORLD_FRAME, base_link(uav)).pack(
         stamp_ns,
-        WORLD_FRAME,
-        base_link(uav),
-        odom.position[row],
-        odom.orientation[row],
-        odom.linear_velocity[row],
-        odom.angular_velocity[row],
+        *odom.position[row].tolist(),
+        *odom.orientation[row].tolist(),
+        *odom.linear_velocity[row].tolist(),
+        *odom.angular_velocity[row].tolist(),
     )
 
 
@@ -201,16 +200,23 @@ def msg_to_setpoint(msg: MultiDOFJointTrajectory) -> Setpoint:
 
 
 def setpoint_to_cdr(sp: Setpoint, row: int, uav: str, stamp_ns: int) -> bytes:
-    """The CDR bytes of :func:`setpoint_to_msg`'s message (what the nodes publish)."""
-    return cdr.setpoint_bytes(
+    """The CDR bytes of :func:`setpoint_to_msg`'s message (what the nodes publish), those of
+    :func:`~swarm_interfaces.cdr.setpoint_bytes`: one transform, one velocity (the yaw rate its
+    angular z), one acceleration."""
+    return _layout(cdr.setpoint_layout, WORLD_FRAME, uav).pack(
         stamp_ns,
-        WORLD_FRAME,
-        uav,
-        sp.position[row],
-        yaw_to_quaternion(sp.yaw[row]),
-        sp.velocity[row],
+        *sp.position[row].tolist(),
+        *yaw_to_quaternion(sp.yaw[row]).tolist(),
+        1,
+        *sp.velocity[row].tolist(),
+        0.0,
+        0.0,
         float(sp.yaw_rate[row]),
-        sp.acceleration[row],
+        1,
+        *sp.acceleration[row].tolist(),
+        0.0,
+        0.0,
+        0.0,
     )
 
 
@@ -286,8 +292,10 @@ def msg_to_wrench(msg: WrenchStamped) -> Wrench:
 
 
 def wrench_to_cdr(inputs: np.ndarray, row: int, uav: str, stamp_ns: int) -> bytes:
-    """The CDR bytes of :func:`wrench_to_msg`'s message (what the controllers publish)."""
-    return cdr.wrench_bytes(stamp_ns, base_link(uav), inputs[row])
+    """The CDR bytes of :func:`wrench_to_msg`'s message (what the controllers publish), those
+    of :func:`~swarm_interfaces.cdr.wrench_bytes`."""
+    u1, u2, u3, u4 = inputs[row].tolist()
+    return _layout(cdr.wrench_layout, base_link(uav)).pack(stamp_ns, 0.0, 0.0, u1, u2, u3, u4)
 
 
 def cdr_to_wrench(data: bytes, uav: str | None = None) -> tuple[int, Wrench]:
@@ -317,17 +325,44 @@ def event_msg(
     """An event on ``/swarm/events``: one status with ``name = kind``, ``hardware_id = source``,
     ``message`` human text and ``values`` key/value strings (floats written with ``repr``);
     ``level`` defaults to ``warn`` for faults and reconfigurations after them, else ``ok``."""
+    return _diagnostic_array(stamp_ns, [_event_status(source, kind, message, level, values)])
+
+
+def event_to_cdr(
+    stamp_ns: int, source: str, kind: str, message: str = "", level: str | None = None, **values
+) -> bytes:
+    """The CDR bytes of :func:`event_msg`'s message."""
+    status = _event_status(source, kind, message, level, values)
+    return cdr.diagnostic_array_bytes(stamp_ns, WORLD_FRAME, [status])
+
+
+def _event_status(source: str, kind: str, message: str, level: str | None, values: dict):
+    """``(level octet, name, message, hardware_id, values)`` of an event's status."""
     if level is None:
         level = "warn" if kind.startswith(WARNING_EVENTS) else "ok"
+    pairs = [(k, repr(float(v)) if isinstance(v, float) else str(v)) for k, v in values.items()]
+    return _LEVEL_OCTETS[level], kind, message, source, pairs
+
+
+_LEVEL_OCTETS = {name: int.from_bytes(octet, "little") for name, octet in LEVELS.items()}
+
+
+def _diagnostic_array(stamp_ns: int, statuses) -> DiagnosticArray:
+    """``diagnostic_msgs/DiagnosticArray`` of the statuses
+    :func:`~swarm_interfaces.cdr.diagnostic_array_bytes` takes (the same message)."""
     msg = DiagnosticArray()
     msg.header.stamp = time_msg(stamp_ns)
     msg.header.frame_id = WORLD_FRAME
-    status = DiagnosticStatus(level=LEVELS[level], name=kind, message=message, hardware_id=source)
-    status.values = [
-        KeyValue(key=k, value=repr(float(v)) if isinstance(v, float) else str(v))
-        for k, v in values.items()
+    msg.status = [
+        DiagnosticStatus(
+            level=level.to_bytes(1, "little"),
+            name=name,
+            message=text,
+            hardware_id=hardware_id,
+            values=[KeyValue(key=k, value=v) for k, v in pairs],
+        )
+        for level, name, text, hardware_id, pairs in statuses
     ]
-    msg.status = [status]
     return msg
 
 
@@ -370,10 +405,24 @@ def fault_msg(stamp_ns: int, fault_factor: float, rotor_estimates) -> object:
 
     msg = Float64MultiArray()
     msg.layout.dim = [
-        MultiArrayDimension(label=",".join(FAULT_HEADER), size=len(FAULT_HEADER), stride=1)
+        MultiArrayDimension(label=label, size=n, stride=k) for label, n, k in _FAULT_DIMS
     ]
-    msg.data = [float(stamp_ns), float(fault_factor), *(float(g) for g in rotor_estimates)]
+    msg.data = _fault_values(stamp_ns, fault_factor, rotor_estimates)
     return msg
+
+
+def fault_to_cdr(stamp_ns: int, fault_factor: float, rotor_estimates) -> bytes:
+    """The CDR bytes of :func:`fault_msg`'s message."""
+    return _FAULT_HEAD + _FAULT_VALUES.pack(*_fault_values(stamp_ns, fault_factor, rotor_estimates))
+
+
+def _fault_values(stamp_ns: int, fault_factor: float, rotor_estimates) -> list[float]:
+    return [float(stamp_ns), float(fault_factor), *(float(g) for g in rotor_estimates)]
+
+
+_FAULT_DIMS = [(",".join(FAULT_HEADER), len(FAULT_HEADER), 1)]
+_FAULT_HEAD = cdr.float64_array_head(_FAULT_DIMS, 0, len(FAULT_HEADER))
+_FAULT_VALUES = struct.Struct(f"<{len(FAULT_HEADER)}d")
 
 
 def msg_to_fault(msg) -> tuple[int, float, np.ndarray]:
@@ -390,12 +439,25 @@ def health_msg(stamp_ns: int, uav: str, mode: str, fault_factor: float, estimate
     """``/uavN/health``: one status, ``name = "<uav>: health"``, level OK (nominal), WARN
     (degraded) or ERROR (landing, landed, terminated), message the mode, values γ_j and each
     rotor's estimate and flag."""
+    args, values = _health_event(uav, mode, fault_factor, estimates, flagged)
+    return event_msg(stamp_ns, *args, **values)
+
+
+def health_to_cdr(stamp_ns: int, uav: str, mode: str, fault_factor: float, estimates, flagged):
+    """The CDR bytes of :func:`health_msg`'s message."""
+    args, values = _health_event(uav, mode, fault_factor, estimates, flagged)
+    return event_to_cdr(stamp_ns, *args, **values)
+
+
+def _health_event(uav: str, mode: str, fault_factor: float, estimates, flagged) -> tuple:
+    """:func:`event_msg`'s arguments after the stamp for a UAV's health: ``(source, kind,
+    message, level)`` and the values."""
     level = "ok" if mode == "nominal" else "warn" if mode == "degraded" else "error"
     values = {"mode": mode, "gamma": float(fault_factor)}
     for i, (g, f) in enumerate(zip(estimates, flagged, strict=True)):
         values[f"rotor{i + 1}_gamma"] = float(g)
         values[f"rotor{i + 1}_faulty"] = bool(f)
-    return event_msg(stamp_ns, uav, f"{uav}: health", mode, level, **values)
+    return (uav, f"{uav}: health", mode, level), values
 
 
 # -- the swarm's state of a lockstep step ------------------------------------------------------
@@ -496,17 +558,38 @@ def formation_to_msg(
     """
     from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+    msg = Float64MultiArray()
+    msg.layout.data_offset = len(FORMATION_HEADER)
+    msg.layout.dim = [
+        MultiArrayDimension(label=label, size=size, stride=stride)
+        for label, size, stride in _formation_dims(uavs)
+    ]
+    msg.data = _formation_values(
+        graph, slots, version, stamp_ns, len(uavs), leader_path_stamp_ns, active, speed_factor
+    )
+    return msg
+
+
+def _formation_dims(uavs) -> list[tuple[str, int, int]]:
     n = len(uavs)
+    return [("uav:" + ",".join(uavs), n, n * (n + 4)), (FORMATION_COLUMNS, n + 4, n + 4)]
+
+
+@functools.cache
+def _formation_head(uavs: tuple[str, ...]) -> bytes:
+    n = len(uavs)
+    return cdr.float64_array_head(
+        _formation_dims(uavs), len(FORMATION_HEADER), len(FORMATION_HEADER) + n * (n + 4)
+    )
+
+
+def _formation_values(
+    graph, slots, version, stamp_ns, n, leader_path_stamp_ns, active, speed_factor
+) -> list[float]:
     flags = np.ones((n, 1)) if active is None else np.asarray(active, dtype=float).reshape(n, 1)
     rows = np.concatenate(
         [np.asarray(graph, dtype=float).T, np.asarray(slots, dtype=float), flags], 1
     )
-    msg = Float64MultiArray()
-    msg.layout.data_offset = len(FORMATION_HEADER)
-    msg.layout.dim = [
-        MultiArrayDimension(label="uav:" + ",".join(uavs), size=n, stride=n * (n + 4)),
-        MultiArrayDimension(label=FORMATION_COLUMNS, size=n + 4, stride=n + 4),
-    ]
     header = [
         float(stamp_ns),
         float(version),
@@ -514,21 +597,37 @@ def formation_to_msg(
         float(leader_path_stamp_ns),
         float(speed_factor),
     ]
-    msg.data = header + [float(v) for v in rows.ravel()]
-    return msg
+    return header + rows.ravel().tolist()
+
+
+def plan_to_cdr(formation, stamp_ns: int, uavs: list[str], leader_path_stamp_ns=NO_LEADER_PATH):
+    """The CDR bytes of :func:`plan_to_msg`'s message."""
+    graph, slots, version, stamp_ns, uavs, leader_path_stamp_ns, active, speed_factor = _plan_args(
+        formation, stamp_ns, uavs, leader_path_stamp_ns
+    )
+    values = _formation_values(
+        graph, slots, version, stamp_ns, len(uavs), leader_path_stamp_ns, active, speed_factor
+    )
+    return _formation_head(tuple(uavs)) + struct.pack(f"<{len(values)}d", *values)
 
 
 def plan_to_msg(formation, stamp_ns: int, uavs: list[str], leader_path_stamp_ns=NO_LEADER_PATH):
     """:func:`formation_to_msg` of a :class:`~formation_controller.graph.Formation`."""
-    return formation_to_msg(
-        formation.graph,
-        formation.slots,
-        formation.version,
+    return formation_to_msg(*_plan_args(formation, stamp_ns, uavs, leader_path_stamp_ns))
+
+
+def _plan_args(formation, stamp_ns: int, uavs: list[str], leader_path_stamp_ns: int) -> tuple:
+    """:func:`formation_to_msg`'s arguments for a formation."""
+    f = formation
+    return (
+        f.graph,
+        f.slots,
+        f.version,
         stamp_ns,
         uavs,
         leader_path_stamp_ns,
-        formation.active,
-        formation.speed_factor,
+        f.active,
+        f.speed_factor,
     )
 
 
@@ -640,6 +739,12 @@ def polygon_msg(points, stamp_ns: int, z: float = 0.0):
     return msg
 
 
+def polygon_to_cdr(points, stamp_ns: int, z: float = 0.0) -> bytes:
+    """The CDR bytes of :func:`polygon_msg`'s message."""
+    xyz = [(x, y, float(z)) for x, y in np.asarray(points, dtype=float).reshape(-1, 2).tolist()]
+    return cdr.polygon_bytes(stamp_ns, WORLD_FRAME, xyz)
+
+
 def msg_to_polygon(msg) -> tuple[int, np.ndarray]:
     pts = np.array([[p.x, p.y] for p in msg.polygon.points], dtype=float).reshape(-1, 2)
     return time_ns(msg.header.stamp), pts
@@ -649,24 +754,29 @@ def detections_msg(stamp_ns: int, detections: list[dict]) -> DiagnosticArray:
     """A tick's fire detections on ``/fire/detections``: one status per detection,
     ``hardware_id`` = the UAV whose sensor saw it, ``values`` = x, y [m] and whether the fire
     was really there (``genuine``, simulation truth)."""
-    msg = DiagnosticArray()
-    msg.header.stamp = time_msg(stamp_ns)
-    msg.header.frame_id = WORLD_FRAME
-    msg.status = [
-        DiagnosticStatus(
-            level=LEVELS["warn"],
-            name="fire.detection",
-            message=d["message"],
-            hardware_id=d["uav"],
-            values=[
-                KeyValue(key="x", value=repr(float(d["x"]))),
-                KeyValue(key="y", value=repr(float(d["y"]))),
-                KeyValue(key="genuine", value=str(bool(d["genuine"]))),
+    return _diagnostic_array(stamp_ns, _detection_statuses(detections))
+
+
+def detections_to_cdr(stamp_ns: int, detections: list[dict]) -> bytes:
+    """The CDR bytes of :func:`detections_msg`'s message."""
+    return cdr.diagnostic_array_bytes(stamp_ns, WORLD_FRAME, _detection_statuses(detections))
+
+
+def _detection_statuses(detections: list[dict]) -> list[tuple]:
+    return [
+        (
+            _LEVEL_OCTETS["warn"],
+            "fire.detection",
+            d["message"],
+            d["uav"],
+            [
+                ("x", repr(float(d["x"]))),
+                ("y", repr(float(d["y"]))),
+                ("genuine", str(bool(d["genuine"]))),
             ],
         )
         for d in detections
     ]
-    return msg
 
 
 def markers_msg(
@@ -685,37 +795,75 @@ def markers_msg(
     from std_msgs.msg import ColorRGBA
     from visualization_msgs.msg import Marker, MarkerArray
 
-    stamp = time_msg(stamp_ns)
-
-    def marker(ns: str, ident: int, kind: int, color, scale: float) -> Marker:
-        m = Marker()
-        m.header.stamp, m.header.frame_id = stamp, WORLD_FRAME
-        m.ns, m.id, m.type, m.action = ns, ident, kind, Marker.ADD
-        m.pose.orientation.w = 1.0
-        m.scale.x = m.scale.y = m.scale.z = scale
-        m.color = ColorRGBA(r=color[0], g=color[1], b=color[2], a=1.0)
-        return m
-
-    def point(p) -> Point:
-        return Point(x=float(p[0]), y=float(p[1]), z=float(p[2]) if len(p) > 2 else 0.0)
-
     out = []
-    for i, name in enumerate(uavs):
-        m = marker("uavs", i, Marker.SPHERE, (0.1, 0.6, 0.1) if i else (0.9, 0.6, 0.0), 0.4)
-        m.pose.position = point(positions[i])
-        m.text = name
+    specs = _marker_specs(stamp_ns, uavs, positions, graph, front, path_points)
+    for stamp, frame, ns, ident, kind, action, pose, scale, color, points, text in specs:
+        m = Marker()
+        m.header.stamp, m.header.frame_id = time_msg(stamp), frame
+        m.ns, m.id, m.type, m.action = ns, ident, kind, action
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = pose[:3]
+        m.pose.orientation.x, m.pose.orientation.y = pose[3], pose[4]
+        m.pose.orientation.z, m.pose.orientation.w = pose[5], pose[6]
+        m.scale.x, m.scale.y, m.scale.z = scale
+        m.color = ColorRGBA(r=color[0], g=color[1], b=color[2], a=color[3])
+        m.points = [Point(x=x, y=y, z=z) for x, y, z in points]
+        m.text = text
         out.append(m)
-    if graph is not None:
-        edges = marker("formation", 0, Marker.LINE_LIST, (0.2, 0.2, 0.2), 0.05)
-        for parent, child in zip(*np.nonzero(graph), strict=True):
-            edges.points += [point(positions[parent]), point(positions[child])]
-        out.append(edges)
-    if front is not None:
-        ring = marker("fire_front", 0, Marker.LINE_STRIP, (0.9, 0.1, 0.0), 0.15)
-        ring.points = [point(p) for p in np.vstack([front, front[:1]])]
-        out.append(ring)
-    if path_points is not None:
-        path = marker("leader_path", 0, Marker.LINE_STRIP, (0.1, 0.3, 0.9), 0.05)
-        path.points = [point(p) for p in path_points]
-        out.append(path)
     return MarkerArray(markers=out)
+
+
+def markers_to_cdr(
+    stamp_ns: int,
+    uavs: list[str],
+    positions: np.ndarray,
+    graph: np.ndarray | None,
+    front: np.ndarray | None = None,
+    path_points: np.ndarray | None = None,
+) -> bytes:
+    """The CDR bytes of :func:`markers_msg`'s message (what the ground station publishes
+    every tick: building and serializing the message objects took it 0.8 ms a tick)."""
+    specs = _marker_specs(stamp_ns, uavs, positions, graph, front, path_points)
+    return cdr.marker_array_bytes(specs)
+
+
+_SPHERE, _LINE_STRIP, _LINE_LIST, _ADD = 2, 4, 5, 0  # visualization_msgs/Marker's constants
+
+
+def _marker_specs(stamp_ns, uavs, positions, graph, front, path_points) -> list[tuple]:
+    """The markers of :func:`markers_msg` as :func:`~swarm_interfaces.cdr.marker_array_bytes`
+    takes them."""
+
+    def marker(ns, ident, kind, rgb, scale, position=(0.0, 0.0, 0.0), points=(), text=""):
+        pose = (*position, 0.0, 0.0, 0.0, 1.0)
+        color = (*rgb, 1.0)
+        spec = (stamp_ns, WORLD_FRAME, ns, ident, kind, _ADD, pose, (scale,) * 3, color)
+        return (*spec, list(points), text)
+
+    def xyz(rows) -> list[tuple[float, float, float]]:
+        rows = np.asarray(rows, dtype=float)
+        if rows.shape[-1] == 2:
+            rows = np.concatenate([rows, np.zeros(rows.shape[:-1] + (1,))], -1)
+        return [tuple(p) for p in rows.tolist()]
+
+    where = xyz(positions[: len(uavs)])
+    out = [
+        marker(
+            "uavs", i, _SPHERE, (0.1, 0.6, 0.1) if i else (0.9, 0.6, 0.0), 0.4, where[i], (), name
+        )
+        for i, name in enumerate(uavs)
+    ]
+    if graph is not None:
+        edges = [
+            p
+            for parent, child in zip(*np.nonzero(graph), strict=True)
+            for p in (where[parent], where[child])
+        ]
+        out.append(marker("formation", 0, _LINE_LIST, (0.2, 0.2, 0.2), 0.05, points=edges))
+    if front is not None:
+        ring = xyz(np.vstack([front, front[:1]]))
+        out.append(marker("fire_front", 0, _LINE_STRIP, (0.9, 0.1, 0.0), 0.15, points=ring))
+    if path_points is not None:
+        out.append(
+            marker("leader_path", 0, _LINE_STRIP, (0.1, 0.3, 0.9), 0.05, points=xyz(path_points))
+        )
+    return out
