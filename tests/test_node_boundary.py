@@ -950,6 +950,32 @@ def test_the_one_pass_boundary_check_gives_the_verdicts_of_numpy_and_the_bounds(
             assert sample.row_problem() == expected, sample
             verdicts[expected] += 1
     assert min(verdicts.values()) > 500, verdicts  # every verdict was tested, many times
+    # A team's rows at once (``/swarm/state``): row by row up to ROW_PATH_MAX_ROWS, numpy above
+    team_verdicts = {"non-finite": 0, "beyond physical limits": 0, None: 0}
+    for _ in range(600):
+        n = int(rng.choice([1, 3, 7, st.ROW_PATH_MAX_ROWS, st.ROW_PATH_MAX_ROWS + 9]))
+        quaternion = rng.normal(size=(n, 4))
+        quaternion /= np.linalg.norm(quaternion, axis=1, keepdims=True)
+        if rng.random() < 0.3:
+            quaternion.flat[int(rng.integers(0, 4 * n))] = rng.choice(specials)
+        garble = 0.3 if n > 3 else 1.0  # a large team: most rows sound, so that None is seen
+        team = st.Odometry(
+            0.0,
+            *(garbled((n, 3)) if rng.random() < garble else rng.normal(size=(n, 3)) for _ in "p"),
+            quaternion,
+            *(garbled((n, 3)) if rng.random() < garble else rng.normal(size=(n, 3)) for _ in "vw"),
+        )
+        present = rng.random(n) < 0.8
+        with np.errstate(invalid="ignore", over="ignore"):
+            if not team.is_finite()[present].all():
+                expected = "non-finite"
+            elif any(np.abs(f[present]).max(initial=0.0) > limit for f, limit in bounded(team)):
+                expected = "beyond physical limits"
+            else:
+                expected = None
+        assert team.rows_problem(present) == expected, (n, team, present)
+        team_verdicts[expected] += 1
+    assert min(team_verdicts.values()) > 60, team_verdicts
 
 
 def test_a_suspects_timer_that_fires_twice_is_looked_at_once(ros_context, monkeypatch):

@@ -160,11 +160,19 @@ def _pad(buf: bytearray, size: int, fill: bytes = b"\x00") -> None:
     buf += fill * (-(len(buf) - _HEAD) % size)
 
 
+_ZERO_PADS = (b"", b"\x00\x00\x00", b"\x00\x00", b"\x00")
+"""Zero padding after a payload of length ``4k + i``, by ``i``, to the next multiple of 4."""
+
+
 def _string(buf: bytearray, text: str, fill: bytes = b"\x00") -> None:
-    raw = text.encode() + b"\x00"
-    _pad(buf, 4, fill)
-    buf += _U32.pack(len(raw))
+    raw = text.encode()
+    if fill == b"\x00":
+        buf += _ZERO_PADS[(len(buf) - _HEAD) % 4]
+    else:
+        _pad(buf, 4, fill)
+    buf += _U32.pack(len(raw) + 1)
     buf += raw
+    buf += b"\x00"
 
 
 def _start(stamp_ns: int, frame_id: str, fill: bytes = b"\x00") -> bytearray:

@@ -503,12 +503,16 @@ def cdr_to_swarm_state(data: bytes, uavs: list[str]) -> tuple[int, SwarmState]:
     """``(stamp_ns, state)`` of ``/swarm/state`` CDR bytes for the team ``uavs`` (the numbers
     :func:`swarm_state_to_cdr` wrote); :class:`MalformedMessageError` when its layout is not
     that of this team's state."""
-    dims, data_offset, values = _read(cdr.read_float64_array, data)
     n = len(uavs)
-    if data_offset != 1 or dims != _state_dims(uavs):
-        raise MalformedMessageError("swarm state: not the layout of this team's state")
-    if len(values) != 1 + n * _STATE_ROW:
-        raise MalformedMessageError(f"swarm state: {len(values)} values for {n} UAVs")
+    head = _state_head(tuple(uavs))
+    if len(data) == len(head) + 8 * (1 + n * _STATE_ROW) and data.startswith(head):
+        values = np.frombuffer(data, "<f8", offset=len(head))  # the layout this team's writes
+    else:  # bytes of another writer (padding not zero) or not this team's state: the long way
+        dims, data_offset, values = _read(cdr.read_float64_array, data)
+        if data_offset != 1 or dims != _state_dims(uavs):
+            raise MalformedMessageError("swarm state: not the layout of this team's state")
+        if len(values) != 1 + n * _STATE_ROW:
+            raise MalformedMessageError(f"swarm state: {len(values)} values for {n} UAVs")
     stamp = values[0]
     if not (np.isfinite(stamp) and stamp >= 0 and stamp == int(stamp)):
         raise MalformedMessageError(f"swarm state: stamp {stamp!r} is not a time")

@@ -405,7 +405,30 @@ class Odometry:
 
     def rows_problem(self, rows: np.ndarray) -> str | None:
         """Why one of the rows ``rows`` (a bool mask) is not usable, or None: the verdict of
-        :meth:`row_problem` on each of them, over all of them at once."""
+        :meth:`row_problem` on each of them, over all of them at once ("non-finite" before
+        "beyond physical limits"). Up to :data:`ROW_PATH_MAX_ROWS` rows, row by row
+        (``_row_problem``: 8 µs for 3 rows against numpy's 39 µs)."""
+        if len(rows) <= ROW_PATH_MAX_ROWS:
+            p, q, v, w = (
+                a.tolist()
+                for a in (
+                    self.position,
+                    self.orientation,
+                    self.linear_velocity,
+                    self.angular_velocity,
+                )
+            )
+            verdicts = {
+                _row_problem(
+                    ((p[i], POSITION_LIMIT_M), (v[i], SPEED_LIMIT_M_S), (w[i], RATE_LIMIT_RAD_S)),
+                    q[i],
+                )
+                for i in np.flatnonzero(rows).tolist()
+            }
+            for verdict in ("non-finite", "beyond physical limits"):
+                if verdict in verdicts:
+                    return verdict
+            return None
         if not self.is_finite()[rows].all():
             return "non-finite"
         for part, limit in (
