@@ -76,10 +76,11 @@ def test_noise_is_reproducible_per_seed():
     for _ in range(2):
         model = DetectionModel([spec, spec], seed=42)
         rng = np.random.default_rng(0)
+        seen = []
         for t in range(200):
             positions = np.column_stack([rng.uniform(30, 70, (2, 2)), np.full(2, 6.0)])
-            model.look(float(t), positions, fire.points, fire.contains)
-        runs.append([(d.t_s, d.uav, d.genuine) for d in model.detections])
+            seen += model.look(float(t), positions, fire.points, fire.contains)
+        runs.append([(d.t_s, d.uav, d.genuine) for d in seen])
     assert runs[0] == runs[1] and len(runs[0]) > 0
     genuine = [g for _, _, g in runs[0]]
     assert any(genuine) and not all(genuine)

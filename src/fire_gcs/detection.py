@@ -99,7 +99,6 @@ class DetectionModel:
     confirmation_radius_m: float = 30.0
     confirmation_window_s: float = 600.0
     rng: np.random.Generator = field(init=False)
-    detections: list[Detection] = field(default_factory=list)
     pending: list[Detection] = field(default_factory=list)
     """Unconfirmed alarms still inside their confirmation window, oldest first."""
     rejected: list[Detection] = field(default_factory=list)
@@ -114,7 +113,9 @@ class DetectionModel:
     def look(
         self, t: float, positions: np.ndarray, front_points: np.ndarray | None, inside
     ) -> list[Detection]:
-        """Every sensor looks once; returns this look's detections (also kept in history)."""
+        """Every sensor looks once; returns this look's detections (the model keeps only the
+        alarms it still weighs: a history of every detection grew for the whole run and went
+        into every checkpoint of the ground station, 85 kB of its 196 kB at 170 s)."""
         self.expire(t)
         new = []
         for uav, spec in enumerate(self.sensors):
@@ -133,7 +134,6 @@ class DetectionModel:
                 new.append(Detection(t, uav, (float(centre[0]), float(centre[1])), False))
         for det in new:
             self._consider(det)
-        self.detections += new
         return new
 
     def expire(self, t: float) -> list[Detection]:

@@ -64,6 +64,8 @@ class DynamicsNode(SwarmNode):
         self.injected: np.ndarray | None = None
         """γ injected at run time (replaces the schedule), or None."""
         self.index = index
+        self._gusts_here = any(index in gust.vehicles for gust in self.disturbances.gusts)
+        self._faults_here = any(fault.vehicle == index for fault in self.faults.faults)
         self.uav = uav
         self.model = QuadrotorDynamics([airframe], initial_state.reshape(1, -1), physics_rate_hz)
         self.period_ns = int(control_period_ns)
@@ -122,12 +124,20 @@ class DynamicsNode(SwarmNode):
         self.injected = gamma
 
     def _apply_disturbance(self, t: float) -> None:
-        force, torque = self.disturbances.at(t, [self.index])
-        if self.turbulence is not None:
-            force = force + self.turbulence.step()
-        self.model.disturbance_force[:] = force
-        self.model.disturbance_torque[:] = torque
-        gamma = self.faults.at(t, [self.index])[0] if self.injected is None else self.injected
+        if self._gusts_here or self.turbulence is not None:  # else the zeros the model holds
+            force, torque = self.disturbances.at(t, [self.index])
+            if self.turbulence is not None:
+                force = force + self.turbulence.step()
+            self.model.disturbance_force[:] = force
+            self.model.disturbance_torque[:] = torque
+        if self.injected is not None:
+            gamma = self.injected
+        elif self._faults_here:
+            gamma = self.faults.at(t, [self.index])[0]
+        else:
+            return  # no fault of this vehicle's: gamma stays 0
+        if np.array_equal(gamma, self.model.rotor_effectiveness_loss[0]):
+            return
         for rotor in np.flatnonzero(gamma != self.model.rotor_effectiveness_loss[0]):
             self.publish_event(
                 int(round(t * 1e9)) if self.lockstep else self.now_ns(),
