@@ -506,7 +506,7 @@ def cdr_to_swarm_state(data: bytes, uavs: list[str]) -> tuple[int, SwarmState]:
     n = len(uavs)
     head = _state_head(tuple(uavs))
     if len(data) == len(head) + 8 * (1 + n * _STATE_ROW) and data.startswith(head):
-        values = np.frombuffer(data, "<f8", offset=len(head))  # the layout this team's writes
+        values = np.frombuffer(data, "<f8", offset=len(head))  # as this team's clock writes it
     else:  # bytes of another writer (padding not zero) or not this team's state: the long way
         dims, data_offset, values = _read(cdr.read_float64_array, data)
         if data_offset != 1 or dims != _state_dims(uavs):
