@@ -116,6 +116,31 @@ def test_suppression_slows_the_front_where_it_is_applied():
     assert np.max((fought.points - IGNITION) @ ey) < np.max((free.points - IGNITION) @ ey) - 3
 
 
+def test_a_pickled_front_with_releases_comes_back_the_same():
+    """A ground station's checkpoint pickles its front (releases as columns): the copy holds
+    the same releases, bit for bit, and spreads as the original does."""
+    import pickle
+
+    front = FireFront.from_ignition(IGNITION, RATES, vertices=90)
+    front.advance(60.0, 1.0)
+    rng = np.random.default_rng(5)
+    for _ in range(7):
+        centre = front.points[int(rng.integers(0, len(front.points)))]
+        front.suppress(centre, 3.0, until_s=front.t + rng.uniform(5, 50), factor=rng.random())
+        front.advance(2.0, 1.0)
+    copy = pickle.loads(pickle.dumps(front, protocol=pickle.HIGHEST_PROTOCOL))
+    assert len(copy.suppression) == len(front.suppression) == 7
+    for got, want in zip(copy.suppression, front.suppression, strict=True):
+        assert got[0].dtype == want[0].dtype and np.array_equal(got[0], want[0])
+        assert got[1:] == want[1:] and all(type(v) is float for v in got[1:])
+    for f in (front, copy):
+        f.advance(40.0, 1.0)
+    assert np.array_equal(copy.points, front.points) and copy.t == front.t
+    assert len(copy.suppression) == len(front.suppression) < 7  # some ran out, alike
+    empty = pickle.loads(pickle.dumps(FireFront.from_ignition(IGNITION, RATES)))
+    assert empty.suppression == []
+
+
 def test_suppression_factor_is_the_closed_form_and_runs_out():
     front = FireFront.from_ignition(IGNITION, RATES, vertices=90, max_spacing_m=1e9)
     front.advance(100.0, 1.0)

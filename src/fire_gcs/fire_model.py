@@ -311,10 +311,25 @@ class FireFront:
 
     def __getstate__(self) -> dict:
         # The releases' arrays are derived (rebuilt on the next step): a ground station's
-        # checkpoint (every half second, fire_gcs.node) need not carry them.
+        # checkpoint (every half second, fire_gcs.node) need not carry them. The releases
+        # themselves go as columns: pickling 540 of them as tuples, each with its own 2-vector
+        # array, took 3.1 ms of the station's 3.2 ms at 170 s of `fire`.
         state = self.__dict__.copy()
         state["_suppression_arrays"] = state["_sorted_releases"] = None
+        entries = state.pop("_suppression")
+        state["_suppression_columns"] = (
+            [centre.tolist() for centre, _, _, _ in entries],
+            *([entry[k] for entry in entries] for k in (1, 2, 3)),
+        )
         return state
+
+    def __setstate__(self, state: dict) -> None:
+        centres, radii, untils, factors = state.pop("_suppression_columns")
+        self.__dict__.update(state)
+        self._suppression = [
+            (np.array(centre, dtype=float), radius, until, factor)
+            for centre, radius, until, factor in zip(centres, radii, untils, factors, strict=True)
+        ]
 
     def suppress(self, centre, radius_m: float, until_s: float, factor: float) -> int:
         """Suppressant released around ``centre``: vertices spread at down to ``factor`` of
