@@ -283,8 +283,8 @@ class FramedLayout:
     def pack(self, stamp_ns: int, *numbers) -> bytes:
         """The message with these strings, stamp [ns] and numbers (``numbers``' items in
         order, its pad bytes zero): byte for byte what the general writers
-        (:func:`odometry_bytes`, :func:`setpoint_bytes`, :func:`wrench_bytes`) build, in a
-        tenth of their time (no padding worked out per message)."""
+        (:func:`odometry_bytes`, :func:`setpoint_bytes`, :func:`wrench_bytes`) build, in under
+        half their time (no padding worked out per message: an odometry 8.3 -> 3.6 µs)."""
         stamp = _TIME.pack(stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
         return self._lead + stamp + self._after_stamp + self.numbers.pack(*numbers) + self._tail
 

@@ -407,7 +407,7 @@ class Odometry:
         """Why one of the rows ``rows`` (a bool mask) is not usable, or None: the verdict of
         :meth:`row_problem` on each of them, over all of them at once ("non-finite" before
         "beyond physical limits"). Up to :data:`ROW_PATH_MAX_ROWS` rows, row by row
-        (``_row_problem``: 8 µs for 3 rows against numpy's 39 µs)."""
+        (``_row_problem``: 11 µs for a 3-UAV swarm state against numpy's 39 µs)."""
         if len(rows) <= ROW_PATH_MAX_ROWS:
             p, q, v, w = (
                 a.tolist()
