@@ -319,11 +319,8 @@ def udp_in():
 
 rclpy.init()
 node = rclpy.create_node("watcher")
-alive, lapses = {}, {}
+alive, lapses, history = {}, {}, {}  # history: each reader's events, for a failure's message
 started = time.monotonic()
-
-
-history = {}
 
 
 def changed(uav, info):
