@@ -387,7 +387,9 @@ def test_liveliness_is_asserted_to_its_watcher_alone():
     assert lines, done.stdout + done.stderr
     seen = json.loads(lines[-1])
     matched = [line for line in done.stdout.splitlines() if " readers " in line]
-    assert seen["alive"] == count and seen["lapses"] == 0, (seen, matched)
+    # a string, which pytest prints whole (a tuple's repr it cuts short)
+    why = json.dumps(seen) + "\n" + "\n".join(matched)
+    assert seen["alive"] == count and seen["lapses"] == 0, why
     per_writer_per_s = seen["datagrams"] / count / window_s
     # 4 assertions a lease: 8 heartbeats a second, each acknowledged; SPDP besides (20 here)
     assert per_writer_per_s < 40.0, seen
