@@ -313,7 +313,7 @@ class FireFront:
         # The releases' arrays are derived (rebuilt on the next step): a ground station's
         # checkpoint (every half second, fire_gcs.node) need not carry them. The releases
         # themselves go as columns: pickling 540 of them as tuples, each with its own 2-vector
-        # array, took 3.1 ms of the station's 3.2 ms at 170 s of `fire`.
+        # array, took 2.8 ms of the station's 3.1 ms at 170 s of `fire`.
         state = self.__dict__.copy()
         state["_suppression_arrays"] = state["_sorted_releases"] = None
         entries = state.pop("_suppression")
