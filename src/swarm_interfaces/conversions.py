@@ -569,7 +569,7 @@ def formation_to_msg(
         for label, size, stride in _formation_dims(uavs)
     ]
     msg.data = _formation_values(
-        graph, slots, version, stamp_ns, len(uavs), leader_path_stamp_ns, active, speed_factor
+        graph, slots, version, stamp_ns, uavs, leader_path_stamp_ns, active, speed_factor
     )
     return msg
 
@@ -588,8 +588,10 @@ def _formation_head(uavs: tuple[str, ...]) -> bytes:
 
 
 def _formation_values(
-    graph, slots, version, stamp_ns, n, leader_path_stamp_ns, active, speed_factor
+    graph, slots, version, stamp_ns, uavs, leader_path_stamp_ns, active, speed_factor
 ) -> list[float]:
+    """``data`` of :func:`formation_to_msg`'s message (its arguments)."""
+    n = len(uavs)
     flags = np.ones((n, 1)) if active is None else np.asarray(active, dtype=float).reshape(n, 1)
     rows = np.concatenate(
         [np.asarray(graph, dtype=float).T, np.asarray(slots, dtype=float), flags], 1
@@ -606,12 +608,7 @@ def _formation_values(
 
 def plan_to_cdr(formation, stamp_ns: int, uavs: list[str], leader_path_stamp_ns=NO_LEADER_PATH):
     """The CDR bytes of :func:`plan_to_msg`'s message."""
-    graph, slots, version, stamp_ns, uavs, leader_path_stamp_ns, active, speed_factor = _plan_args(
-        formation, stamp_ns, uavs, leader_path_stamp_ns
-    )
-    values = _formation_values(
-        graph, slots, version, stamp_ns, len(uavs), leader_path_stamp_ns, active, speed_factor
-    )
+    values = _formation_values(*_plan_args(formation, stamp_ns, uavs, leader_path_stamp_ns))
     return _formation_head(tuple(uavs)) + struct.pack(f"<{len(values)}d", *values)
 
 
