@@ -140,8 +140,16 @@ class RecorderNode(SwarmNode):
                 self.bag.flush()  # a recorder killed now loses under a second of the run
             self.latest_ns = stamp
         if topic in self.per_step_latest and stamp is not None:
-            self.per_step_latest[topic] = max(self.per_step_latest[topic], stamp)
-            self._maybe_ack()
+            if stamp > self.per_step_latest[topic]:
+                self.per_step_latest[topic] = stamp
+                # What every per-step topic holds is at most this stamp's step: no ack can be
+                # due before it is an ack period on (or the last step), so the minimum over
+                # all of them (60 for 20 UAVs) is left alone until then.
+                step = stamp // self.period_ns
+                if step - self.acked_step >= topics.RECORDER_ACK_PERIOD_STEPS or (
+                    self.last_step is not None and step >= self.last_step
+                ):
+                    self._maybe_ack()
         if topic == topics.DIAGNOSTICS:
             self._note_final(data)
 

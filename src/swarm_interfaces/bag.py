@@ -779,18 +779,17 @@ class BagWriter:
             if entry is None:
                 raise KeyError(f"topic {topic!r} was not added to the bag")
             entry.count += 1
+            # positional: a recorder writes every message of the run through here
             self._writer.add_message(
-                channel_id=entry.channel_id,
-                log_time=log_time_ns,
-                data=bytes(data),
-                publish_time=publish,
-                sequence=entry.count,
+                entry.channel_id, log_time_ns, bytes(data), publish, entry.count
             )
             self._message_count += 1
-            if self._start_ns is None or log_time_ns < self._start_ns:
-                self._start_ns = log_time_ns
-            if self._end_ns is None or log_time_ns > self._end_ns:
+            if self._end_ns is None:
+                self._start_ns = self._end_ns = log_time_ns
+            elif log_time_ns > self._end_ns:
                 self._end_ns = log_time_ns
+            elif log_time_ns < self._start_ns:
+                self._start_ns = log_time_ns
             if time.monotonic() - self._last_flush >= self._flush_period_s:
                 self._flush_locked()
 

@@ -230,7 +230,6 @@ class ChunkWriter:
         self._message_count = 0
         self._times: tuple[int, int] | None = None
         self._chunk = bytearray()
-        self._chunk_times: list[int] = []
         self._chunk_index: dict[int, list[int]] = {}
         """Channel -> ``[log_time, offset, log_time, offset, ...]`` in the open chunk."""
 
@@ -286,8 +285,6 @@ class ChunkWriter:
         if index is None:
             index = self._chunk_index[channel_id] = []
         index += (log_time, at)
-        self._chunk_times.append(log_time)
-        self._counts[channel_id] += 1
         if at + len(data) >= self._chunk_size:
             self._finish_chunk()
 
@@ -295,15 +292,20 @@ class ChunkWriter:
         if not self._chunk:
             return
         records = bytes(self._chunk)
-        start, end = min(self._chunk_times), max(self._chunk_times)
+        # each channel's index: its messages' (log time, offset) pairs, the times at even places
+        times = [np.asarray(pairs[::2]) for pairs in self._chunk_index.values()]
+        start = min(int(t.min()) for t in times)
+        end = max(int(t.max()) for t in times)
         packed = self._compress(records)
         body = struct.pack("<QQQI", start, end, len(records), zlib.crc32(records))
         body += _string(self._compression) + struct.pack("<Q", len(packed)) + packed
         chunk_at = self._write(_record("chunk", body))
         chunk_length = self._offset - chunk_at
         offsets = b""
-        for channel_id in sorted(self._chunk_index):
-            pairs = np.asarray(self._chunk_index[channel_id], dtype="<u8").tobytes()
+        for channel_id, index in sorted(self._chunk_index.items()):
+            self._counts[channel_id] += len(index) // 2
+            self._message_count += len(index) // 2
+            pairs = np.asarray(index, dtype="<u8").tobytes()
             at = self._write(
                 _record("message_index", struct.pack("<HI", channel_id, len(pairs)) + pairs)
             )
@@ -320,11 +322,9 @@ class ChunkWriter:
                 + struct.pack("<QQ", len(packed), len(records)),
             )
         )
-        self._message_count += len(self._chunk_times)
         first, last = self._times or (start, end)
         self._times = (min(first, start), max(last, end))
         self._chunk = bytearray()
-        self._chunk_times = []
         self._chunk_index = {}
 
     def flush(self) -> None:

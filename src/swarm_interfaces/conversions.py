@@ -12,6 +12,7 @@ way on both sides of the wire (:func:`ns_to_s`), so the ROS and in-process runs 
 from __future__ import annotations
 
 import functools
+import math
 import struct
 from dataclasses import dataclass
 
@@ -29,7 +30,9 @@ from swarm_interfaces.state import (
     Setpoint,
     SwarmState,
     Wrench,
+    quaternion_of_yaw,
     quaternion_to_yaw,
+    yaw_of_quaternion,
     yaw_to_quaternion,
 )
 from swarm_interfaces.topics import WORLD_FRAME, base_link
@@ -203,10 +206,12 @@ def setpoint_to_cdr(sp: Setpoint, row: int, uav: str, stamp_ns: int) -> bytes:
     """The CDR bytes of :func:`setpoint_to_msg`'s message (what the nodes publish), those of
     :func:`~swarm_interfaces.cdr.setpoint_bytes`: one transform, one velocity (the yaw rate its
     angular z), one acceleration."""
+    yaw = float(sp.yaw[row])
+    quaternion = quaternion_of_yaw(yaw) if math.isfinite(yaw) else yaw_to_quaternion(yaw).tolist()
     return _layout(cdr.setpoint_layout, WORLD_FRAME, uav).pack(
         stamp_ns,
         *sp.position[row].tolist(),
-        *yaw_to_quaternion(sp.yaw[row]).tolist(),
+        *quaternion,
         1,
         *sp.velocity[row].tolist(),
         0.0,
@@ -232,13 +237,15 @@ def cdr_to_setpoint(
     got = None if fast is None else fast.read(data)
     if got is not None and got[1][7] == 1 and got[1][14] == 1:
         stamp, v = got
+        # one array, each field a one-row view of it (no node writes into a sample)
+        values = np.array(v)
         return stamp, Setpoint(
             stamp=ns_to_s(stamp),
-            position=np.array([v[0:3]]),
-            velocity=np.array([v[8:11]]),
-            acceleration=np.array([v[15:18]]),
-            yaw=np.array([float(quaternion_to_yaw(np.array(v[3:7])))]),
-            yaw_rate=np.array([v[13]]),
+            position=values[None, 0:3],
+            velocity=values[None, 8:11],
+            acceleration=values[None, 15:18],
+            yaw=np.array([yaw_of_quaternion(*v[3:7])]),
+            yaw_rate=values[13:14],
         )
     stamp, points = _read(cdr.read_trajectory, data)
     if len(points) != 1:
@@ -513,12 +520,12 @@ def cdr_to_swarm_state(data: bytes, uavs: list[str]) -> tuple[int, SwarmState]:
             raise MalformedMessageError("swarm state: not the layout of this team's state")
         if len(values) != 1 + n * _STATE_ROW:
             raise MalformedMessageError(f"swarm state: {len(values)} values for {n} UAVs")
-    stamp = values[0]
-    if not (np.isfinite(stamp) and stamp >= 0 and stamp == int(stamp)):
+    stamp = float(values[0])
+    if not (math.isfinite(stamp) and stamp >= 0 and stamp == int(stamp)):
         raise MalformedMessageError(f"swarm state: stamp {stamp!r} is not a time")
     rows = values[1:].reshape(n, _STATE_ROW)
     flags = rows[:, 13]
-    if not np.all((flags == 0) | (flags == 1)):
+    if not all(flag == 0.0 or flag == 1.0 for flag in flags.tolist()):
         raise MalformedMessageError("swarm state: present flags must be 0 or 1")
     stamp_ns = int(stamp)
     odometry = Odometry(

@@ -432,7 +432,10 @@ class SwarmNode(Node):
         ``publish`` also hands each message to the process's readers."""
         publisher = super().create_publisher(msg_type, topic, qos_profile, **kwargs)
         if _LOCAL_BUS is not None and topic in _LOCAL_BUS.topics:
-            publisher.publish = _LOCAL_BUS.publisher(topic, publisher.publish)
+            # CDR bytes only, straight to rclpy's binding: its ``publish`` checks the type
+            # and holds the handle for each call, 1.8 of 3.9 µs (a destroyed publisher's
+            # binding raises ``RCLError`` all the same)
+            publisher.publish = _LOCAL_BUS.publisher(topic, publisher.handle.publish_raw)
         return publisher
 
     def create_subscription(self, msg_type, topic: str, callback, qos_profile, **kwargs):

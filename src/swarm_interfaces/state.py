@@ -35,6 +35,8 @@ __all__ = [
     "Wrench",
     "euler_to_quaternion",
     "quaternion_to_euler",
+    "yaw_of_quaternion",
+    "quaternion_of_yaw",
     "rotation_matrix",
     "euler_rates_to_body_rates",
     "body_rates_to_euler_rates",
@@ -267,14 +269,17 @@ def yaw_to_quaternion(yaw: np.ndarray) -> np.ndarray:
         euler = np.zeros(yaw.shape + (3,))
         euler[..., 2] = yaw
         return _euler_to_quaternion_numpy(euler)  # NaN, not math's ValueError, for inf
-    out = []
-    cos, sin = math.cos, math.sin
-    for psi in values:
-        # euler_to_quaternion at zero roll and pitch (cos 0 = 1, sin 0 = 0), term for term, so
-        # the signs of the zero components are the same too.
-        cy, sy = cos(0.5 * psi), sin(0.5 * psi)
-        out.append((0.0 * cy - 0.0 * sy, 0.0 * cy + 0.0 * sy, sy - 0.0 * cy, cy + 0.0 * sy))
+    out = [quaternion_of_yaw(psi) for psi in values]
     return np.array(out, dtype=float).reshape(yaw.shape + (4,))
+
+
+def quaternion_of_yaw(psi: float) -> tuple[float, float, float, float]:
+    """:func:`yaw_to_quaternion` of one finite heading ψ [rad] (its row path, the kernel's
+    arithmetic in the same order: the same bits), as ``(x, y, z, w)``."""
+    # euler_to_quaternion at zero roll and pitch (cos 0 = 1, sin 0 = 0), term for term, so the
+    # signs of the zero components are the same too.
+    cy, sy = math.cos(0.5 * psi), math.sin(0.5 * psi)
+    return (0.0 * cy - 0.0 * sy, 0.0 * cy + 0.0 * sy, sy - 0.0 * cy, cy + 0.0 * sy)
 
 
 def quaternion_to_yaw(q: np.ndarray) -> np.ndarray:
@@ -288,18 +293,21 @@ def quaternion_to_yaw(q: np.ndarray) -> np.ndarray:
         unset = np.all(q == 0.0, axis=-1)
         safe = np.where(unset[..., None], np.array([0.0, 0.0, 0.0, 1.0]), q)
         return _quaternion_to_euler_numpy(safe)[..., 2]
-    out = []
-    atan2, sqrt = math.atan2, math.sqrt
-    for qx, qy, qz, qw in rows.tolist():
-        if qx == 0.0 and qy == 0.0 and qz == 0.0 and qw == 0.0:
-            qw = 1.0
-        norm = sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
-        if norm == 0.0:  # squares below the smallest double: numpy's 0/0
-            out.append(math.nan)
-            continue
-        x, y, z, w = qx / norm, qy / norm, qz / norm, qw / norm
-        out.append(atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
-    return np.array(out, dtype=float).reshape(q.shape[:-1])
+    return np.array([yaw_of_quaternion(*row) for row in rows.tolist()], dtype=float).reshape(
+        q.shape[:-1]
+    )
+
+
+def yaw_of_quaternion(qx: float, qy: float, qz: float, qw: float) -> float:
+    """:func:`quaternion_to_yaw` of one quaternion given as floats (its row path, the kernel's
+    arithmetic in the same order: the same bits); the zero quaternion reads as 0."""
+    if qx == 0.0 and qy == 0.0 and qz == 0.0 and qw == 0.0:
+        qw = 1.0
+    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    if norm == 0.0:  # squares below the smallest double: numpy's 0/0
+        return math.nan
+    x, y, z, w = qx / norm, qy / norm, qz / norm, qw / norm
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 def yaw_through_quaternion(yaw: np.ndarray) -> np.ndarray:
