@@ -178,3 +178,27 @@ def test_the_build_is_keyed_by_the_kernel_packages_sources(monkeypatch, tmp_path
     with_package = aot.digest()
     (package / "kernels.py").write_text("X = 2\n")
     assert len({before, with_package, aot.digest()}) == 3
+
+
+def test_older_builds_are_removed_but_the_newest_three(tmp_path):
+    """A build leaves the newest ``KEPT_BUILDS`` (it and the two before it); the others' library
+    and manifest go, and nothing else in the folder is touched."""
+    import importlib.machinery
+
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    names = [f"{aot.MODULE_PREFIX}{i:016x}" for i in range(6)]
+    for age, name in enumerate(names):  # names[0] the newest
+        for path in (tmp_path / f"{name}{suffix}", tmp_path / f"{name}.json"):
+            path.write_text("{}")
+            os.utime(path, (1_000_000 - age * 100, 1_000_000 - age * 100))
+    (tmp_path / "kernels.other-52.py311.nbi").write_text("numba's own cache")
+    removed = aot.prune_builds(tmp_path)
+    assert sorted(removed) == names[aot.KEPT_BUILDS :]
+    left = sorted(p.name for p in tmp_path.iterdir())
+    kept = names[: aot.KEPT_BUILDS]
+    assert left == sorted(
+        [f"{n}{suffix}" for n in kept]
+        + [f"{n}.json" for n in kept]
+        + ["kernels.other-52.py311.nbi"]
+    )
+    assert aot.prune_builds(tmp_path) == []  # nothing more to remove

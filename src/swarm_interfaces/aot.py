@@ -51,6 +51,12 @@ KERNELS_ENV = "SWARM_KERNELS"
 
 MODULE_PREFIX = "firefly_kernels_"
 
+KEPT_BUILDS = 3
+"""Builds left in :func:`build_dir` after a new one: it and the two before it (a tree switched
+between two versions of the kernels builds neither again). Every change to a kernel package's
+sources is a new key, and each build is about 1 MB: a working tree kept 24 of them before
+older ones were removed."""
+
 _bound: dict[str, str] = {}
 """Package -> how its kernels run in this process (``aot`` or ``jit``), once bound."""
 
@@ -188,7 +194,24 @@ def build(warm_up: Callable[[], None]) -> Path:
         os.replace(built, library)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
+    prune_builds(folder)
     return library
+
+
+def prune_builds(folder: Path, keep: int = KEPT_BUILDS) -> list[str]:
+    """Remove all but the ``keep`` newest builds (by their manifest's time) from ``folder``;
+    return the names removed. A process that has one of them loaded keeps it (the file goes
+    when the process ends); one that wants it again builds it again."""
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    manifests = sorted(
+        folder.glob(f"{MODULE_PREFIX}*.json"), key=lambda m: m.stat().st_mtime, reverse=True
+    )
+    removed = []
+    for manifest in manifests[keep:]:
+        manifest.with_name(manifest.stem + suffix).unlink(missing_ok=True)
+        manifest.unlink(missing_ok=True)
+        removed.append(manifest.stem)
+    return removed
 
 
 # -- binding (every process that asks for it; no numba) ------------------------------------------
