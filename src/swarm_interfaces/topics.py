@@ -98,7 +98,7 @@ recorder still gets every sample it can keep up with."""
 EVENT_QOS = _profile("reliable", "transient_local", 1000)
 """Sparse, must-not-lose records: readiness, events, diagnostics."""
 ACK_QOS = _profile("reliable", "volatile", 100)
-"""Lockstep acknowledgements (only the clock listens)."""
+"""Lockstep acknowledgements (the clock and the orchestrator listen)."""
 PLAN_QOS = _profile("reliable", "transient_local", STEP_HISTORY_DEPTH)
 """Formation plans and leader paths, published every planner tick (paths when they change)."""
 FIRE_QOS = _profile("reliable", "transient_local", 50)
