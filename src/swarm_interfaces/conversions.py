@@ -31,7 +31,6 @@ from swarm_interfaces.state import (
     SwarmState,
     Wrench,
     quaternion_of_yaw,
-    quaternion_to_yaw,
     yaw_of_quaternion,
     yaw_to_quaternion,
 )
@@ -189,7 +188,7 @@ def msg_to_setpoint(msg: MultiDOFJointTrajectory) -> Setpoint:
         )
     tf = point.transforms[0]
     r = tf.rotation
-    yaw = float(quaternion_to_yaw(np.array([r.x, r.y, r.z, r.w])))
+    yaw = yaw_of_quaternion(r.x, r.y, r.z, r.w)
     vel = point.velocities[0] if point.velocities else Twist()
     acc = point.accelerations[0] if point.accelerations else Twist()
     return Setpoint(
@@ -266,7 +265,7 @@ def cdr_to_setpoint(
         position=np.array([tf[:3]]),
         velocity=np.array([vel[:3]]),
         acceleration=np.array([acc[:3]]),
-        yaw=np.array([float(quaternion_to_yaw(np.array(tf[3:])))]),
+        yaw=np.array([yaw_of_quaternion(*tf[3:])]),
         yaw_rate=np.array([vel[5]]),
     )
 
